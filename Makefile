@@ -1,0 +1,48 @@
+# make test: create .venv, install the project with its test extras, lint, type-check, test.
+# make demo: record a few sim episodes, label them with the stub VLM, print the summary.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: test lint typecheck pytest demo bench clean
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	@# The CPU build of torch unless a GPU is present: an unpinned torch pulls a multi-GB CUDA build.
+	if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi >/dev/null 2>&1; then \
+	  $(PY) -m pip install -q torch==2.13.0; \
+	else \
+	  $(PY) -m pip install -q torch==2.13.0; \
+	fi
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy
+
+pytest: $(STAMP)
+	$(VENV)/bin/pytest -n 2 --dist loadgroup -q
+
+test: lint typecheck pytest
+
+DEMO_DIR ?= demo_eps
+demo: $(STAMP)
+	$(VENV)/bin/bpp-sim record drawer_search $(DEMO_DIR) -n 4 --seed 0
+	$(VENV)/bin/bpp-label $(DEMO_DIR) --task drawer_search
+	@echo
+	@echo "Review the keyframes in the browser:"
+	@echo "  $(VENV)/bin/bpp-view $(DEMO_DIR) --task drawer_search"
+
+bench: $(STAMP)
+	$(PY) benchmarks/label_remote.py
+	$(PY) benchmarks/label_stub.py
+
+clean:
+	rm -rf $(VENV) $(DEMO_DIR) .mypy_cache .ruff_cache .pytest_cache

@@ -1,0 +1,218 @@
+"""What an episode is: an index of topics and log times, plus on-demand message fetches.
+
+Readers (`data_schemas.readers`) build an `EpisodeIndex` without deserializing payloads and
+fetch only the messages a caller asks for. `Episode` adds the project's semantics on top:
+which topics are cameras, the frame at a time (newest at or before it), the step timeline
+(actions, else joint states, else the first camera) and the sim ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from data_schemas.errors import EpisodeError
+from data_schemas.images import IMAGE_TYPES, ImageFrame, frame_from_msg
+
+GROUND_TRUTH_TOPIC = "/bpp/ground_truth"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic's name, ROS 2-style message type and its messages' log times.
+
+    `times_ns`: (N,) int64, ns, sorted ascending.
+    """
+
+    name: str
+    msgtype: str
+    times_ns: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.times_ns.shape[0])
+
+
+@dataclass(frozen=True)
+class EpisodeIndex:
+    """Everything known about an episode without reading payloads.
+
+    `start_ns`/`end_ns`: first and last log time over all topics, ns. `metadata` holds MCAP
+    metadata records by name (empty for bags).
+    """
+
+    path: Path
+    format: str
+    topics: dict[str, TopicInfo]
+    start_ns: int
+    end_ns: int
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+
+class EpisodeReader(Protocol):
+    """A container format. Implementations raise `EpisodeError` and nothing else."""
+
+    path: Path
+
+    def index(self) -> EpisodeIndex:
+        """Topics, types and log times; reads the whole container's structure, no payloads."""
+        ...
+
+    def fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:
+        """Deserialized messages of `topic` logged exactly at `times_ns`, keyed by log time."""
+        ...
+
+    def iter_topic(self, topic: str) -> Iterator[tuple[int, Any]]:
+        """All messages of `topic` in log-time order, deserialized: (t_ns, msg)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def newest_at_or_before(times_ns: np.ndarray, t_ns: int) -> int:
+    """Index of the newest time <= t_ns in sorted `times_ns`, or -1 if none."""
+    return int(np.searchsorted(times_ns, t_ns, side="right")) - 1
+
+
+class Episode:
+    """An opened episode: its index plus the project's view of cameras, steps and ground truth."""
+
+    def __init__(self, reader: EpisodeReader) -> None:
+        self.reader = reader
+        self.index = reader.index()
+        if not self.index.topics:
+            raise EpisodeError(f"{self.path}: no messages; record the episode again")
+
+    # -- basics
+    @property
+    def path(self) -> Path:
+        return self.reader.path
+
+    @property
+    def start_ns(self) -> int:
+        return self.index.start_ns
+
+    @property
+    def end_ns(self) -> int:
+        return self.index.end_ns
+
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        return self.index.topics
+
+    def close(self) -> None:
+        self.reader.close()
+
+    def __enter__(self) -> Episode:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- cameras
+    def image_topics(self) -> list[str]:
+        """All image topics, sorted by name."""
+        return sorted(n for n, t in self.topics.items() if t.msgtype in IMAGE_TYPES and t.count)
+
+    def select_cameras(self, selectors: Sequence[str], override: Sequence[str] = ()) -> list[str]:
+        """Image topics to query.
+
+        `override` (the `--camera` flags) names topics exactly; otherwise every image topic
+        whose name contains one of `selectors` (a task's camera selectors, e.g. "wrist").
+        Raises `EpisodeError` with the topics found when nothing matches.
+        """
+        images = self.image_topics()
+        if not images:
+            found = ", ".join(sorted(self.topics)) or "nothing"
+            raise EpisodeError(f"{self.path}: no image topic; found {found}. Pass --camera "
+                               "or record a sensor_msgs CompressedImage/Image topic.")
+        if override:
+            missing = [c for c in override if c not in images]
+            if missing:
+                raise EpisodeError(f"{self.path}: camera {missing[0]} not found; image topics: "
+                                   f"{', '.join(images)}. Fix --camera.")
+            return list(override)
+        chosen = [t for t in images if any(s in t for s in selectors)]
+        if not chosen:
+            raise EpisodeError(f"{self.path}: no image topic matches {list(selectors)}; image "
+                               f"topics: {', '.join(images)}. Pass --camera TOPIC.")
+        return chosen
+
+    def frame_time_at(self, topic: str, t_ns: int) -> int | None:
+        """Log time of the newest frame of `topic` at or before `t_ns`, ns; None if none yet."""
+        times = self.topics[topic].times_ns
+        i = newest_at_or_before(times, t_ns)
+        return None if i < 0 else int(times[i])
+
+    def frames(self, topic: str, times_ns: Sequence[int]) -> dict[int, ImageFrame]:
+        """Frames of `topic` logged exactly at `times_ns` (from `frame_time_at`), by log time."""
+        info = self.topics[topic]
+        msgs = self.reader.fetch(topic, sorted(set(times_ns)))
+        where = f"{self.path}: {topic}"
+        missing = set(times_ns) - set(msgs)
+        if missing:
+            raise EpisodeError(f"{where}: {len(missing)} indexed frames could not be read; "
+                               "the file is corrupt, record or copy it again")
+        return {t: frame_from_msg(info.msgtype, m, t, where) for t, m in msgs.items()}
+
+    # -- steps
+    def step_topic(self) -> str:
+        """The topic that defines the step timeline: an action stream if there is one, else
+        joint states, else the first camera (DESIGN.md)."""
+        actions = sorted(n for n, t in self.topics.items() if "action" in n and t.count)
+        if actions:
+            return actions[0]
+        joints = sorted(n for n, t in self.topics.items() if t.msgtype == JOINT_STATE and t.count)
+        if joints:
+            return joints[0]
+        images = self.image_topics()
+        if images:
+            return images[0]
+        raise EpisodeError(f"{self.path}: no action, joint state or image topic for the step timeline")
+
+    def step_times(self) -> np.ndarray:
+        """(S,) int64 log times of the step timeline, ns."""
+        return self.topics[self.step_topic()].times_ns
+
+    def step_at(self, t_ns: int) -> int:
+        """Index of the newest step at or before `t_ns` (0 if t precedes the first step)."""
+        return max(0, newest_at_or_before(self.step_times(), t_ns))
+
+    # -- sim ground truth
+    def has_ground_truth(self) -> bool:
+        return GROUND_TRUTH_TOPIC in self.topics
+
+    def ground_truth(self) -> list[tuple[int, dict[str, Any]]]:
+        """Ground-truth records `(t_ns, {"signals": {...}, "oracle": [...]})` in time order."""
+        if not self.has_ground_truth():
+            raise EpisodeError(f"{self.path}: no {GROUND_TRUTH_TOPIC} topic; the stub VLM only "
+                               "labels sim episodes. Use --vlm gemini or --vlm openai.")
+        out = []
+        for t, msg in self.reader.iter_topic(GROUND_TRUTH_TOPIC):
+            try:
+                rec = json.loads(msg.data)
+            except ValueError:
+                raise EpisodeError(f"{self.path}: {GROUND_TRUTH_TOPIC} at t={t} is not JSON") from None
+            if not isinstance(rec, dict) or not isinstance(rec.get("signals"), dict):
+                raise EpisodeError(f"{self.path}: {GROUND_TRUTH_TOPIC} at t={t} has no 'signals'")
+            out.append((t, rec))
+        return out
+
+    def metadata(self, name: str) -> dict[str, str]:
+        return self.index.metadata.get(name, {})
+
+
+def vector_from_msg(msg: Any) -> np.ndarray:
+    """A numeric vector from JointState (position), Float*MultiArray (data) or a Twist-like
+    message. Returns (D,) float32."""
+    for attr in ("position", "data"):
+        v = getattr(msg, attr, None)
+        if v is not None and not isinstance(v, bytes | str):
+            return np.asarray(v, dtype=np.float32).reshape(-1)
+    raise EpisodeError(f"cannot read a numeric vector from {type(msg).__name__}")

@@ -1,0 +1,23 @@
+"""Helpers shared by the readers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from data_schemas.errors import EpisodeError
+
+
+def normalize_msgtype(name: str) -> str:
+    """ROS 2-style type name: `sensor_msgs/CompressedImage` -> `sensor_msgs/msg/CompressedImage`."""
+    parts = name.split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name
+
+
+def unreadable(path: Path, err: BaseException) -> EpisodeError:
+    """The one-line error for a container that fails to parse, whatever the library raised."""
+    detail = str(err).splitlines()[0][:160] if str(err) else ""
+    kind = type(err).__name__
+    return EpisodeError(f"{path}: unreadable ({kind}{': ' + detail if detail else ''}); the file "
+                        "is truncated or corrupt, copy or record it again")

@@ -1,0 +1,427 @@
+"""Keyframe sidecar files: `<episode path>.<task>.keyframes.json`.
+
+The schema (`bpp.keyframes/1`) is fixed by DESIGN.md. Records are frozen dataclasses; one
+function (`sidecar_from_obj`) validates foreign JSON and raises `SidecarError` for anything
+off. Saves are atomic (temp file in the same folder, fsync, `os.replace`) and
+compare-and-swap on `review.revision` under an advisory lock, so a viewer save and a labeler
+write can race without losing either's edit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, cast
+
+from data_schemas.errors import SidecarConflict, SidecarError
+
+SCHEMA = "bpp.keyframes/1"
+Answer = Literal["yes", "no", "unknown"]
+Source = Literal["vlm", "human"]
+ReviewStatus = Literal["unreviewed", "accepted", "edited"]
+ANSWERS: tuple[Answer, ...] = ("yes", "no", "unknown")
+SOURCES: tuple[Source, ...] = ("vlm", "human")
+STATUSES: tuple[ReviewStatus, ...] = ("unreviewed", "accepted", "edited")
+#: Bounds that keep a hostile file from exhausting memory or time in the viewer/trainer.
+MAX_QUERIES = 1_000_000
+MAX_KEYFRAMES = 10_000
+MAX_HISTORY = 100_000
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    """Which episode a sidecar describes. `sha256` is of the episode's bytes (see hashing)."""
+
+    path: str
+    sha256: str
+    start_ns: int
+    end_ns: int
+
+
+@dataclass(frozen=True)
+class TaskRef:
+    name: str
+    prompt_sha256: str
+
+
+@dataclass(frozen=True)
+class DetectorInfo:
+    """The detector settings the queries were made with.
+
+    `params` holds backend options that change answers (stub fpr/fnr/seed, temperature);
+    a re-run with other settings relabels instead of skipping.
+    """
+
+    backend: str
+    model: str
+    rate_hz: float
+    cameras: tuple[str, ...]
+    use_previous: bool = True
+    params: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass(frozen=True)
+class Query:
+    """One VLM question at `t_ns` (ns, episode clock). `latency_ms` of the original request."""
+
+    t_ns: int
+    answer: Answer
+    raw: str
+    latency_ms: float
+    cached: bool = False
+    tokens: int = 0
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """A keyframe at query time `t_ns`; `step` indexes the episode's step timeline."""
+
+    t_ns: int
+    step: int
+    source: Source
+
+
+@dataclass(frozen=True)
+class Edit:
+    """One entry of `review.history`: what a person did, at which revision, when (ISO 8601)."""
+
+    op: str
+    step: int
+    t_ns: int
+    time: str
+    revision: int
+
+
+@dataclass(frozen=True)
+class Review:
+    status: ReviewStatus = "unreviewed"
+    revision: int = 0
+    history: tuple[Edit, ...] = ()
+
+
+@dataclass(frozen=True)
+class Sidecar:
+    episode: EpisodeRef
+    task: TaskRef
+    detector: DetectorInfo
+    queries: tuple[Query, ...]
+    keyframes: tuple[Keyframe, ...]
+    complete: bool
+    review: Review = field(default_factory=Review)
+    schema: str = SCHEMA
+
+    @property
+    def n_unknown(self) -> int:
+        return sum(q.answer == "unknown" for q in self.queries)
+
+    @property
+    def human_reviewed(self) -> bool:
+        return self.review.status != "unreviewed"
+
+
+def sidecar_path(episode_path: Path, task: str, out_dir: Path | None = None,
+                 root: Path | None = None) -> Path:
+    """Where the sidecar of `episode_path` for `task` lives.
+
+    Next to the episode by default (for a bag folder `ep_7/`, `ep_7.<task>.keyframes.json`
+    beside it). With `out_dir`, under it, mirroring the episode's path relative to `root`.
+    """
+    name = f"{episode_path.name}.{task}.keyframes.json"
+    if out_dir is None:
+        return episode_path.parent / name
+    rel_parent = Path()
+    if root is not None:
+        with contextlib.suppress(ValueError):
+            rel_parent = episode_path.resolve().parent.relative_to(root.resolve())
+    return out_dir / rel_parent / name
+
+
+# ---------------------------------------------------------------- to and from JSON
+
+
+def sidecar_to_obj(sc: Sidecar) -> dict[str, Any]:
+    """The JSON object of a sidecar, keys in schema order."""
+    d = dataclasses.asdict(sc)
+    det = d["detector"]
+    det["cameras"] = list(sc.detector.cameras)
+    det["params"] = dict(sc.detector.params)
+    return {
+        "schema": sc.schema,
+        "episode": d["episode"],
+        "task": d["task"],
+        "detector": det,
+        "queries": d["queries"],
+        "keyframes": d["keyframes"],
+        "complete": sc.complete,
+        "review": d["review"],
+    }
+
+
+def dumps(sc: Sidecar) -> str:
+    """Canonical text of a sidecar: byte-identical for equal sidecars."""
+    return json.dumps(sidecar_to_obj(sc), indent=1, allow_nan=False) + "\n"
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"non-finite number {name}")
+
+
+def loads(text: str | bytes, where: str = "<sidecar>") -> Sidecar:
+    """Parse and validate sidecar text. Raises `SidecarError` naming `where`."""
+    try:
+        obj = json.loads(text, parse_constant=_reject_constant)
+    except (ValueError, RecursionError) as e:
+        raise SidecarError(f"{where}: not valid JSON ({e}); delete it to relabel") from None
+    return sidecar_from_obj(obj, where)
+
+
+class _Check:
+    """Field accessors that raise one SidecarError naming the file and field."""
+
+    def __init__(self, where: str) -> None:
+        self.where = where
+
+    def fail(self, field_name: str, problem: str) -> SidecarError:
+        return SidecarError(f"{self.where}: {field_name} {problem}; fix or delete the sidecar")
+
+    def obj(self, v: Any, name: str) -> dict[str, Any]:
+        if not isinstance(v, dict):
+            raise self.fail(name, "must be an object")
+        return cast(dict[str, Any], v)
+
+    def list(self, v: Any, name: str, max_len: int) -> list[Any]:
+        if not isinstance(v, list):
+            raise self.fail(name, "must be a list")
+        if len(v) > max_len:
+            raise self.fail(name, f"has {len(v)} entries (limit {max_len})")
+        return v
+
+    def str(self, d: dict[str, Any], key: str, where: str) -> str:
+        v = d.get(key)
+        if not isinstance(v, str):
+            raise self.fail(f"{where}.{key}", "must be a string")
+        return v
+
+    def int(self, d: dict[str, Any], key: str, where: str, lo: int = 0) -> int:
+        v = d.get(key)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.fail(f"{where}.{key}", "must be an integer")
+        if v < lo or v > 2**63 - 1:
+            raise self.fail(f"{where}.{key}", f"is out of range ({v})")
+        return v
+
+    def num(self, d: dict[str, Any], key: str, where: str, default: float | None = None) -> float:
+        v = d.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise self.fail(f"{where}.{key}", "must be a finite number")
+        if v < 0:
+            raise self.fail(f"{where}.{key}", f"must not be negative ({v})")
+        return float(v)
+
+    def bool(self, d: dict[str, Any], key: str, where: str, default: bool | None = None) -> bool:
+        v = d.get(key, default)
+        if not isinstance(v, bool):
+            raise self.fail(f"{where}.{key}", "must be true or false")
+        return v
+
+    def choice(self, d: dict[str, Any], key: str, where: str, options: tuple[str, ...]) -> Any:
+        v = d.get(key)
+        if v not in options:
+            raise self.fail(f"{where}.{key}", f"must be one of {'|'.join(options)}, got {v!r}")
+        return v
+
+
+def sidecar_from_obj(obj: Any, where: str = "<sidecar>") -> Sidecar:
+    """Validate a parsed JSON object against `bpp.keyframes/1`.
+
+    Checks types, ranges, that query and keyframe times are strictly increasing and inside
+    the episode, and that no keyframe repeats. Raises `SidecarError` and nothing else.
+    """
+    c = _Check(where)
+    top = c.obj(obj, "sidecar")
+    if top.get("schema") != SCHEMA:
+        raise c.fail("schema", f"must be {SCHEMA!r}, got {top.get('schema')!r}")
+    ep = c.obj(top.get("episode"), "episode")
+    episode = EpisodeRef(
+        path=c.str(ep, "path", "episode"),
+        sha256=c.str(ep, "sha256", "episode"),
+        start_ns=c.int(ep, "start_ns", "episode"),
+        end_ns=c.int(ep, "end_ns", "episode"),
+    )
+    if episode.end_ns < episode.start_ns:
+        raise c.fail("episode.end_ns", "is before episode.start_ns")
+    tk = c.obj(top.get("task"), "task")
+    task = TaskRef(name=c.str(tk, "name", "task"), prompt_sha256=c.str(tk, "prompt_sha256", "task"))
+    dt = c.obj(top.get("detector"), "detector")
+    cams = c.list(dt.get("cameras"), "detector.cameras", 64)
+    if not all(isinstance(x, str) for x in cams):
+        raise c.fail("detector.cameras", "must be a list of strings")
+    params = c.obj(dt.get("params", {}), "detector.params")
+    if not all(isinstance(v, str) for v in params.values()) or len(params) > 256:
+        raise c.fail("detector.params", "must map names to strings")
+    rate = c.num(dt, "rate_hz", "detector")
+    if rate <= 0:
+        raise c.fail("detector.rate_hz", "must be positive")
+    detector = DetectorInfo(
+        backend=c.str(dt, "backend", "detector"),
+        model=c.str(dt, "model", "detector"),
+        rate_hz=rate,
+        cameras=tuple(cams),
+        use_previous=c.bool(dt, "use_previous", "detector", default=True),
+        params=tuple(sorted(params.items())),
+    )
+    queries = tuple(_query(c, q, i) for i, q in
+                    enumerate(c.list(top.get("queries"), "queries", MAX_QUERIES)))
+    keyframes = tuple(_keyframe(c, k, i) for i, k in
+                      enumerate(c.list(top.get("keyframes"), "keyframes", MAX_KEYFRAMES)))
+    for name, times in (("queries", [q.t_ns for q in queries]),
+                        ("keyframes", [k.t_ns for k in keyframes])):
+        for i in range(1, len(times)):
+            if times[i] <= times[i - 1]:
+                raise c.fail(f"{name}[{i}].t_ns", "must be strictly increasing (duplicate or out of order)")
+        for i, t in enumerate(times):
+            if not episode.start_ns <= t <= episode.end_ns:
+                raise c.fail(f"{name}[{i}].t_ns", "is outside the episode")
+    rv = c.obj(top.get("review", {}), "review")
+    history = tuple(_edit(c, e, i) for i, e in
+                    enumerate(c.list(rv.get("history", []), "review.history", MAX_HISTORY)))
+    review = Review(
+        status=c.choice(rv, "status", "review", STATUSES),
+        revision=c.int(rv, "revision", "review"),
+        history=history,
+    )
+    return Sidecar(
+        episode=episode, task=task, detector=detector, queries=queries, keyframes=keyframes,
+        complete=c.bool(top, "complete", "sidecar"), review=review, schema=SCHEMA,
+    )
+
+
+def _query(c: _Check, v: Any, i: int) -> Query:
+    d = c.obj(v, f"queries[{i}]")
+    w = f"queries[{i}]"
+    return Query(
+        t_ns=c.int(d, "t_ns", w), answer=c.choice(d, "answer", w, ANSWERS),
+        raw=c.str(d, "raw", w)[:10_000], latency_ms=c.num(d, "latency_ms", w),
+        cached=c.bool(d, "cached", w, default=False), tokens=int(c.num(d, "tokens", w, default=0)),
+    )
+
+
+def _keyframe(c: _Check, v: Any, i: int) -> Keyframe:
+    d = c.obj(v, f"keyframes[{i}]")
+    w = f"keyframes[{i}]"
+    return Keyframe(t_ns=c.int(d, "t_ns", w), step=c.int(d, "step", w),
+                    source=c.choice(d, "source", w, SOURCES))
+
+
+def _edit(c: _Check, v: Any, i: int) -> Edit:
+    d = c.obj(v, f"review.history[{i}]")
+    w = f"review.history[{i}]"
+    return Edit(op=c.str(d, "op", w), step=c.int(d, "step", w, lo=-1), t_ns=c.int(d, "t_ns", w),
+                time=c.str(d, "time", w), revision=c.int(d, "revision", w))
+
+
+# ---------------------------------------------------------------- files
+
+
+def load(path: Path) -> Sidecar:
+    """Read and validate a sidecar file. Raises `SidecarError` (also for unreadable files)."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise SidecarError(f"{path}: cannot read ({e.strerror})") from None
+    return loads(data, str(path))
+
+
+def load_optional(path: Path) -> Sidecar | None:
+    """`load`, or None when the file does not exist."""
+    return load(path) if path.exists() else None
+
+
+@contextlib.contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """Hold an exclusive advisory lock for the sidecar at `path` (a `.lock` file beside it).
+
+    The lock file is never deleted: deleting it would let two writers hold locks on
+    different inodes.
+    """
+    lock_path = path.with_name(path.name + ".lock")
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write `data` to `path` so a reader sees the old or the new file, never a part.
+
+    Temp file in the same folder, fsync, `os.replace`, fsync of the folder.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def save(path: Path, sc: Sidecar, expected_revision: int | None) -> Sidecar:
+    """Compare-and-swap save. Returns the sidecar as written (revision bumped).
+
+    `expected_revision` is the revision the caller loaded, or None when it saw no file.
+    If the file on disk has another revision (or exists when None was expected), nothing is
+    written and `SidecarConflict` is raised with the current revision. The written revision
+    is `expected_revision + 1` (0 for a new file), so revision counts successful writes
+    after the first.
+    """
+    with locked(path):
+        current: int | None
+        try:
+            current = load(path).review.revision if path.exists() else None
+        except SidecarError:
+            current = -1  # a corrupt file on disk: only an explicit overwrite may replace it
+        if current != expected_revision:
+            raise SidecarConflict(
+                f"{path}: changed on disk (revision {current}, expected {expected_revision}); "
+                "reload to see the new state", current)
+        new_rev = 0 if expected_revision is None else expected_revision + 1
+        out = dataclasses.replace(sc, review=dataclasses.replace(sc.review, revision=new_rev))
+        atomic_write(path, dumps(out).encode())
+        return out
+
+
+def overwrite(path: Path, sc: Sidecar) -> Sidecar:
+    """Save regardless of what is on disk (labeler `--force`, or replacing a corrupt file).
+
+    The revision still increases past whatever valid revision was there.
+    """
+    with locked(path):
+        try:
+            prev = load(path).review.revision if path.exists() else None
+        except SidecarError:
+            prev = None
+        new_rev = 0 if prev is None else prev + 1
+        out = dataclasses.replace(sc, review=dataclasses.replace(sc.review, revision=new_rev))
+        atomic_write(path, dumps(out).encode())
+        return out

@@ -1,0 +1,123 @@
+"""The VLM backend protocol, its request/reply records and the errors backends raise.
+
+A backend turns one `VlmRequest` (prompt text plus captioned images) into one `VlmReply`
+(raw text, token usage). Retries, rate limits, caching and parsing live in the engine, not
+in backends: a backend makes exactly one attempt per `ask` and classifies failures into
+the error types below so the engine knows whether to retry, give up on the query, or stop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal, Protocol
+
+if TYPE_CHECKING:
+    from data_schemas.episode import Episode
+
+Role = Literal["previous", "current"]
+
+#: Appended to the prompt when an answer could not be parsed and the query is asked again.
+STRICT_SUFFIX = (
+    "Your previous reply could not be read. Answer with the single word YES or the single "
+    "word NO, in capitals, and nothing else."
+)
+
+
+@dataclass(frozen=True)
+class ImagePart:
+    """One image sent with a query: JPEG bytes of `camera` (a topic) at log time `t_ns`, ns."""
+
+    camera: str
+    role: Role
+    jpeg: bytes
+    t_ns: int
+
+    @property
+    def caption(self) -> str:
+        what = "Previous observation" if self.role == "previous" else "Current observation to label"
+        return f"{what} (camera {self.camera}):"
+
+
+@dataclass(frozen=True)
+class VlmRequest:
+    """A yes/no question about one query time.
+
+    `prompt` is the task's full prompt; `images` are in the order they are shown, each
+    preceded by its caption. `attempt` counts re-asks after unparseable answers (0 first);
+    `strict` asks for a bare YES/NO. `episode_key` and `t_ns` identify the query (the stub
+    answers from them; remote backends ignore them).
+    """
+
+    prompt: str
+    images: tuple[ImagePart, ...]
+    episode_key: str
+    t_ns: int
+    strict: bool = False
+
+    @property
+    def text(self) -> str:
+        return f"{self.prompt}\n{STRICT_SUFFIX}" if self.strict else self.prompt
+
+
+@dataclass(frozen=True)
+class VlmReply:
+    """What a backend answered. Token counts are as the provider reported them (0 unknown)."""
+
+    text: str
+    tokens_in: int = 0
+    tokens_out: int = 0
+
+
+class VlmError(Exception):
+    """A failed attempt. Messages never contain API keys."""
+
+
+class RetryableError(VlmError):
+    """Worth trying again: 408, 429, 5xx, timeouts, connection errors, empty candidates.
+
+    `retry_after`: seconds the server asked to wait (Retry-After), if any.
+    """
+
+    def __init__(self, message: str, retry_after: float | None = None, status: int | None = None):
+        super().__init__(message)
+        self.retry_after = retry_after
+        self.status = status
+
+
+class RequestRejected(VlmError):
+    """The server refused this request as malformed (400, 404, 413, 422): never retried."""
+
+
+class AuthError(VlmError):
+    """401/403: the key is missing, wrong or lacks access. Stops the whole run."""
+
+
+class VlmBackend(Protocol):
+    """A keyframe detector that answers yes/no questions about images."""
+
+    #: Registry name: "gemini", "openai", "stub", ...
+    name: str
+    #: Model identifier as the provider knows it.
+    model: str
+    #: Whether replies may be served from the response cache.
+    cacheable: bool
+
+    def params(self) -> dict[str, str]:
+        """Generation settings that change answers (temperature, stub rates, seed, ...).
+
+        They enter the cache key and the sidecar's `detector.params`.
+        """
+        ...
+
+    def prepare(self, episode: Episode, episode_key: str) -> None:
+        """Called once per episode before its queries (the stub reads ground truth here).
+
+        Raises `data_schemas.errors.EpisodeError` to refuse an episode.
+        """
+        ...
+
+    async def ask(self, request: VlmRequest, timeout_s: float) -> VlmReply:
+        """One attempt, cut off after `timeout_s` seconds (raise RetryableError then)."""
+        ...
+
+    async def aclose(self) -> None: ...
