@@ -130,18 +130,24 @@ class Episode:
         images = self.image_topics()
         if not images:
             found = ", ".join(sorted(self.topics)) or "nothing"
-            raise EpisodeError(f"{self.path}: no image topic; found {found}. Pass --camera "
-                               "or record a sensor_msgs CompressedImage/Image topic.")
+            raise EpisodeError(
+                f"{self.path}: no image topic; found {found}. Pass --camera "
+                "or record a sensor_msgs CompressedImage/Image topic."
+            )
         if override:
             missing = [c for c in override if c not in images]
             if missing:
-                raise EpisodeError(f"{self.path}: camera {missing[0]} not found; image topics: "
-                                   f"{', '.join(images)}. Fix --camera.")
+                raise EpisodeError(
+                    f"{self.path}: camera {missing[0]} not found; image topics: "
+                    f"{', '.join(images)}. Fix --camera."
+                )
             return list(override)
         chosen = [t for t in images if any(s in t for s in selectors)]
         if not chosen:
-            raise EpisodeError(f"{self.path}: no image topic matches {list(selectors)}; image "
-                               f"topics: {', '.join(images)}. Pass --camera TOPIC.")
+            raise EpisodeError(
+                f"{self.path}: no image topic matches {list(selectors)}; image "
+                f"topics: {', '.join(images)}. Pass --camera TOPIC."
+            )
         return chosen
 
     def frame_time_at(self, topic: str, t_ns: int) -> int | None:
@@ -157,8 +163,10 @@ class Episode:
         where = f"{self.path}: {topic}"
         missing = set(times_ns) - set(msgs)
         if missing:
-            raise EpisodeError(f"{where}: {len(missing)} indexed frames could not be read; "
-                               "the file is corrupt, record or copy it again")
+            raise EpisodeError(
+                f"{where}: {len(missing)} indexed frames could not be read; "
+                "the file is corrupt, record or copy it again"
+            )
         return {t: frame_from_msg(info.msgtype, m, t, where) for t, m in msgs.items()}
 
     # -- steps
@@ -174,7 +182,9 @@ class Episode:
         images = self.image_topics()
         if images:
             return images[0]
-        raise EpisodeError(f"{self.path}: no action, joint state or image topic for the step timeline")
+        raise EpisodeError(
+            f"{self.path}: no action, joint state or image topic for the step timeline"
+        )
 
     def step_times(self) -> np.ndarray:
         """(S,) int64 log times of the step timeline, ns."""
@@ -191,14 +201,18 @@ class Episode:
     def ground_truth(self) -> list[tuple[int, dict[str, Any]]]:
         """Ground-truth records `(t_ns, {"signals": {...}, "oracle": [...]})` in time order."""
         if not self.has_ground_truth():
-            raise EpisodeError(f"{self.path}: no {GROUND_TRUTH_TOPIC} topic; the stub VLM only "
-                               "labels sim episodes. Use --vlm gemini or --vlm openai.")
+            raise EpisodeError(
+                f"{self.path}: no {GROUND_TRUTH_TOPIC} topic; the stub VLM only "
+                "labels sim episodes. Use --vlm gemini or --vlm openai."
+            )
         out = []
         for t, msg in self.reader.iter_topic(GROUND_TRUTH_TOPIC):
             try:
                 rec = json.loads(msg.data)
             except ValueError:
-                raise EpisodeError(f"{self.path}: {GROUND_TRUTH_TOPIC} at t={t} is not JSON") from None
+                raise EpisodeError(
+                    f"{self.path}: {GROUND_TRUTH_TOPIC} at t={t} is not JSON"
+                ) from None
             if not isinstance(rec, dict) or not isinstance(rec.get("signals"), dict):
                 raise EpisodeError(f"{self.path}: {GROUND_TRUTH_TOPIC} at t={t} has no 'signals'")
             out.append((t, rec))

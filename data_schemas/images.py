@@ -42,8 +42,12 @@ class ImageFrame:
         """Decoded pixels, (H, W, 3) uint8 RGB. `reduce` in {1, 2, 4, 8} decodes JPEG smaller."""
         if self.codec == "raw":
             return _raw_to_rgb(self)
-        flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
-                4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]
+        flag = {
+            1: cv2.IMREAD_COLOR,
+            2: cv2.IMREAD_REDUCED_COLOR_2,
+            4: cv2.IMREAD_REDUCED_COLOR_4,
+            8: cv2.IMREAD_REDUCED_COLOR_8,
+        }[reduce]
         bgr = cv2.imdecode(np.frombuffer(self.data, np.uint8), flag)
         if bgr is None:
             raise EpisodeError(f"{self.codec} frame at t={self.t_ns} ns does not decode")
@@ -56,8 +60,11 @@ class ImageFrame:
         img = self.rgb()
         if max_side is not None and max(img.shape[:2]) > max_side:
             s = max_side / max(img.shape[:2])
-            img = cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)),
-                             interpolation=cv2.INTER_AREA)
+            img = cv2.resize(
+                img,
+                (round(img.shape[1] * s), round(img.shape[0] * s)),
+                interpolation=cv2.INTER_AREA,
+            )
         elif self.codec == "jpeg":
             return self.data  # already small enough: never re-encode recorded JPEG
         return encode_jpeg(img, quality)
@@ -70,11 +77,17 @@ def _raw_to_rgb(f: ImageFrame) -> np.ndarray:
     if f.height * step > len(f.data) or step < row:
         raise EpisodeError(
             f"raw {f.pixel_format} frame at t={f.t_ns} ns: {len(f.data)} bytes, expected "
-            f"{f.height}x{step}")
+            f"{f.height}x{step}"
+        )
     arr = np.frombuffer(f.data, np.uint8)[: f.height * step].reshape(f.height, step)[:, :row]
     img = arr.reshape(f.height, f.width, ch)
-    conv = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB,
-            "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}[f.pixel_format]
+    conv = {
+        "rgb8": None,
+        "bgr8": cv2.COLOR_BGR2RGB,
+        "mono8": cv2.COLOR_GRAY2RGB,
+        "rgba8": cv2.COLOR_RGBA2RGB,
+        "bgra8": cv2.COLOR_BGRA2RGB,
+    }[f.pixel_format]
     return np.ascontiguousarray(img) if conv is None else cv2.cvtColor(img, conv)
 
 
@@ -87,22 +100,27 @@ def frame_from_msg(msgtype: str, msg: Any, t_ns: int, where: str) -> ImageFrame:
             return ImageFrame(t_ns, "jpeg", data)
         if "png" in fmt or data[:4] == b"\x89PNG":
             return ImageFrame(t_ns, "png", data)
-        raise EpisodeError(f"{where}: unsupported CompressedImage format {msg.format!r}; "
-                           "supported: jpeg, png")
+        raise EpisodeError(
+            f"{where}: unsupported CompressedImage format {msg.format!r}; supported: jpeg, png"
+        )
     if msgtype == RAW:
         enc = str(msg.encoding).lower()
         if enc not in RAW_ENCODINGS:
-            raise EpisodeError(f"{where}: unsupported Image encoding {msg.encoding!r}; "
-                               f"supported: {', '.join(RAW_ENCODINGS)}")
-        return ImageFrame(t_ns, "raw", bytes(msg.data), int(msg.width), int(msg.height),
-                          int(msg.step), enc)
+            raise EpisodeError(
+                f"{where}: unsupported Image encoding {msg.encoding!r}; "
+                f"supported: {', '.join(RAW_ENCODINGS)}"
+            )
+        return ImageFrame(
+            t_ns, "raw", bytes(msg.data), int(msg.width), int(msg.height), int(msg.step), enc
+        )
     raise EpisodeError(f"{where}: {msgtype} is not an image type")
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     """JPEG bytes of an (H, W, 3) uint8 RGB image."""
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, quality])
+    ok, buf = cv2.imencode(
+        ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
     if not ok:
         raise ValueError("JPEG encoding failed")
     return bytes(buf)

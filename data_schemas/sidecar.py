@@ -127,8 +127,9 @@ class Sidecar:
         return self.review.status != "unreviewed"
 
 
-def sidecar_path(episode_path: Path, task: str, out_dir: Path | None = None,
-                 root: Path | None = None) -> Path:
+def sidecar_path(
+    episode_path: Path, task: str, out_dir: Path | None = None, root: Path | None = None
+) -> Path:
     """Where the sidecar of `episode_path` for `task` lives.
 
     Next to the episode by default (for a bag folder `ep_7/`, `ep_7.<task>.keyframes.json`
@@ -192,25 +193,25 @@ class _Check:
     def fail(self, field_name: str, problem: str) -> SidecarError:
         return SidecarError(f"{self.where}: {field_name} {problem}; fix or delete the sidecar")
 
-    def obj(self, v: Any, name: str) -> dict[str, Any]:
+    def obj_(self, v: Any, name: str) -> dict[str, Any]:
         if not isinstance(v, dict):
             raise self.fail(name, "must be an object")
         return cast(dict[str, Any], v)
 
-    def list(self, v: Any, name: str, max_len: int) -> list[Any]:
+    def list_(self, v: Any, name: str, max_len: int) -> list[Any]:
         if not isinstance(v, list):
             raise self.fail(name, "must be a list")
         if len(v) > max_len:
             raise self.fail(name, f"has {len(v)} entries (limit {max_len})")
         return v
 
-    def str(self, d: dict[str, Any], key: str, where: str) -> str:
+    def str_(self, d: dict[str, Any], key: str, where: str) -> str:
         v = d.get(key)
         if not isinstance(v, str):
             raise self.fail(f"{where}.{key}", "must be a string")
         return v
 
-    def int(self, d: dict[str, Any], key: str, where: str, lo: int = 0) -> int:
+    def int_(self, d: dict[str, Any], key: str, where: str, lo: int = 0) -> int:
         v = d.get(key)
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.fail(f"{where}.{key}", "must be an integer")
@@ -218,7 +219,7 @@ class _Check:
             raise self.fail(f"{where}.{key}", f"is out of range ({v})")
         return v
 
-    def num(self, d: dict[str, Any], key: str, where: str, default: float | None = None) -> float:
+    def num_(self, d: dict[str, Any], key: str, where: str, default: float | None = None) -> float:
         v = d.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise self.fail(f"{where}.{key}", "must be a finite number")
@@ -226,13 +227,13 @@ class _Check:
             raise self.fail(f"{where}.{key}", f"must not be negative ({v})")
         return float(v)
 
-    def bool(self, d: dict[str, Any], key: str, where: str, default: bool | None = None) -> bool:
+    def bool_(self, d: dict[str, Any], key: str, where: str, default: bool | None = None) -> bool:
         v = d.get(key, default)
         if not isinstance(v, bool):
             raise self.fail(f"{where}.{key}", "must be true or false")
         return v
 
-    def choice(self, d: dict[str, Any], key: str, where: str, options: tuple[str, ...]) -> Any:
+    def choice_(self, d: dict[str, Any], key: str, where: str, options: tuple[str, ...]) -> Any:
         v = d.get(key)
         if v not in options:
             raise self.fail(f"{where}.{key}", f"must be one of {'|'.join(options)}, got {v!r}")
@@ -246,86 +247,114 @@ def sidecar_from_obj(obj: Any, where: str = "<sidecar>") -> Sidecar:
     the episode, and that no keyframe repeats. Raises `SidecarError` and nothing else.
     """
     c = _Check(where)
-    top = c.obj(obj, "sidecar")
+    top = c.obj_(obj, "sidecar")
     if top.get("schema") != SCHEMA:
         raise c.fail("schema", f"must be {SCHEMA!r}, got {top.get('schema')!r}")
-    ep = c.obj(top.get("episode"), "episode")
+    ep = c.obj_(top.get("episode"), "episode")
     episode = EpisodeRef(
-        path=c.str(ep, "path", "episode"),
-        sha256=c.str(ep, "sha256", "episode"),
-        start_ns=c.int(ep, "start_ns", "episode"),
-        end_ns=c.int(ep, "end_ns", "episode"),
+        path=c.str_(ep, "path", "episode"),
+        sha256=c.str_(ep, "sha256", "episode"),
+        start_ns=c.int_(ep, "start_ns", "episode"),
+        end_ns=c.int_(ep, "end_ns", "episode"),
     )
     if episode.end_ns < episode.start_ns:
         raise c.fail("episode.end_ns", "is before episode.start_ns")
-    tk = c.obj(top.get("task"), "task")
-    task = TaskRef(name=c.str(tk, "name", "task"), prompt_sha256=c.str(tk, "prompt_sha256", "task"))
-    dt = c.obj(top.get("detector"), "detector")
-    cams = c.list(dt.get("cameras"), "detector.cameras", 64)
+    tk = c.obj_(top.get("task"), "task")
+    task = TaskRef(
+        name=c.str_(tk, "name", "task"), prompt_sha256=c.str_(tk, "prompt_sha256", "task")
+    )
+    dt = c.obj_(top.get("detector"), "detector")
+    cams = c.list_(dt.get("cameras"), "detector.cameras", 64)
     if not all(isinstance(x, str) for x in cams):
         raise c.fail("detector.cameras", "must be a list of strings")
-    params = c.obj(dt.get("params", {}), "detector.params")
+    params = c.obj_(dt.get("params", {}), "detector.params")
     if not all(isinstance(v, str) for v in params.values()) or len(params) > 256:
         raise c.fail("detector.params", "must map names to strings")
-    rate = c.num(dt, "rate_hz", "detector")
+    rate = c.num_(dt, "rate_hz", "detector")
     if rate <= 0:
         raise c.fail("detector.rate_hz", "must be positive")
     detector = DetectorInfo(
-        backend=c.str(dt, "backend", "detector"),
-        model=c.str(dt, "model", "detector"),
+        backend=c.str_(dt, "backend", "detector"),
+        model=c.str_(dt, "model", "detector"),
         rate_hz=rate,
         cameras=tuple(cams),
-        use_previous=c.bool(dt, "use_previous", "detector", default=True),
+        use_previous=c.bool_(dt, "use_previous", "detector", default=True),
         params=tuple(sorted(params.items())),
     )
-    queries = tuple(_query(c, q, i) for i, q in
-                    enumerate(c.list(top.get("queries"), "queries", MAX_QUERIES)))
-    keyframes = tuple(_keyframe(c, k, i) for i, k in
-                      enumerate(c.list(top.get("keyframes"), "keyframes", MAX_KEYFRAMES)))
-    for name, times in (("queries", [q.t_ns for q in queries]),
-                        ("keyframes", [k.t_ns for k in keyframes])):
+    queries = tuple(
+        _query(c, q, i) for i, q in enumerate(c.list_(top.get("queries"), "queries", MAX_QUERIES))
+    )
+    keyframes = tuple(
+        _keyframe(c, k, i)
+        for i, k in enumerate(c.list_(top.get("keyframes"), "keyframes", MAX_KEYFRAMES))
+    )
+    for name, times in (
+        ("queries", [q.t_ns for q in queries]),
+        ("keyframes", [k.t_ns for k in keyframes]),
+    ):
         for i in range(1, len(times)):
             if times[i] <= times[i - 1]:
-                raise c.fail(f"{name}[{i}].t_ns", "must be strictly increasing (duplicate or out of order)")
+                raise c.fail(
+                    f"{name}[{i}].t_ns", "must be strictly increasing (duplicate or out of order)"
+                )
         for i, t in enumerate(times):
             if not episode.start_ns <= t <= episode.end_ns:
                 raise c.fail(f"{name}[{i}].t_ns", "is outside the episode")
-    rv = c.obj(top.get("review", {}), "review")
-    history = tuple(_edit(c, e, i) for i, e in
-                    enumerate(c.list(rv.get("history", []), "review.history", MAX_HISTORY)))
+    rv = c.obj_(top.get("review", {}), "review")
+    history = tuple(
+        _edit(c, e, i)
+        for i, e in enumerate(c.list_(rv.get("history", []), "review.history", MAX_HISTORY))
+    )
     review = Review(
-        status=c.choice(rv, "status", "review", STATUSES),
-        revision=c.int(rv, "revision", "review"),
+        status=c.choice_(rv, "status", "review", STATUSES),
+        revision=c.int_(rv, "revision", "review"),
         history=history,
     )
     return Sidecar(
-        episode=episode, task=task, detector=detector, queries=queries, keyframes=keyframes,
-        complete=c.bool(top, "complete", "sidecar"), review=review, schema=SCHEMA,
+        episode=episode,
+        task=task,
+        detector=detector,
+        queries=queries,
+        keyframes=keyframes,
+        complete=c.bool_(top, "complete", "sidecar"),
+        review=review,
+        schema=SCHEMA,
     )
 
 
 def _query(c: _Check, v: Any, i: int) -> Query:
-    d = c.obj(v, f"queries[{i}]")
+    d = c.obj_(v, f"queries[{i}]")
     w = f"queries[{i}]"
     return Query(
-        t_ns=c.int(d, "t_ns", w), answer=c.choice(d, "answer", w, ANSWERS),
-        raw=c.str(d, "raw", w)[:10_000], latency_ms=c.num(d, "latency_ms", w),
-        cached=c.bool(d, "cached", w, default=False), tokens=int(c.num(d, "tokens", w, default=0)),
+        t_ns=c.int_(d, "t_ns", w),
+        answer=c.choice_(d, "answer", w, ANSWERS),
+        raw=c.str_(d, "raw", w)[:10_000],
+        latency_ms=c.num_(d, "latency_ms", w),
+        cached=c.bool_(d, "cached", w, default=False),
+        tokens=int(c.num_(d, "tokens", w, default=0)),
     )
 
 
 def _keyframe(c: _Check, v: Any, i: int) -> Keyframe:
-    d = c.obj(v, f"keyframes[{i}]")
+    d = c.obj_(v, f"keyframes[{i}]")
     w = f"keyframes[{i}]"
-    return Keyframe(t_ns=c.int(d, "t_ns", w), step=c.int(d, "step", w),
-                    source=c.choice(d, "source", w, SOURCES))
+    return Keyframe(
+        t_ns=c.int_(d, "t_ns", w),
+        step=c.int_(d, "step", w),
+        source=c.choice_(d, "source", w, SOURCES),
+    )
 
 
 def _edit(c: _Check, v: Any, i: int) -> Edit:
-    d = c.obj(v, f"review.history[{i}]")
+    d = c.obj_(v, f"review.history[{i}]")
     w = f"review.history[{i}]"
-    return Edit(op=c.str(d, "op", w), step=c.int(d, "step", w, lo=-1), t_ns=c.int(d, "t_ns", w),
-                time=c.str(d, "time", w), revision=c.int(d, "revision", w))
+    return Edit(
+        op=c.str_(d, "op", w),
+        step=c.int_(d, "step", w, lo=-1),
+        t_ns=c.int_(d, "t_ns", w),
+        time=c.str_(d, "time", w),
+        revision=c.int_(d, "revision", w),
+    )
 
 
 # ---------------------------------------------------------------- files
@@ -404,7 +433,9 @@ def save(path: Path, sc: Sidecar, expected_revision: int | None) -> Sidecar:
         if current != expected_revision:
             raise SidecarConflict(
                 f"{path}: changed on disk (revision {current}, expected {expected_revision}); "
-                "reload to see the new state", current)
+                "reload to see the new state",
+                current,
+            )
         new_rev = 0 if expected_revision is None else expected_revision + 1
         out = dataclasses.replace(sc, review=dataclasses.replace(sc.review, revision=new_rev))
         atomic_write(path, dumps(out).encode())

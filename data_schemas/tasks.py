@@ -200,7 +200,9 @@ def task_from_dict(d: dict[str, Any], where: str) -> Task:
     for key in ("rate_hz", "history_horizon_s", "history_stride_s"):
         if key in kw and (not isinstance(kw[key], int | float) or kw[key] <= 0):
             raise TaskError(f"{where}: {key} must be a positive number")
-    if "max_keyframes" in kw and (not isinstance(kw["max_keyframes"], int) or kw["max_keyframes"] < 1):
+    if "max_keyframes" in kw and (
+        not isinstance(kw["max_keyframes"], int) or kw["max_keyframes"] < 1
+    ):
         raise TaskError(f"{where}: max_keyframes must be a positive integer")
     for key in ("use_previous", "sim"):
         if key in kw and not isinstance(kw[key], bool):

@@ -32,8 +32,11 @@ class McapEpisodeWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = path.with_name(f".{path.name}.part")
         self._f = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()
-        comp = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
-                "lz4": CompressionType.LZ4}[compression]
+        comp = {
+            "none": CompressionType.NONE,
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+        }[compression]
         self._w = Writer(self._f, chunk_size=chunk_size, compression=comp)
         self._w.start(profile="ros2", library="bpp")
         self._schemas: dict[str, int] = {}

@@ -71,8 +71,10 @@ def discover(paths: Iterable[Path]) -> list[Path]:
             found.append(p)
             continue
         if not p.is_dir():
-            raise EpisodeError(f"{p}: not an episode (expected *.mcap, *.bag or a ROS 2 bag "
-                               "folder with metadata.yaml)")
+            raise EpisodeError(
+                f"{p}: not an episode (expected *.mcap, *.bag or a ROS 2 bag "
+                "folder with metadata.yaml)"
+            )
         found.extend(_walk(p))
     seen: set[Path] = set()
     out = []
@@ -99,8 +101,10 @@ def open_episode(path: Path) -> Episode:
     """Open and index the episode at `path`. Raises `EpisodeError` with a one-line message."""
     fmt = format_of(path)
     if fmt is None:
-        raise EpisodeError(f"{path}: not an episode (expected *.mcap, *.bag or a ROS 2 bag "
-                           "folder with metadata.yaml)")
+        raise EpisodeError(
+            f"{path}: not an episode (expected *.mcap, *.bag or a ROS 2 bag "
+            "folder with metadata.yaml)"
+        )
     reader = all_readers()[fmt][1](path)
     try:
         return Episode(reader)

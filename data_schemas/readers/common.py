@@ -19,5 +19,7 @@ def unreadable(path: Path, err: BaseException) -> EpisodeError:
     """The one-line error for a container that fails to parse, whatever the library raised."""
     detail = str(err).splitlines()[0][:160] if str(err) else ""
     kind = type(err).__name__
-    return EpisodeError(f"{path}: unreadable ({kind}{': ' + detail if detail else ''}); the file "
-                        "is truncated or corrupt, copy or record it again")
+    return EpisodeError(
+        f"{path}: unreadable ({kind}{': ' + detail if detail else ''}); the file "
+        "is truncated or corrupt, copy or record it again"
+    )

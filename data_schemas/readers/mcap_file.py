@@ -20,7 +20,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Chunk, ChunkIndex, Schema
 from mcap.stream_reader import get_chunk_data_stream
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
@@ -74,8 +74,10 @@ class McapFileReader:
         f = self._file()
         f.seek(0)
         if f.read(len(MAGIC)) != MAGIC:
-            raise EpisodeError(f"{self.path}: not an MCAP file (bad magic bytes); "
-                               "check the file is a ROS 2 .mcap recording")
+            raise EpisodeError(
+                f"{self.path}: not an MCAP file (bad magic bytes); "
+                "check the file is a ROS 2 .mcap recording"
+            )
         f.seek(0)
         reader = SeekingReader(f, validate_crcs=True)
         summary = None
@@ -85,8 +87,11 @@ class McapFileReader:
             summary = None  # truncated footer: the linear pass below decides
         per_topic: dict[str, list[tuple[int, int, int]]] = defaultdict(list)
         metadata: dict[str, dict[str, str]] = {}
-        indexed = (summary is not None and summary.chunk_indexes
-                   and all(ci.message_index_length > 0 for ci in summary.chunk_indexes))
+        indexed = (
+            summary is not None
+            and summary.chunk_indexes
+            and all(ci.message_index_length > 0 for ci in summary.chunk_indexes)
+        )
         if indexed:
             assert summary is not None
             topics = {cid: ch.topic for cid, ch in summary.channels.items()}
@@ -193,7 +198,9 @@ class McapFileReader:
     def _message_at(self, ci_idx: int, offset: int) -> bytes:
         data = self._chunk_data(ci_idx)
         if data[offset] != _OP_MESSAGE:
-            raise EpisodeError(f"{self.path}: message index points at no message; the file is corrupt")
+            raise EpisodeError(
+                f"{self.path}: message index points at no message; the file is corrupt"
+            )
         (length,) = struct.unpack_from("<Q", data, offset + 1)
         start = offset + 9 + _MSG_HEADER.size
         end = offset + 9 + length
@@ -205,7 +212,8 @@ class McapFileReader:
         f = self._file()
         f.seek(0)
         for _, channel, message in NonSeekingReader(f, validate_crcs=True).iter_messages(
-                topics=[topic], log_time_order=False):
+            topics=[topic], log_time_order=False
+        ):
             if t0 <= message.log_time <= t1 and channel.topic == topic:
                 yield message.log_time, message.data
 

@@ -9,6 +9,7 @@ linear pass for ROS 1, whose seeks walk the index from the start on every call.
 
 from __future__ import annotations
 
+import contextlib
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -46,10 +47,8 @@ class RosbagReader:
 
     def close(self) -> None:
         if self._reader is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._reader.close()
-            except Exception:  # noqa: S110 - closing a broken bag must not mask the real error
-                pass
             self._reader = None
 
     def index(self) -> EpisodeIndex:
@@ -72,8 +71,11 @@ class RosbagReader:
         except Exception as e:
             raise unreadable(self.path, e) from None
         infos = {
-            topic: TopicInfo(topic, normalize_msgtype(conns[0].msgtype),
-                             np.array(sorted(times.get(topic, [])), dtype=np.int64))
+            topic: TopicInfo(
+                topic,
+                normalize_msgtype(conns[0].msgtype),
+                np.array(sorted(times.get(topic, [])), dtype=np.int64),
+            )
             for topic, conns in self._conns.items()
         }
         nonempty = [i.times_ns for i in infos.values() if i.count]
@@ -102,8 +104,9 @@ class RosbagReader:
                         if ts == t and t not in out:
                             out[t] = reader.deserialize(raw, c.msgtype)
             else:
-                for c, ts, raw in reader.messages(connections=conns, start=min(wanted),
-                                                  stop=max(wanted) + 1):
+                for c, ts, raw in reader.messages(
+                    connections=conns, start=min(wanted), stop=max(wanted) + 1
+                ):
                     if ts in wanted and ts not in out:
                         out[ts] = reader.deserialize(raw, c.msgtype)
         except Exception as e:
@@ -116,8 +119,10 @@ class RosbagReader:
         if not conns:
             return
         try:
-            rows = [(ts, reader.deserialize(raw, c.msgtype))
-                    for c, ts, raw in reader.messages(connections=conns)]
+            rows = [
+                (ts, reader.deserialize(raw, c.msgtype))
+                for c, ts, raw in reader.messages(connections=conns)
+            ]
         except Exception as e:
             raise unreadable(self.path, e) from None
         yield from rows

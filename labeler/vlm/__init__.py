@@ -33,6 +33,8 @@ class BackendConfig:
     stub_latency_s: float = 0.0
     #: Seed of the stub's noise.
     seed: int = 0
+    #: Stub: the ground-truth signal it answers from (the task's `signal`).
+    stub_signal: str | None = None
     #: Longest side of images sent, px; None sends recorded JPEG bytes untouched.
     max_image_side: int | None = None
 

@@ -1,0 +1,271 @@
+"""`bpp-label`: label episodes with VLM keyframes and write sidecars.
+
+Exit status: 0 every episode labeled completely (or up to date); 1 some episode failed, is
+incomplete or conflicted (the others are still written), or the run was stopped; 2 usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from data_schemas.errors import BppError, EpisodeError
+from data_schemas.readers import discover
+from data_schemas.tasks import get_task
+from labeler.cache import ResponseCache, default_cache_path
+from labeler.engine import LabelConfig, Labeler, RunStopped
+from labeler.report import summary
+from labeler.vlm import BackendConfig, api_key_from_env, backend_names, make_backend
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="bpp-label",
+        description="Query a VLM at a fixed rate over recorded episodes and write keyframe "
+        "sidecars (<episode>.<task>.keyframes.json).",
+    )
+    p.add_argument(
+        "paths",
+        nargs="+",
+        type=Path,
+        metavar="PATH",
+        help="episodes (*.mcap, *.bag, ROS 2 bag folders) or folders to search",
+    )
+    p.add_argument("--task", default="", help="built-in task name (or the name in --task-file)")
+    p.add_argument("--task-file", type=Path, help="custom task as TOML ([task] table)")
+    p.add_argument(
+        "--vlm",
+        default="stub",
+        help=f"backend: {' | '.join(backend_names())} "
+        "(default: stub, which answers from sim ground truth)",
+    )
+    p.add_argument("--model", default="", help="model name (backend default when omitted)")
+    p.add_argument("--base-url", help="server URL (OpenAI-compatible servers, Gemini proxies)")
+    p.add_argument(
+        "--camera",
+        action="append",
+        default=[],
+        metavar="TOPIC",
+        help="image topic to show the VLM (repeatable; default: the task's cameras, "
+        "wrist cameras for most tasks)",
+    )
+    p.add_argument("--rate", type=float, metavar="HZ", help="query rate (default: the task's)")
+    p.add_argument(
+        "--concurrency",
+        type=int,
+        default=8,
+        metavar="N",
+        help="requests in flight at once, over all episodes (default 8)",
+    )
+    p.add_argument("--rpm", type=float, metavar="N", help="at most N requests per minute")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="per-request timeout, seconds (default 60)",
+    )
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=5,
+        metavar="N",
+        help="retries per request on 408/429/5xx/timeouts/connection errors (default 5)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="write sidecars under DIR, mirroring relative paths (read-only datasets)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="relabel everything, even up-to-date and human-reviewed episodes",
+    )
+    p.add_argument(
+        "--cache",
+        type=Path,
+        metavar="PATH",
+        help=f"response cache (SQLite; default {default_cache_path()})",
+    )
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="count queries, images and estimated tokens; send and write nothing",
+    )
+    p.add_argument(
+        "--max-image-side",
+        type=int,
+        metavar="PX",
+        help="shrink images larger than PX before sending (default: send as recorded)",
+    )
+    p.add_argument(
+        "--stub-fpr",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="stub: probability of YES when the truth is NO",
+    )
+    p.add_argument(
+        "--stub-fnr",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="stub: probability of NO when the truth is YES",
+    )
+    p.add_argument(
+        "--stub-latency", type=float, default=0.0, metavar="S", help="stub: seconds per answer"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the stub's noise and of retry jitter"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return p
+
+
+def _usage_error(msg: str) -> int:
+    print(f"bpp-label: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    for noisy in ("httpx", "httpcore", "openai", "google_genai"):
+        if not args.verbose:
+            logging.getLogger(noisy).setLevel(logging.WARNING)
+    if not args.task and not args.task_file:
+        return _usage_error("--task is required (or --task-file)")
+    try:
+        task = get_task(args.task, args.task_file)
+    except BppError as e:
+        return _usage_error(str(e))
+    for name, v in (("--concurrency", args.concurrency), ("--retries", args.retries + 1)):
+        if v < 1:
+            return _usage_error(f"{name} must be positive")
+    if args.rate is not None and args.rate <= 0:
+        return _usage_error("--rate must be positive")
+    if args.timeout <= 0:
+        return _usage_error("--timeout must be positive")
+    cfg_b = BackendConfig(
+        model=args.model,
+        base_url=args.base_url,
+        api_key=api_key_from_env(args.vlm),
+        stub_fpr=args.stub_fpr,
+        stub_fnr=args.stub_fnr,
+        stub_latency_s=args.stub_latency,
+        seed=args.seed,
+        stub_signal=task.signal,
+        max_image_side=args.max_image_side,
+    )
+    try:
+        backend = make_backend(args.vlm, cfg_b)
+    except (KeyError, ValueError, BppError) as e:
+        return _usage_error(str(e).strip("'\""))
+    items: list[tuple[Path, Path]] = []
+    errors: list[str] = []
+    for p in args.paths:
+        try:
+            root = p if p.is_dir() else p.parent
+            items.extend((ep, root) for ep in discover([p]))
+        except EpisodeError as err:
+            errors.append(str(err))
+    for msg in errors:
+        print(f"error: {msg}", file=sys.stderr)
+    if not items:
+        print("bpp-label: no episodes found", file=sys.stderr)
+        return 1
+    cfg = LabelConfig(
+        task=task,
+        rate_hz=args.rate or task.rate_hz,
+        cameras=tuple(args.camera),
+        concurrency=args.concurrency,
+        rpm=args.rpm,
+        timeout_s=args.timeout,
+        retries=args.retries,
+        out_dir=args.out,
+        force=args.force,
+        dry_run=args.dry_run,
+        max_image_side=args.max_image_side,
+        seed=args.seed,
+        episode_window=max(4, args.concurrency // 4),
+    )
+    cache = None
+    if not args.no_cache and backend.cacheable:
+        cache = ResponseCache(args.cache or default_cache_path())
+    return asyncio.run(_run(cfg, backend, cache, items, args.quiet, bool(errors)))
+
+
+async def _run(
+    cfg: LabelConfig,
+    backend: object,
+    cache: ResponseCache | None,
+    items: list[tuple[Path, Path]],
+    quiet: bool,
+    had_errors: bool,
+) -> int:
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=0,
+        unit="query",
+        disable=quiet or not sys.stderr.isatty(),
+        file=sys.stderr,
+        dynamic_ncols=True,
+        desc=f"{cfg.task.name}",
+    )
+
+    def planned(n: int) -> None:
+        bar.total = (bar.total or 0) + n
+        bar.refresh()
+
+    labeler = Labeler(cfg, backend, cache, on_query=bar.update, on_planned=planned)  # type: ignore[arg-type]
+    t0 = time.monotonic()
+    stopped: str | None = None
+    results = []
+    try:
+        results = await labeler.run(items)
+    except RunStopped as e:
+        stopped = str(e)
+    finally:
+        bar.close()
+        await backend.aclose()  # type: ignore[attr-defined]
+        if cache is not None:
+            cache.close()
+    wall = time.monotonic() - t0
+    if stopped is not None:
+        print(f"error: run stopped: {stopped}", file=sys.stderr)
+        return 1
+    for r in results:
+        if r.status in ("failed", "conflict", "incomplete") and r.message:
+            print(
+                f"{'error' if r.status != 'incomplete' else 'warning'}: {r.message}",
+                file=sys.stderr,
+            )
+    print(
+        summary(
+            results,
+            wall,
+            [root for _, root in items],
+            cfg.dry_run,
+            labeler.stats.requests,
+            labeler.stats.retries,
+        )
+    )
+    bad = had_errors or any(r.status in ("failed", "conflict", "incomplete") for r in results)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

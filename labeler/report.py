@@ -1,0 +1,90 @@
+"""The end-of-run summary table (plain text, fixed-width)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from labeler.engine import EpisodeResult
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    cells = [list(map(str, header))] + [[str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = [
+        "  ".join(
+            c.ljust(w) if i == 0 else c.rjust(w)
+            for i, (c, w) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in cells
+    ]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _name(p: Path, roots: Sequence[Path]) -> str:
+    for r in roots:
+        try:
+            return str(p.relative_to(r)) or p.name
+        except ValueError:
+            continue
+    return str(p)
+
+
+def summary(
+    results: Sequence[EpisodeResult],
+    wall_s: float,
+    roots: Sequence[Path],
+    dry_run: bool = False,
+    requests: int = 0,
+    retries: int = 0,
+) -> str:
+    """Per-episode rows and run totals: episodes labeled/skipped/failed, queries new/cached/
+    unknown, keyframes, tokens, wall time and queries per second."""
+    if dry_run:
+        rows = [
+            (_name(r.path, roots), r.queries, r.cached, r.images, r.est_tokens)
+            for r in results
+            if r.queries
+        ]
+        tq = sum(r.queries for r in results)
+        tc = sum(r.cached for r in results)
+        out = (
+            [_table(("episode", "queries", "cached", "images", "est. tokens"), rows)]
+            if rows
+            else []
+        )
+        out.append(
+            f"dry run: {tq} queries ({tq - tc} to send, {tc} cached), "
+            f"{sum(r.images for r in results)} images, ~{sum(r.est_tokens for r in results)} "
+            f"tokens; {sum(r.status == 'skipped' and not r.queries for r in results)} "
+            "episodes up to date; nothing sent"
+        )
+        return "\n".join(out)
+    table_rows: list[tuple[object, ...]] = [
+        (_name(r.path, roots), r.status, r.queries, r.new, r.cached, r.unknown, r.keyframes)
+        for r in results
+    ]
+    done = [r for r in results if r.status in ("labeled", "incomplete")]
+    n_q = sum(r.queries for r in done)
+    by = {
+        s: sum(r.status == s for r in results)
+        for s in ("labeled", "incomplete", "skipped", "failed", "conflict")
+    }
+    kf = [r.keyframes for r in done]
+    lines = [
+        _table(
+            ("episode", "status", "queries", "new", "cached", "unknown", "keyframes"), table_rows
+        ),
+        "",
+        f"episodes: {by['labeled']} labeled, {by['incomplete']} incomplete, "
+        f"{by['skipped']} skipped, {by['failed']} failed, {by['conflict']} conflicts",
+        f"queries:  {sum(r.new for r in done)} new, {sum(r.cached for r in done)} cached, "
+        f"{sum(r.unknown for r in done)} unknown  ({requests} requests, {retries} retries)",
+        f"keyframes per episode: {sum(kf) / len(kf):.2f} (min {min(kf)}, max {max(kf)})"
+        if kf
+        else "keyframes per episode: -",
+        f"tokens: {sum(r.tokens for r in done)}   wall: {wall_s:.2f} s   "
+        f"{n_q / wall_s if wall_s > 0 else 0:.1f} queries/s",
+    ]
+    return "\n".join(lines)

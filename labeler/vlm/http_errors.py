@@ -1,0 +1,126 @@
+"""Failure classification shared by the HTTP backends (gemini, openai).
+
+Both SDKs raise their own exception trees; these helpers turn an HTTP status, its headers
+and a short server message into the engine's error types of `labeler.vlm.base`:
+
+- 408, 409, 425, 429 and every 5xx -> `RetryableError` (with `retry_after` from the
+  `Retry-After` / `retry-after-ms` headers, seconds or HTTP date, and `status`);
+- 401, 403 -> `AuthError`, whose message names the environment variable to check;
+- any other status -> `RequestRejected` (400, 404, 413, 422, ...).
+
+Every message is one line, is cut to a bounded length and never contains the API key
+(it is redacted should a server echo it).
+"""
+
+from __future__ import annotations
+
+import email.utils
+import re
+import time
+from collections.abc import Mapping
+
+from data_schemas.errors import BppError
+from labeler.vlm.base import AuthError, RequestRejected, RetryableError, VlmError
+
+#: Statuses worth another attempt: timeouts, conflicts, rate limits, server errors.
+RETRYABLE_STATUSES = frozenset({408, 409, 425, 429})
+AUTH_STATUSES = frozenset({401, 403})
+#: Longest server-provided detail kept in a message, characters.
+MAX_DETAIL_CHARS = 160
+#: Longest wait honoured from a Retry-After header, s (a broken server can send years).
+MAX_RETRY_AFTER_S = 3600.0
+
+_SPACES = re.compile(r"\s+")
+
+
+class BackendConfigError(BppError):
+    """A backend cannot be built from the given flags (e.g. `--vlm openai` without `--model`)."""
+
+
+def one_line(text: str, secret: str | None = None, limit: int = MAX_DETAIL_CHARS) -> str:
+    """`text` collapsed to one line, at most `limit` characters, with `secret` redacted."""
+    if secret:
+        text = text.replace(secret, "***")
+    flat = _SPACES.sub(" ", text).strip()
+    return flat if len(flat) <= limit else flat[: limit - 3] + "..."
+
+
+def parse_retry_after(headers: Mapping[str, str] | None, now: float | None = None) -> float | None:
+    """Seconds to wait from `retry-after-ms` or `Retry-After` (delta-seconds or HTTP date).
+
+    `headers` is case-insensitive as httpx gives it (plain dicts are searched without case);
+    `now` is the Unix time an HTTP date is measured from (default: the clock). Returns None
+    when absent or unreadable; values are clamped to [0, MAX_RETRY_AFTER_S].
+    """
+    if not headers:
+        return None
+    lowered = {k.lower(): v for k, v in headers.items()}
+    ms = lowered.get("retry-after-ms")
+    if ms is not None:
+        try:
+            return _clamp(float(ms) / 1000.0)
+        except ValueError:
+            pass
+    value = lowered.get("retry-after")
+    if value is None:
+        return None
+    value = value.strip()
+    try:
+        return _clamp(float(value))
+    except ValueError:
+        pass
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError, IndexError):
+        return None
+    if when.tzinfo is None:  # RFC 9110 dates are GMT; an offset-less one is read as such
+        return None
+    return _clamp(when.timestamp() - (time.time() if now is None else now))
+
+
+def _clamp(seconds: float) -> float | None:
+    if seconds != seconds:  # NaN
+        return None
+    return min(max(seconds, 0.0), MAX_RETRY_AFTER_S)
+
+
+def parse_duration(text: object) -> float | None:
+    """A google.protobuf.Duration in JSON form ("17s", "0.5s") as seconds, else None."""
+    if not isinstance(text, str) or not text.endswith("s"):
+        return None
+    try:
+        return _clamp(float(text[:-1]))
+    except ValueError:
+        return None
+
+
+def classify_status(
+    backend: str,
+    status: int,
+    *,
+    detail: str = "",
+    retry_after: float | None = None,
+    key_hint: str,
+    secret: str | None = None,
+) -> VlmError:
+    """The engine error for an HTTP `status` answered by `backend`'s server.
+
+    `detail`: the server's short message (redacted and cut here); `key_hint`: the sentence
+    telling the user which variable holds the key, used for 401/403 (the server's detail is
+    left out there: some providers echo part of the key back).
+    """
+    if status in AUTH_STATUSES:
+        what = "refused the API key" if status == 401 else "denied access with this API key"
+        return AuthError(f"{backend}: HTTP {status}: the server {what}; {key_hint}")
+    text = f"{backend}: HTTP {status}"
+    if detail:
+        text += f": {one_line(detail, secret)}"
+    if status in RETRYABLE_STATUSES or 500 <= status <= 599:
+        return RetryableError(text, retry_after=retry_after, status=status)
+    return RequestRejected(text)
+
+
+def origin(url: str) -> str:
+    """`scheme://host[:port]` of `url`, without user info, path or query (safe to print)."""
+    m = re.match(r"^([a-zA-Z][a-zA-Z0-9+.-]*://)(?:[^@/]*@)?([^/?#]*)", url)
+    return f"{m.group(1)}{m.group(2)}" if m else "<url>"
