@@ -1,0 +1,1 @@
+"""Loopback fakes of external services (VLM servers) for tests and benchmarks."""
