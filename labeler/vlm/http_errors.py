@@ -1,4 +1,4 @@
-"""Failure classification shared by the HTTP backends (gemini, openai).
+"""Failure classification and the pooled HTTP client shared by the HTTP backends.
 
 Both SDKs raise their own exception trees; these helpers turn an HTTP status, its headers
 and a short server message into the engine's error types of `labeler.vlm.base`:
@@ -18,6 +18,7 @@ import email.utils
 import re
 import time
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 from data_schemas.errors import BppError
 from labeler.vlm.base import AuthError, RequestRejected, RetryableError, VlmError
@@ -30,7 +31,13 @@ MAX_DETAIL_CHARS = 160
 #: Longest wait honoured from a Retry-After header, s (a broken server can send years).
 MAX_RETRY_AFTER_S = 3600.0
 
+#: Idle keep-alive connections kept per client: enough for the engine's in-flight limits.
+MAX_KEEPALIVE = 512
+
 _SPACES = re.compile(r"\s+")
+
+if TYPE_CHECKING:
+    import httpx2
 
 
 class BackendConfigError(BppError):
@@ -124,3 +131,43 @@ def origin(url: str) -> str:
     """`scheme://host[:port]` of `url`, without user info, path or query (safe to print)."""
     m = re.match(r"^([a-zA-Z][a-zA-Z0-9+.-]*://)(?:[^@/]*@)?([^/?#]*)", url)
     return f"{m.group(1)}{m.group(2)}" if m else "<url>"
+
+
+def pooled_http_client() -> httpx2.AsyncClient:
+    """The async HTTP client both SDKs are given.
+
+    No cap on connections (the engine bounds requests in flight; httpx2's default of 100,
+    with 20 kept alive, would queue or reconnect at higher concurrency). Timeouts here are
+    only a backstop: each request carries its own and the backends cut at `timeout_s`.
+    asyncio sets TCP_NODELAY on every TCP socket it opens, so no socket option is needed.
+    """
+    import httpx2
+
+    return httpx2.AsyncClient(
+        limits=httpx2.Limits(max_connections=None, max_keepalive_connections=MAX_KEEPALIVE),
+        timeout=httpx2.Timeout(600.0, connect=30.0),
+        follow_redirects=False,
+    )
+
+
+def transport_error(
+    backend: str, where: str, e: BaseException, secret: str | None = None
+) -> VlmError | None:
+    """The engine error for an exception below HTTP (connection, protocol), else None.
+
+    A URL the client cannot use is rejected (retrying cannot help); resets, refused
+    connections, protocol errors and timeouts are retryable.
+    """
+    import httpx2
+
+    name = type(e).__name__
+    if isinstance(e, httpx2.UnsupportedProtocol | httpx2.InvalidURL):
+        return RequestRejected(f"{backend}: cannot use the server URL ({name}); check --base-url")
+    if isinstance(e, httpx2.TimeoutException):
+        return RetryableError(f"{backend}: {name} talking to {where}")
+    if isinstance(e, httpx2.RequestError | OSError | EOFError):
+        detail = one_line(str(e), secret, limit=80)
+        return RetryableError(
+            f"{backend}: {name} talking to {where}" + (f": {detail}" if detail else "")
+        )
+    return None

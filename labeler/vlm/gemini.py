@@ -1,0 +1,173 @@
+"""Gemini backend: google-genai's async client, images inline, one attempt per `ask`.
+
+Each query is one user turn whose parts are, in order: for every image its caption text
+then the JPEG bytes (`Part.from_bytes`, sent as recorded), and the task prompt last
+(Google's guidance is to put the instruction after the images it refers to).
+
+The SDK does not retry (HttpRetryOptions(attempts=1); retries live in the engine), does not
+continue truncated answers and runs no function calling. It talks through our own
+httpx2 client: pooled keep-alive connections without a connection cap (the engine bounds
+requests in flight) and, unlike the SDK's default transport choice, never aiohttp, whose
+SDK path retries connection errors on its own. The key travels in the `x-goog-api-key`
+header, never in a URL, so httpx2's INFO log of request URLs cannot leak it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import TYPE_CHECKING, Any
+
+from labeler.vlm.base import RequestRejected, RetryableError, VlmReply, VlmRequest
+from labeler.vlm.http_errors import (
+    BackendConfigError,
+    classify_status,
+    one_line,
+    origin,
+    parse_duration,
+    parse_retry_after,
+    pooled_http_client,
+    transport_error,
+)
+
+if TYPE_CHECKING:
+    from data_schemas.episode import Episode
+    from labeler.vlm import BackendConfig
+
+DEFAULT_MODEL = "gemini-2.5-flash"
+TEMPERATURE = 0.0
+#: No output cap: Gemini 2.5+ models think before answering and thinking tokens count
+#: against `max_output_tokens`, so a small cap yields empty answers (finish MAX_TOKENS).
+MAX_OUTPUT_TOKENS: int | None = None
+KEY_HINT = "check GEMINI_API_KEY (or GOOGLE_API_KEY) and that the key may use this model"
+
+
+class GeminiBackend:
+    """`--vlm gemini`: generateContent through google-genai (cfg.base_url via HttpOptions)."""
+
+    name = "gemini"
+    cacheable = True
+
+    def __init__(self, cfg: BackendConfig) -> None:
+        from google import genai
+        from google.genai import types
+
+        if not cfg.api_key:
+            raise BackendConfigError(
+                "gemini: no API key; export GEMINI_API_KEY (or GOOGLE_API_KEY) and run again"
+            )
+        self.model = cfg.model or DEFAULT_MODEL
+        self._key = cfg.api_key
+        self._types = types
+        self._where = origin(cfg.base_url) if cfg.base_url else "the Gemini API"
+        self._http = pooled_http_client()
+        self._client = genai.Client(
+            vertexai=False,
+            api_key=cfg.api_key,
+            http_options=types.HttpOptions(
+                base_url=cfg.base_url,
+                retry_options=types.HttpRetryOptions(attempts=1),
+                httpx_async_client=self._http,
+            ),
+        )
+
+    def params(self) -> dict[str, str]:
+        return {
+            "temperature": f"{TEMPERATURE:g}",
+            "max_output_tokens": "default" if MAX_OUTPUT_TOKENS is None else str(MAX_OUTPUT_TOKENS),
+        }
+
+    def prepare(self, episode: Episode, episode_key: str) -> None:
+        return None
+
+    def contents(self, request: VlmRequest) -> Any:
+        """The user turn for `request`: (caption, image) per image, then the prompt."""
+        t = self._types
+        parts: list[Any] = []
+        for image in request.images:
+            parts.append(t.Part.from_text(text=image.caption))
+            parts.append(t.Part.from_bytes(data=image.jpeg, mime_type="image/jpeg"))
+        parts.append(t.Part.from_text(text=request.text))
+        return [t.Content(role="user", parts=parts)]
+
+    def _config(self, timeout_s: float) -> Any:
+        t = self._types
+        return t.GenerateContentConfig(
+            temperature=TEMPERATURE,
+            max_output_tokens=MAX_OUTPUT_TOKENS,
+            candidate_count=1,
+            automatic_continuation=False,
+            automatic_function_calling=t.AutomaticFunctionCallingConfig(disable=True),
+            # Tells the server our deadline too (X-Server-Timeout); asyncio.timeout below is
+            # the hard cut, since httpx timeouts restart with every byte a slow server sends.
+            http_options=t.HttpOptions(timeout=max(1, round(timeout_s * 1000))),
+        )
+
+    async def ask(self, request: VlmRequest, timeout_s: float) -> VlmReply:
+        from google.genai import errors
+
+        contents = self.contents(request)
+        config = self._config(timeout_s)
+        try:
+            async with asyncio.timeout(timeout_s):
+                response = await self._client.aio.models.generate_content(
+                    model=self.model, contents=contents, config=config
+                )
+        except TimeoutError:
+            raise RetryableError(
+                f"gemini: no answer from {self._where} within {timeout_s:g} s"
+            ) from None
+        except errors.APIError as e:
+            raise self._api_error(e) from None
+        except ValueError as e:  # invalid JSON or an unexpected response shape
+            raise RetryableError(
+                f"gemini: unreadable response from {self._where}: {one_line(str(e), self._key, 80)}"
+            ) from None
+        except Exception as e:
+            mapped = transport_error("gemini", self._where, e, self._key)
+            if mapped is None:
+                raise
+            raise mapped from None
+        if not response.candidates:
+            feedback = response.prompt_feedback
+            reason = getattr(feedback, "block_reason", None) if feedback else None
+            why = f" (prompt blocked: {reason})" if reason else ""
+            raise RetryableError(f"gemini: response without candidates from {self._where}{why}")
+        usage = response.usage_metadata
+        tokens_in = (usage.prompt_token_count or 0) if usage else 0
+        tokens_out = (
+            (usage.candidates_token_count or 0) + (usage.thoughts_token_count or 0) if usage else 0
+        )
+        return VlmReply(text=response.text or "", tokens_in=tokens_in, tokens_out=tokens_out)
+
+    def _api_error(self, e: Any) -> RetryableError | RequestRejected | Exception:
+        status = int(e.code or 0)
+        headers = getattr(getattr(e, "response", None), "headers", None)
+        retry_after = parse_retry_after(headers)
+        if retry_after is None:
+            retry_after = _retry_info_delay(e.details)
+        detail = " ".join(str(x) for x in (e.status, e.message) if x)
+        return classify_status(
+            "gemini",
+            status,
+            detail=detail,
+            retry_after=retry_after,
+            key_hint=f"{KEY_HINT} ({self._where})",
+            secret=self._key,
+        )
+
+    async def aclose(self) -> None:
+        await self._client.aio.aclose()
+        self._client.close()
+        await self._http.aclose()
+
+
+def _retry_info_delay(details: object) -> float | None:
+    """`retryDelay` of a google.rpc.RetryInfo in an error body (Gemini's 429s carry one)."""
+    error = details.get("error", details) if isinstance(details, dict) else None
+    items = error.get("details") if isinstance(error, dict) else None
+    if not isinstance(items, list):
+        return None
+    for item in items:
+        if isinstance(item, dict) and str(item.get("@type", "")).endswith("RetryInfo"):
+            return parse_duration(item.get("retryDelay"))
+    return None

@@ -1,0 +1,152 @@
+"""OpenAI-compatible backend: the openai SDK's `AsyncOpenAI` against any chat server.
+
+Works with vLLM, SGLang, Ollama and llama.cpp (`--base-url http://host:port/v1`) as well as
+OpenAI itself. Each query is one user message whose content parts are, in order: for every
+image its caption text then the image as a `data:image/jpeg;base64,...` URL (the recorded
+JPEG bytes), and the task prompt last.
+
+One attempt per `ask` (`max_retries=0`); the key travels in the Authorization header, never
+in a URL. `max_tokens` (not `max_completion_tokens`) is sent because every compatible
+server reads it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+from typing import TYPE_CHECKING, Any
+
+from labeler.vlm.base import RetryableError, VlmError, VlmReply, VlmRequest
+from labeler.vlm.http_errors import (
+    BackendConfigError,
+    classify_status,
+    one_line,
+    origin,
+    parse_retry_after,
+    pooled_http_client,
+    transport_error,
+)
+
+if TYPE_CHECKING:
+    from data_schemas.episode import Episode
+    from labeler.vlm import BackendConfig
+
+TEMPERATURE = 0.0
+#: Enough for "YES", "**NO**" or "Answer: YES." and a few words after it.
+MAX_TOKENS = 16
+#: Sent when no key is set: local servers ignore it, but the SDK requires one.
+NO_KEY = "EMPTY"
+KEY_HINT = (
+    "check OPENAI_API_KEY (for a local server without keys leave it unset; otherwise set "
+    "the key the server expects)"
+)
+
+
+class OpenAIBackend:
+    """`--vlm openai`: chat.completions through the openai SDK (cfg.base_url, cfg.model)."""
+
+    name = "openai"
+    cacheable = True
+
+    def __init__(self, cfg: BackendConfig) -> None:
+        from openai import AsyncOpenAI
+
+        if not cfg.model:
+            raise BackendConfigError(
+                "openai: no model given; pass --model NAME with the model the server serves "
+                "(e.g. --model qwen2.5-vl)"
+            )
+        self.model = cfg.model
+        self._key = cfg.api_key or None
+        self._http = pooled_http_client()
+        self._client = AsyncOpenAI(
+            base_url=cfg.base_url,
+            api_key=cfg.api_key or NO_KEY,
+            max_retries=0,
+            http_client=self._http,
+        )
+        self._where = origin(str(self._client.base_url))
+
+    def params(self) -> dict[str, str]:
+        return {"temperature": f"{TEMPERATURE:g}", "max_tokens": str(MAX_TOKENS)}
+
+    def prepare(self, episode: Episode, episode_key: str) -> None:
+        return None
+
+    @staticmethod
+    def messages(request: VlmRequest) -> list[dict[str, Any]]:
+        """The one user message for `request`: (caption, image) per image, then the prompt."""
+        content: list[dict[str, Any]] = []
+        for image in request.images:
+            content.append({"type": "text", "text": image.caption})
+            url = "data:image/jpeg;base64," + base64.b64encode(image.jpeg).decode("ascii")
+            content.append({"type": "image_url", "image_url": {"url": url}})
+        content.append({"type": "text", "text": request.text})
+        return [{"role": "user", "content": content}]
+
+    async def ask(self, request: VlmRequest, timeout_s: float) -> VlmReply:
+        import openai
+
+        messages = self.messages(request)
+        try:
+            # asyncio.timeout is the hard cut: httpx timeouts restart with every byte a slow
+            # server sends; the SDK timeout lets httpx clean up first.
+            async with asyncio.timeout(timeout_s):
+                completion = await self._client.chat.completions.create(
+                    model=self.model,
+                    messages=messages,  # type: ignore[arg-type]
+                    temperature=TEMPERATURE,
+                    max_tokens=MAX_TOKENS,
+                    n=1,
+                    timeout=timeout_s,
+                )
+        except (TimeoutError, openai.APITimeoutError):
+            raise RetryableError(
+                f"openai: no answer from {self._where} within {timeout_s:g} s"
+            ) from None
+        except openai.APIStatusError as e:
+            raise self._status_error(e) from None
+        except openai.APIConnectionError as e:
+            cause = e.__cause__ or e
+            mapped = transport_error("openai", self._where, cause, self._key)
+            raise (mapped or RetryableError(f"openai: connection error to {self._where}")) from None
+        except (openai.APIResponseValidationError, ValueError) as e:
+            raise RetryableError(
+                f"openai: unreadable response from {self._where}: {one_line(str(e), self._key, 80)}"
+            ) from None
+        except Exception as e:
+            mapped = transport_error("openai", self._where, e, self._key)
+            if mapped is None:
+                raise
+            raise mapped from None
+        choices = getattr(completion, "choices", None)
+        if not isinstance(choices, list):
+            raise RetryableError(f"openai: unreadable response from {self._where} (no choices)")
+        if not choices:
+            raise RetryableError(f"openai: response without choices from {self._where}")
+        message = choices[0].message
+        usage = completion.usage
+        return VlmReply(
+            text=(message.content if message is not None else None) or "",
+            tokens_in=(usage.prompt_tokens or 0) if usage else 0,
+            tokens_out=(usage.completion_tokens or 0) if usage else 0,
+        )
+
+    def _status_error(self, e: Any) -> VlmError:
+        body = e.body
+        if isinstance(body, dict):
+            detail = str(body.get("message") or body.get("error") or "")
+        else:
+            detail = str(body or "")
+        return classify_status(
+            "openai",
+            int(e.status_code),
+            detail=detail,
+            retry_after=parse_retry_after(e.response.headers),
+            key_hint=f"{KEY_HINT} ({self._where})",
+            secret=self._key,
+        )
+
+    async def aclose(self) -> None:
+        await self._client.close()
+        await self._http.aclose()
