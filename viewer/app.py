@@ -1,0 +1,453 @@
+"""The review app: one viser GUI per browser tab, wired to a `Session`.
+
+Layout: the control panel (right) holds the episode picker, playback, keyframe editing and
+"why the VLM said so" (answers plot, the nearest query with the images it sent); a
+"Cameras" panel (left) shows every camera of the episode at the slider time.
+
+Slider moves are coalesced: while a frame set is being sent, newer slider values replace
+older pending ones, so a fast scrub never queues stale work.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import html
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+import viser
+from viser._messages import GuiSliderMark
+
+from data_schemas.errors import BppError
+from data_schemas.images import encode_jpeg
+from data_schemas.tasks import Task
+from viewer.catalog import Catalog, Entry
+from viewer.frames import CameraFrame, EpisodePool
+from viewer.plot import answers_svg, legend_html
+from viewer.session import EditOp, Outcome, Session
+
+log = logging.getLogger(__name__)
+
+SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
+PLAY_HZ = 15.0
+#: Slider marks get labels only while they stay readable.
+MAX_LABELED_MARKS = 12
+_PLACEHOLDER = np.full((48, 64, 3), 40, np.uint8)
+_NO_FRAME_JPEG = encode_jpeg(np.full((48, 64, 3), 90, np.uint8), 70)
+
+
+def _assign(handle: Any, value: object) -> None:
+    """Set a GUI input's value from the server (viser's setter; mypy sees it read-only)."""
+    handle.value = value
+
+
+def _set_jpeg(handle: viser.GuiImageHandle, data: bytes | None) -> None:
+    """Show JPEG bytes as they are (no decode, no re-encode); equal bytes are not resent."""
+    handle._format = "jpeg"
+    handle._data = data if data is not None else _NO_FRAME_JPEG
+
+
+_COLORS: dict[str, Literal["green", "red", "yellow"]] = {
+    "saved": "green",
+    "conflict": "red",
+    "refused": "yellow",
+    "error": "red",
+}
+
+
+class ClientView:
+    """The GUI of one connected tab and its session."""
+
+    def __init__(self, app: ReviewApp, client: viser.ClientHandle) -> None:
+        self.app = app
+        self.client = client
+        self.session = Session(app.catalog, app.pool)
+        self.lock = threading.RLock()
+        self.latencies_ms: deque[float] = deque(maxlen=10_000)
+        self._suppress = 0
+        self._pending_s: float | None = None
+        self._busy = False
+        self._seek_lock = threading.Lock()
+        self._label_to_key: dict[str, str] = {}
+        self._cam_images: dict[str, viser.GuiImageHandle] = {}
+        self._query_images: list[tuple[viser.GuiImageHandle, viser.GuiImageHandle]] = []
+        self._build()
+
+    # ------------------------------------------------------------------ layout
+    def _build(self) -> None:
+        gui = self.client.gui
+        gui.configure_theme(show_share_button=False, control_width="large")
+        gui.set_panel_label(f"bpp review · {self.app.task.name}")
+        self.cam_panel = gui.add_panel()
+        self.cam_tab = self.cam_panel.add_tab("Cameras")
+        self.cam_panel.dock_left()
+        self.cam_panel.set_width(560)
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(460)
+
+        labels = self._labels()
+        with gui.add_folder("Episode"):
+            self.dropdown = gui.add_dropdown("Episode", labels, initial_value=labels[0])
+            self.next_btn = gui.add_button("Next unreviewed")
+            self.accept_btn = gui.add_button("Accept episode", color="green")
+            self.info = gui.add_html("")
+        with gui.add_folder("Playback"):
+            self.slider = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0)
+            self.play_btn = gui.add_button("Play")
+            self.pause_btn = gui.add_button("Pause")
+            self.speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1x")
+        with gui.add_folder("Keyframes"):
+            self.add_btn = gui.add_button("Add keyframe")
+            self.del_btn = gui.add_button("Delete keyframe", color="red")
+            self.nudge_back_btn = gui.add_button("◀ Nudge")
+            self.nudge_fwd_btn = gui.add_button("Nudge ▶")
+            self.last_action = gui.add_html("")
+        with gui.add_folder("Why the VLM said so"):
+            self.plot = gui.add_html("")
+            gui.add_html(legend_html())
+            self.query_info = gui.add_html("")
+            self.query_folder = gui.add_folder("Images sent")
+
+        self.dropdown.on_update(self._on_pick)
+        self.next_btn.on_click(lambda _: self._next_unreviewed())
+        self.accept_btn.on_click(lambda _: self._edit("accept"))
+        self.add_btn.on_click(lambda _: self._edit("add"))
+        self.del_btn.on_click(lambda _: self._edit("delete"))
+        self.nudge_back_btn.on_click(lambda _: self._edit("nudge_back"))
+        self.nudge_fwd_btn.on_click(lambda _: self._edit("nudge_forward"))
+        self.play_btn.on_click(lambda _: self._set_playing(True))
+        self.pause_btn.on_click(lambda _: self._set_playing(False))
+        self.speed.on_update(self._on_speed)
+        self.slider.on_update(lambda ev: self.request_seek(float(ev.target.value)))
+        first = self.app.catalog.lookup(self._label_to_key[labels[0]])
+        if first is not None:
+            self.open(first)
+
+    def _labels(self) -> list[str]:
+        cat = self.app.catalog
+        labels = [cat.label(e) for e in cat.entries]
+        self._label_to_key = {lab: e.key for lab, e in zip(labels, cat.entries, strict=True)}
+        return labels
+
+    # ------------------------------------------------------------------ episode
+    def _on_pick(self, event: Any) -> None:
+        if self._suppress:
+            return
+        key = (
+            self._label_to_key.get(event.target.value)
+            if isinstance(event.target.value, str)
+            else None
+        )
+        entry = self.app.catalog.lookup(key)
+        if entry is None:
+            self.refresh_options()  # an unknown value: show the real list again
+            return
+        if entry != self.session.entry:
+            self.open(entry)
+
+    def _next_unreviewed(self) -> None:
+        entry = self.app.catalog.next_unreviewed(self.session.entry)
+        if entry is None:
+            self._report(Outcome("refused", "every labeled episode has been reviewed"))
+            return
+        self.open(entry)
+
+    def open(self, entry: Entry) -> None:
+        """Show `entry`: rebuild camera images and the slider, then draw its start."""
+        with self.lock:
+            try:
+                self.session.open(entry)
+            except BppError as e:
+                self._report(Outcome("error", str(e)))
+                return
+            self._rebuild_for_episode()
+            self.refresh_options()
+            self.request_seek(0.0)
+
+    def _rebuild_for_episode(self) -> None:
+        gui, s = self.client.gui, self.session
+        assert s.source is not None
+        for h in self._cam_images.values():
+            h.remove()
+        for a, b in self._query_images:
+            a.remove()
+            b.remove()
+        self._cam_images, self._query_images = {}, []
+        with self.cam_tab:
+            for cam in s.source.cameras:
+                self._cam_images[cam] = gui.add_image(_PLACEHOLDER, label=cam, format="jpeg")
+        dur = max(0.01, (s.end_ns - s.start_ns) / 1e9)
+        self._suppress += 1
+        try:
+            self.slider.max = round(dur, 2)
+            _assign(self.slider, 0.0)
+        finally:
+            self._suppress -= 1
+        self._rebuild_query_images()
+        self._refresh_keyframes()
+
+    def _rebuild_query_images(self) -> None:
+        for a, b in self._query_images:
+            a.remove()
+            b.remove()
+        self._query_images = []
+        sc, src = self.session.sidecar, self.session.source
+        if sc is None or src is None:
+            return
+        gui = self.client.gui
+        with self.query_folder:
+            for cam in sc.detector.cameras:
+                if cam in src.episode.topics:
+                    self._query_images.append(
+                        (
+                            gui.add_image(_PLACEHOLDER, label=f"previous · {cam}", format="jpeg"),
+                            gui.add_image(_PLACEHOLDER, label=f"current · {cam}", format="jpeg"),
+                        )
+                    )
+
+    def refresh_options(self) -> None:
+        """Re-read every episode's review status into the dropdown, keeping the selection."""
+        with self.lock:
+            labels = self._labels()
+            current = next(
+                (
+                    lab
+                    for lab, k in self._label_to_key.items()
+                    if self.session.entry and k == self.session.entry.key
+                ),
+                labels[0],
+            )
+            self._suppress += 1
+            try:
+                self.dropdown.options = labels
+                _assign(self.dropdown, current)
+            finally:
+                self._suppress -= 1
+
+    def _refresh_keyframes(self) -> None:
+        """Slider marks, episode info line and the plot, after a load or an edit."""
+        s = self.session
+        sc = s.sidecar
+        kfs = sc.keyframes if sc is not None else ()
+        label = len(kfs) <= MAX_LABELED_MARKS
+        self.slider._marks = (
+            tuple(
+                GuiSliderMark(
+                    value=round((k.t_ns - s.start_ns) / 1e9, 2),
+                    label=f"K{i + 1}" if label else None,
+                )
+                for i, k in enumerate(kfs)
+            )
+            or None
+        )
+        if sc is None:
+            text = (
+                html.escape(s.sidecar_error)
+                if s.sidecar_error
+                else ("unlabeled: run <code>bpp-label</code> first to review keyframes")
+            )
+        else:
+            text = (
+                f"status <b>{sc.review.status}</b> · revision {sc.review.revision} · "
+                f"{len(kfs)} keyframes · {len(sc.queries)} queries"
+                + ("" if sc.complete else f" · <b>incomplete</b> ({sc.n_unknown} unknown)")
+            )
+        self.info.content = f'<div style="font: 12px sans-serif">{text}</div>'
+
+    # ------------------------------------------------------------------ playback
+    def _on_speed(self, event: Any) -> None:
+        value = event.target.value
+        if value in SPEEDS:
+            self.session.speed = float(value.rstrip("x"))
+
+    def _set_playing(self, playing: bool) -> None:
+        s = self.session
+        if playing and s.t_ns >= s.end_ns:
+            _assign(self.slider, 0.0)
+        s.playing = playing and s.source is not None
+
+    def tick(self, dt_s: float) -> None:
+        """Advance playback by `dt_s` wall seconds (called by the app's player thread)."""
+        s = self.session
+        if not s.playing:
+            return
+        t = float(self.slider.value) + dt_s * s.speed
+        if t >= float(self.slider.max):
+            t = float(self.slider.max)
+            s.playing = False
+        _assign(self.slider, round(t, 2))
+
+    # ------------------------------------------------------------------ drawing
+    def request_seek(self, t_s: float) -> None:
+        """Show time `t_s` (seconds from the episode start); coalesces rapid requests."""
+        if self._suppress:
+            return
+        t0 = time.perf_counter()
+        with self._seek_lock:
+            self._pending_s = t_s
+            if self._busy:
+                return
+            self._busy = True
+        while True:
+            with self._seek_lock:
+                pending, self._pending_s = self._pending_s, None
+                if pending is None:
+                    self._busy = False
+                    return
+            try:
+                self.draw(pending)
+            except BppError as e:
+                self._report(Outcome("error", str(e)))
+            except Exception:  # a GUI callback must never die silently
+                log.exception("drawing t=%s failed", pending)
+            self.latencies_ms.append((time.perf_counter() - t0) * 1e3)
+            t0 = time.perf_counter()
+
+    def draw(self, t_s: float) -> None:
+        """Send the frames, plot cursor and nearest query for time `t_s`."""
+        with self.lock:
+            s = self.session
+            if s.source is None:
+                return
+            s.seek(s.start_ns + round(t_s * 1e9))
+            frames = s.frames()
+            with self.client.atomic():
+                for f in frames:
+                    h = self._cam_images.get(f.topic)
+                    if h is not None:
+                        _set_jpeg(h, f.jpeg)
+                self._draw_query()
+            self.client.flush()
+
+    def _draw_query(self) -> None:
+        s = self.session
+        sc = s.sidecar
+        if sc is None:
+            self.plot.content = ""
+            self.query_info.content = ""
+            return
+        self.plot.content = answers_svg(sc.queries, sc.keyframes, s.start_ns, s.end_ns, s.t_ns)
+        qv = s.nearest_query()
+        if qv is None:
+            self.query_info.content = '<div style="font: 12px sans-serif">no queries</div>'
+            return
+        q = qv.query
+        rel = (q.t_ns - s.start_ns) / 1e9
+        raw = html.escape(q.raw[:400])
+        self.query_info.content = (
+            '<div style="font: 12px sans-serif">'
+            f"query {qv.index + 1}/{len(sc.queries)} at {rel:.2f} s · answer "
+            f"<b>{q.answer}</b> · latency {q.latency_ms:.0f} ms · "
+            f"{'cached' if q.cached else 'not cached'}<br>raw: <code>{raw}</code></div>"
+        )
+        for (prev_h, cur_h), (_cam, prev, cur) in zip(self._query_images, qv.images, strict=False):
+            _set_jpeg(prev_h, _jpeg(prev))
+            _set_jpeg(cur_h, _jpeg(cur))
+
+    # ------------------------------------------------------------------ edits
+    def _edit(self, op: EditOp) -> None:
+        with self.lock:
+            had_sidecar = self.session.sidecar is not None
+            outcome = self.session.edit(op)
+            self._refresh_keyframes()
+            if outcome.kind == "conflict" or had_sidecar != (self.session.sidecar is not None):
+                self._rebuild_query_images()
+            self._report(outcome)
+            self.request_seek(float(self.slider.value))
+        if outcome.kind in ("saved", "conflict"):
+            self.app.refresh_all_options()
+
+    def _report(self, outcome: Outcome) -> None:
+        color = _COLORS[outcome.kind]
+        title = {
+            "saved": "Saved",
+            "conflict": "Conflict: not saved",
+            "refused": "Not done",
+            "error": "Error",
+        }[outcome.kind]
+        self.last_action.content = (
+            f'<div data-outcome="{outcome.kind}" style="font: 12px sans-serif">'
+            f"<b>{title}</b>: {html.escape(outcome.message)}</div>"
+        )
+        # The status line above already says it when the tab is gone.
+        with contextlib.suppress(Exception):
+            self.client.add_notification(
+                title, outcome.message, color=color, auto_close_seconds=6.0
+            )
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def _jpeg(frame: CameraFrame | None) -> bytes | None:
+    return None if frame is None else frame.jpeg
+
+
+class ReviewApp:
+    """The review server's application state: catalog, open episodes and client views."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        catalog: Catalog,
+        task: Task,
+        pool: EpisodePool | None = None,
+    ) -> None:
+        self.server = server
+        self.catalog = catalog
+        self.task = task
+        self.pool = pool or EpisodePool()
+        self.views: dict[int, ClientView] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.on_view: Callable[[ClientView], None] | None = None
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+        self._player = threading.Thread(target=self._play_loop, name="bpp-view-player", daemon=True)
+        self._player.start()
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        view = ClientView(self, client)
+        with self._lock:
+            self.views[client.client_id] = view
+        if self.on_view is not None:
+            self.on_view(view)
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            view = self.views.pop(client.client_id, None)
+        if view is not None:
+            view.close()
+
+    def refresh_all_options(self) -> None:
+        with self._lock:
+            views = list(self.views.values())
+        for v in views:
+            try:
+                v.refresh_options()
+            except Exception:  # a tab that just closed
+                log.debug("refreshing a closed tab failed", exc_info=True)
+
+    def _play_loop(self) -> None:
+        period = 1.0 / PLAY_HZ
+        last = time.perf_counter()
+        while not self._stop.wait(period):
+            now = time.perf_counter()
+            dt, last = now - last, now
+            with self._lock:
+                views = list(self.views.values())
+            for v in views:
+                try:
+                    v.tick(dt)
+                except Exception:
+                    log.debug("playback tick failed", exc_info=True)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._player.join(timeout=2.0)
+        self.pool.close()

@@ -1,0 +1,165 @@
+"""The episodes the review app may show, their sidecars and review status.
+
+Only paths found by discovery under the folders given on the command line are ever
+opened. Clients name episodes by an opaque key that is looked up in a dict; a key is never
+turned into a path. Episodes and sidecars whose real path (symlinks resolved) leaves the
+given folders are skipped and never opened.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from data_schemas.errors import BppError, SidecarError
+from data_schemas.readers import discover
+from data_schemas.sidecar import Sidecar, load, sidecar_path
+
+log = logging.getLogger(__name__)
+
+Status = Literal["unlabeled", "unreviewed", "edited", "accepted", "invalid"]
+#: A client-sent key longer than this is not even looked up.
+MAX_KEY_LEN = 4096
+
+
+class CatalogError(BppError):
+    """A path given on the command line cannot be reviewed."""
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One reviewable episode.
+
+    `key`: its display path relative to the folder it was found in (unique in the catalog).
+    `path`: the episode's real path; `sidecar`: where its sidecar lives (may not exist).
+    """
+
+    key: str
+    path: Path
+    sidecar: Path
+
+
+@dataclass(frozen=True)
+class EntryState:
+    """Review state of an entry's sidecar as found on disk."""
+
+    status: Status
+    n_keyframes: int = 0
+    revision: int | None = None
+    complete: bool = False
+    error: str = ""
+
+
+def is_inside(path: Path, bases: Sequence[Path]) -> bool:
+    """True when `path`, with every symlink resolved, lies in one of `bases` (resolved)."""
+    try:
+        real = Path(os.path.realpath(path))
+    except (OSError, ValueError):
+        return False
+    return any(real == b or real.is_relative_to(b) for b in bases)
+
+
+class Catalog:
+    """Episodes found under `roots`, with sidecars for `task` (beside them or under `out_dir`)."""
+
+    def __init__(self, roots: Sequence[Path], task: str, out_dir: Path | None = None) -> None:
+        self.task = task
+        self.out_dir = Path(os.path.realpath(out_dir)) if out_dir is not None else None
+        self.bases: list[Path] = []
+        self.entries: list[Entry] = []
+        self.skipped: list[str] = []
+        self._by_key: dict[str, Entry] = {}
+        for root in roots:
+            self._add_root(root)
+        if not self.entries:
+            raise CatalogError(
+                f"{', '.join(map(str, roots))}: no episodes found (expected *.mcap, *.bag or "
+                "ROS 2 bag folders); pass the folder that holds them"
+            )
+
+    def _add_root(self, root: Path) -> None:
+        real_root = Path(os.path.realpath(root))
+        base = (
+            real_root
+            if real_root.is_dir() and not (real_root / "metadata.yaml").exists()
+            else real_root.parent
+        )
+        self.bases.append(base)
+        try:
+            found = discover([real_root])
+        except BppError as e:
+            raise CatalogError(str(e)) from None
+        for ep in found:
+            self._add_episode(ep, base, real_root)
+
+    def _add_episode(self, ep: Path, base: Path, root: Path) -> None:
+        if not is_inside(ep, [base]):
+            self.skipped.append(f"{ep}: resolves outside {base}; skipped")
+            log.warning("%s", self.skipped[-1])
+            return
+        real = Path(os.path.realpath(ep))
+        sc = sidecar_path(ep, self.task, self.out_dir, root if root.is_dir() else root.parent)
+        sc_base = [self.out_dir] if self.out_dir is not None else [base]
+        # The sidecar may not exist yet: check the folder it would be written to.
+        if not is_inside(sc.parent, sc_base) or (sc.exists() and not is_inside(sc, sc_base)):
+            self.skipped.append(f"{sc}: sidecar resolves outside {sc_base[0]}; skipped")
+            log.warning("%s", self.skipped[-1])
+            return
+        key = ep.relative_to(base).as_posix() if ep.is_relative_to(base) else ep.name
+        if key in self._by_key:
+            key = f"{len(self.bases)}:{key}"
+        entry = Entry(key=key, path=real, sidecar=sc)
+        self.entries.append(entry)
+        self._by_key[key] = entry
+
+    # -- lookups from client input
+    def lookup(self, key: object) -> Entry | None:
+        """The entry named by a client-sent `key`, or None. Never builds a path from it."""
+        if not isinstance(key, str) or len(key) > MAX_KEY_LEN:
+            return None
+        return self._by_key.get(key)
+
+    def index_of(self, entry: Entry) -> int:
+        return self.entries.index(entry)
+
+    # -- sidecars
+    def read_sidecar(self, entry: Entry) -> Sidecar | None:
+        """The entry's sidecar, or None when there is none. Raises `SidecarError`."""
+        bases = [self.out_dir] if self.out_dir is not None else self.bases
+        if not entry.sidecar.exists():
+            return None
+        if not is_inside(entry.sidecar, bases):
+            raise SidecarError(f"{entry.sidecar}: resolves outside the given folders; not read")
+        return load(entry.sidecar)
+
+    def state(self, entry: Entry) -> EntryState:
+        try:
+            sc = self.read_sidecar(entry)
+        except SidecarError as e:
+            return EntryState("invalid", error=str(e))
+        if sc is None:
+            return EntryState("unlabeled")
+        return EntryState(sc.review.status, len(sc.keyframes), sc.review.revision, sc.complete)
+
+    def label(self, entry: Entry, state: EntryState | None = None) -> str:
+        """Dropdown text: `key · status · N kf`."""
+        st = state or self.state(entry)
+        if st.status in ("unlabeled", "invalid"):
+            return f"{entry.key} · {st.status}"
+        return f"{entry.key} · {st.status} · {st.n_keyframes} kf"
+
+    def next_unreviewed(self, after: Entry | None = None) -> Entry | None:
+        """The first labeled, unreviewed entry after `after` in catalog order (wrapping)."""
+        start = 0 if after is None else self.index_of(after) + 1
+        n = len(self.entries)
+        for i in range(n):
+            entry = self.entries[(start + i) % n]
+            if entry is after:
+                continue
+            if self.state(entry).status == "unreviewed":
+                return entry
+        return None

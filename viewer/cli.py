@@ -1,0 +1,103 @@
+"""`bpp-view PATH... --task NAME`: review and correct keyframes in the browser.
+
+Prints the URL and serves until interrupted. Listens on 127.0.0.1 unless `--host` says
+otherwise (then it warns); refuses WebSocket handshakes from other origins; never opens a
+share URL; never opens a file outside the folders it was given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+from data_schemas.errors import BppError
+from data_schemas.tasks import get_task
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bpp-view", description=__doc__.splitlines()[0])
+    p.add_argument(
+        "paths",
+        nargs="+",
+        type=Path,
+        metavar="PATH",
+        help="episodes (*.mcap, *.bag, ROS 2 bag folders) or folders holding them",
+    )
+    p.add_argument("--task", required=True, help="task whose keyframes to review")
+    p.add_argument("--task-file", type=Path, default=None, help="TOML file of a custom task")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1; others are reachable from other machines)",
+    )
+    p.add_argument(
+        "--port",
+        type=int,
+        default=8080,
+        help="port (default 8080; the next free one is used when taken)",
+    )
+    p.add_argument(
+        "--urdf",
+        type=Path,
+        default=None,
+        help="robot description for real recordings (robot view; not shown yet)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder the sidecars were written to by `bpp-label --out`",
+    )
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from viewer.security import bind_warning
+
+    try:
+        task = get_task(args.task, args.task_file)
+        if args.urdf is not None and not args.urdf.is_file():
+            raise BppError(f"{args.urdf}: no such URDF file; fix --urdf")
+        if not 0 <= args.port <= 65535:
+            raise BppError(f"--port {args.port}: must be 0..65535")
+        # Imported late: viser is heavy and only needed once the arguments are valid.
+        from viewer.app import ReviewApp
+        from viewer.catalog import Catalog
+        from viewer.security import start_server
+
+        catalog = Catalog(args.paths, task.name, args.out)
+    except BppError as e:
+        print(f"bpp-view: {e}", file=sys.stderr)
+        return 2
+    for line in catalog.skipped:
+        print(f"bpp-view: {line}", file=sys.stderr)
+    warning = bind_warning(args.host)
+    if warning:
+        print(warning, file=sys.stderr)
+    try:
+        server, _stats = start_server(args.host, args.port, label=f"bpp review · {task.name}")
+    except (BppError, OSError) as e:
+        print(
+            f"bpp-view: cannot start the server on {args.host}:{args.port} ({e})", file=sys.stderr
+        )
+        return 1
+    app = ReviewApp(server, catalog, task)
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    print(f"bpp-view: {len(catalog.entries)} episodes, task {task.name}")
+    print(f"http://{host}:{server.get_port()}", flush=True)
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+        server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,162 @@
+"""Camera frames at a time, as JPEG bytes ready to send, with a small LRU cache.
+
+The frame of a camera at time t is the newest one logged at or before t (DESIGN.md).
+Recorded JPEG is passed through byte for byte; PNG and raw frames are encoded to JPEG once
+and cached. Readers are not thread-safe, so each open episode has a lock; several browser
+tabs on one episode share it through `EpisodePool`.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from data_schemas.episode import Episode
+from data_schemas.images import ImageFrame
+from data_schemas.readers import open_episode
+
+#: Frames kept per episode: 3 cameras x ~10 s at 30 Hz of ~40 KB JPEGs is ~36 MB.
+DEFAULT_CACHE_FRAMES = 900
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera's frame at a requested time. `t_ns` is its log time (None: none yet)."""
+
+    topic: str
+    t_ns: int | None
+    jpeg: bytes | None
+
+
+class LRU:
+    """A bytes cache keyed by (topic, t_ns), holding at most `capacity` items."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._d: OrderedDict[tuple[str, int], bytes] = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key: tuple[str, int]) -> bytes | None:
+        with self._lock:
+            v = self._d.get(key)
+            if v is None:
+                self.misses += 1
+                return None
+            self.hits += 1
+            self._d.move_to_end(key)
+            return v
+
+    def put(self, key: tuple[str, int], value: bytes) -> None:
+        with self._lock:
+            self._d[key] = value
+            self._d.move_to_end(key)
+            while len(self._d) > self.capacity:
+                self._d.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+
+def to_jpeg(frame: ImageFrame) -> bytes:
+    """Recorded JPEG as is; other codecs encoded once (quality 90)."""
+    return frame.jpeg()
+
+
+class FrameSource:
+    """Frames of one open episode. Thread-safe."""
+
+    def __init__(self, episode: Episode, cache_frames: int = DEFAULT_CACHE_FRAMES) -> None:
+        self.episode = episode
+        self.cameras: list[str] = episode.image_topics()
+        self.lock = threading.Lock()
+        self.cache = LRU(cache_frames)
+
+    def frame_times(self, topics: Sequence[str], t_ns: int) -> dict[str, int | None]:
+        """Log time of the newest frame at or before `t_ns` per topic, ns."""
+        return {
+            tp: self.episode.frame_time_at(tp, t_ns) if tp in self.episode.topics else None
+            for tp in topics
+        }
+
+    def frames_at(self, t_ns: int, topics: Sequence[str] | None = None) -> list[CameraFrame]:
+        """Each camera's frame at `t_ns` (every image topic unless `topics` is given)."""
+        wanted = self.cameras if topics is None else list(topics)
+        times = self.frame_times(wanted, t_ns)
+        out: dict[str, CameraFrame] = {}
+        missing: dict[str, int] = {}
+        for tp, ft in times.items():
+            if ft is None:
+                out[tp] = CameraFrame(tp, None, None)
+                continue
+            data = self.cache.get((tp, ft))
+            if data is None:
+                missing[tp] = ft
+            else:
+                out[tp] = CameraFrame(tp, ft, data)
+        if missing:
+            with self.lock:
+                for tp, ft in missing.items():
+                    frame = self.episode.frames(tp, [ft])[ft]
+                    data = to_jpeg(frame)
+                    self.cache.put((tp, ft), data)
+                    out[tp] = CameraFrame(tp, ft, data)
+        return [out[tp] for tp in wanted]
+
+    def close(self) -> None:
+        with self.lock:
+            self.episode.close()
+
+
+class EpisodePool:
+    """Open episodes shared by sessions, at most `max_open` at once (least recently used
+    ones are closed when nobody holds them)."""
+
+    def __init__(self, max_open: int = 4, cache_frames: int = DEFAULT_CACHE_FRAMES) -> None:
+        self.max_open = max_open
+        self.cache_frames = cache_frames
+        self._lock = threading.Lock()
+        self._open: OrderedDict[Path, FrameSource] = OrderedDict()
+        self._users: dict[Path, int] = {}
+
+    def acquire(self, path: Path) -> FrameSource:
+        """The open episode at `path` (opened now if needed). Raises `EpisodeError`."""
+        with self._lock:
+            src = self._open.get(path)
+            if src is not None:
+                self._open.move_to_end(path)
+                self._users[path] = self._users.get(path, 0) + 1
+                return src
+        src = FrameSource(open_episode(path), self.cache_frames)
+        with self._lock:
+            if path in self._open:  # another session opened it meanwhile
+                src.close()
+                src = self._open[path]
+            else:
+                self._open[path] = src
+            self._users[path] = self._users.get(path, 0) + 1
+            self._evict()
+        return src
+
+    def release(self, path: Path) -> None:
+        with self._lock:
+            if self._users.get(path, 0) > 0:
+                self._users[path] -= 1
+            self._evict()
+
+    def _evict(self) -> None:
+        for p in list(self._open):
+            if len(self._open) <= self.max_open:
+                break
+            if self._users.get(p, 0) == 0:
+                self._open.pop(p).close()
+
+    def close(self) -> None:
+        with self._lock:
+            for src in self._open.values():
+                src.close()
+            self._open.clear()

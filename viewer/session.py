@@ -1,0 +1,191 @@
+"""Per-client review state: the episode shown, the slider time and the loaded sidecar.
+
+A `Session` knows nothing about the GUI. Each browser tab has its own. Saves are
+compare-and-swap on the revision the session loaded: when another tab or a labeler run
+wrote the sidecar meanwhile, nothing is overwritten, the session reloads what is on disk
+and reports a conflict.
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Literal
+
+from data_schemas.errors import BppError, SidecarConflict, SidecarError
+from data_schemas.sidecar import Query, Sidecar, save
+from viewer import edits
+from viewer.catalog import Catalog, Entry, is_inside
+from viewer.frames import CameraFrame, EpisodePool, FrameSource
+
+OutcomeKind = Literal["saved", "conflict", "refused", "error"]
+EditOp = Literal["add", "delete", "nudge_back", "nudge_forward", "accept"]
+NO_SIDECAR = (
+    "no keyframes sidecar for this episode yet; run `bpp-label {path} --task {task}` "
+    "first, then reload"
+)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What happened to an edit, in words for the user."""
+
+    kind: OutcomeKind
+    message: str
+
+
+@dataclass(frozen=True)
+class QueryView:
+    """The query nearest the slider and the images it showed the VLM.
+
+    `images`: per detector camera, (camera, previous-query frame or None, current frame).
+    """
+
+    index: int
+    query: Query
+    previous_t_ns: int | None
+    images: list[tuple[str, CameraFrame | None, CameraFrame]]
+
+
+class Session:
+    """One tab's state. Methods are thread-safe (GUI callbacks run on a thread pool)."""
+
+    def __init__(
+        self,
+        catalog: Catalog,
+        pool: EpisodePool,
+        clock: Callable[[], datetime] = lambda: datetime.now(UTC),
+    ) -> None:
+        self.catalog = catalog
+        self.pool = pool
+        self.clock = clock
+        self.lock = threading.RLock()
+        self.entry: Entry | None = None
+        self.source: FrameSource | None = None
+        self.sidecar: Sidecar | None = None
+        self.sidecar_error: str = ""
+        self.loaded_revision: int | None = None
+        self.t_ns = 0
+        self.playing = False
+        self.speed = 1.0
+
+    # -- episode
+    def open(self, entry: Entry) -> None:
+        """Show `entry` from its start. Raises `EpisodeError` when it cannot be read."""
+        with self.lock:
+            source = self.pool.acquire(entry.path)
+            self._release()
+            self.entry, self.source = entry, source
+            self.t_ns = source.episode.start_ns
+            self.playing = False
+            self.reload()
+
+    def reload(self) -> None:
+        """Re-read the sidecar from disk."""
+        with self.lock:
+            assert self.entry is not None
+            try:
+                self.sidecar = self.catalog.read_sidecar(self.entry)
+                self.sidecar_error = ""
+            except SidecarError as e:
+                self.sidecar, self.sidecar_error = None, str(e)
+            self.loaded_revision = None if self.sidecar is None else self.sidecar.review.revision
+
+    def _release(self) -> None:
+        if self.entry is not None:
+            self.pool.release(self.entry.path)
+        self.entry = self.source = self.sidecar = None
+
+    def close(self) -> None:
+        with self.lock:
+            self._release()
+
+    @property
+    def start_ns(self) -> int:
+        return self.source.episode.start_ns if self.source else 0
+
+    @property
+    def end_ns(self) -> int:
+        return self.source.episode.end_ns if self.source else 0
+
+    def seek(self, t_ns: int) -> int:
+        """Move the slider time, clamped into the episode. Returns the new time, ns."""
+        with self.lock:
+            self.t_ns = min(max(int(t_ns), self.start_ns), self.end_ns)
+            return self.t_ns
+
+    # -- what is shown
+    def frames(self) -> list[CameraFrame]:
+        """Every camera's frame at the slider time."""
+        src = self.source
+        return [] if src is None else src.frames_at(self.t_ns)
+
+    def nearest_query(self) -> QueryView | None:
+        """The query nearest the slider time and the frames it sent, or None."""
+        with self.lock:
+            sc, src, t = self.sidecar, self.source, self.t_ns
+        if sc is None or src is None or not sc.queries:
+            return None
+        times = [q.t_ns for q in sc.queries]
+        j = bisect.bisect_left(times, t)
+        cands = [i for i in (j - 1, j) if 0 <= i < len(times)]
+        i = min(cands, key=lambda k: (abs(times[k] - t), k))
+        prev_t = times[i - 1] if i > 0 and sc.detector.use_previous else None
+        cams = [c for c in sc.detector.cameras if c in src.episode.topics]
+        cur = src.frames_at(times[i], cams)
+        prev = src.frames_at(prev_t, cams) if prev_t is not None else [None] * len(cams)
+        return QueryView(
+            i, sc.queries[i], prev_t, [(c, p, f) for c, p, f in zip(cams, prev, cur, strict=True)]
+        )
+
+    # -- edits
+    def edit(self, op: EditOp) -> Outcome:
+        """Apply `op` at the slider time and save it compare-and-swap."""
+        with self.lock:
+            entry, sc, src = self.entry, self.sidecar, self.source
+            if entry is None or src is None:
+                return Outcome("refused", "pick an episode first")
+            if sc is None:
+                if self.sidecar_error:
+                    return Outcome("refused", self.sidecar_error)
+                return Outcome("refused", NO_SIDECAR.format(path=entry.key, task=self.catalog.task))
+            now, t = self.clock(), self.t_ns
+            step_at = src.episode.step_at
+            try:
+                if op == "add":
+                    new = edits.add_keyframe(sc, t, step_at, now)
+                elif op == "delete":
+                    new = edits.delete_keyframe(sc, t, now)
+                elif op == "nudge_back":
+                    new = edits.nudge_keyframe(sc, t, -1, step_at, now)
+                elif op == "nudge_forward":
+                    new = edits.nudge_keyframe(sc, t, 1, step_at, now)
+                else:
+                    new = edits.accept(sc, now)
+            except edits.EditError as e:
+                return Outcome("refused", str(e))
+            return self._save(entry, new)
+
+    def _save(self, entry: Entry, new: Sidecar) -> Outcome:
+        bases = [self.catalog.out_dir] if self.catalog.out_dir else self.catalog.bases
+        if entry.sidecar.exists() and not is_inside(entry.sidecar, bases):
+            return Outcome(
+                "refused", f"{entry.sidecar}: resolves outside the given folders; not written"
+            )
+        try:
+            saved = save(entry.sidecar, new, expected_revision=self.loaded_revision)
+        except SidecarConflict as e:
+            self.reload()
+            return Outcome(
+                "conflict",
+                f"{entry.key}: the sidecar changed on disk (revision "
+                f"{e.current_revision}); nothing was overwritten. Showing the new "
+                "state: redo your edit if it is still needed.",
+            )
+        except (BppError, OSError) as e:
+            return Outcome("error", f"{entry.sidecar}: could not save ({e})")
+        self.sidecar, self.loaded_revision = saved, saved.review.revision
+        return Outcome("saved", f"saved {entry.key} (revision {saved.review.revision})")
