@@ -103,6 +103,11 @@ class RunStats:
     started: float = field(default_factory=time.monotonic)
 
 
+def _episode_key(path: Path, sha: str) -> str:
+    """Identifies one episode within a run (identical files at two paths stay apart)."""
+    return f"{sha}:{path}"
+
+
 class Labeler:
     """Labels episodes with one backend. Use `await run(items)`; see `LabelConfig`."""
 
@@ -195,7 +200,7 @@ class Labeler:
         finally:
             forget = getattr(self.backend, "forget", None)
             if forget is not None:
-                forget(sha)
+                forget(_episode_key(path, sha))
         return self._write(path, out_path, existing, plan, queries, detector, ep_ref, est)
 
     def _prepare(
@@ -224,8 +229,10 @@ class Labeler:
             ):
                 return None, detector, ep_ref
             if not cfg.dry_run:
-                self.backend.prepare(episode, sha)
-            plan = plan_episode(episode, task, sha, cfg.rate_hz, cfg.cameras, cfg.max_image_side)
+                self.backend.prepare(episode, _episode_key(path, sha))
+            plan = plan_episode(
+                episode, task, _episode_key(path, sha), cfg.rate_hz, cfg.cameras, cfg.max_image_side
+            )
         return plan, detector, ep_ref
 
     def _write(

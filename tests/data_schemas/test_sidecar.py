@@ -1,0 +1,179 @@
+"""Sidecar schema, validation, atomic compare-and-swap saves."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from data_schemas import sidecar as sc
+from data_schemas.errors import SidecarConflict, SidecarError
+
+
+def make_sidecar(n_queries: int = 5, keyframes: tuple[int, ...] = (2,)) -> sc.Sidecar:
+    qs = tuple(
+        sc.Query(
+            k * 10**9, "yes" if k in keyframes else "no", "YES" if k in keyframes else "NO", 12.5
+        )
+        for k in range(n_queries)
+    )
+    return sc.Sidecar(
+        episode=sc.EpisodeRef("ep.mcap", "ab" * 32, 0, n_queries * 10**9),
+        task=sc.TaskRef("drawer_search", "cd" * 32),
+        detector=sc.DetectorInfo(
+            "stub", "ground-truth", 1.0, ("/cam_wrist",), params=(("fpr", "0"),)
+        ),
+        queries=qs,
+        keyframes=tuple(sc.Keyframe(k * 10**9, k * 50, "vlm") for k in keyframes),
+        complete=True,
+    )
+
+
+def test_round_trip_is_exact_and_has_the_design_fields() -> None:
+    s = make_sidecar()
+    text = sc.dumps(s)
+    obj = json.loads(text)
+    assert obj["schema"] == "bpp.keyframes/1"
+    assert set(obj) == {
+        "schema",
+        "episode",
+        "task",
+        "detector",
+        "queries",
+        "keyframes",
+        "complete",
+        "review",
+    }
+    assert set(obj["episode"]) >= {"path", "sha256", "start_ns", "end_ns"}
+    assert set(obj["queries"][0]) >= {"t_ns", "answer", "raw", "latency_ms"}
+    assert set(obj["keyframes"][0]) == {"t_ns", "step", "source"}
+    assert obj["review"] == {"status": "unreviewed", "revision": 0, "history": []}
+    assert sc.loads(text) == s
+    assert sc.dumps(sc.loads(text)) == text
+
+
+@pytest.mark.parametrize(
+    ("mutate", "fragment"),
+    [
+        (lambda o: o.update(schema="bpp.keyframes/2"), "schema"),
+        (lambda o: o["keyframes"].append(dict(o["keyframes"][0])), "strictly increasing"),
+        (lambda o: o["keyframes"][0].update(t_ns=-1), "out of range"),
+        (lambda o: o["keyframes"][0].update(t_ns=10**12), "outside the episode"),
+        (lambda o: o["keyframes"][0].update(step="3"), "integer"),
+        (lambda o: o["keyframes"][0].update(source="robot"), "source"),
+        (lambda o: o["queries"][0].update(answer="maybe"), "answer"),
+        (lambda o: o["queries"][0].update(latency_ms=-3), "negative"),
+        (lambda o: o["review"].update(status="done"), "status"),
+        (lambda o: o.update(complete="yes"), "complete"),
+        (lambda o: o.pop("episode"), "episode"),
+        (lambda o: o["detector"].update(rate_hz=0), "rate_hz"),
+        (lambda o: o["detector"].update(cameras="/cam"), "cameras"),
+    ],
+)
+def test_invalid_sidecars_are_rejected_with_the_field(mutate, fragment) -> None:
+    obj = json.loads(sc.dumps(make_sidecar()))
+    mutate(obj)
+    with pytest.raises(SidecarError) as e:
+        sc.loads(json.dumps(obj), "x.json")
+    assert fragment in str(e.value) and str(e.value).startswith("x.json:")
+
+
+def test_nan_and_non_json_are_rejected() -> None:
+    text = sc.dumps(make_sidecar()).replace('"latency_ms": 12.5', '"latency_ms": NaN', 1)
+    with pytest.raises(SidecarError, match="JSON"):
+        sc.loads(text)
+    with pytest.raises(SidecarError, match="JSON"):
+        sc.loads(b"\xff\xfe{")
+    with pytest.raises(SidecarError):
+        sc.loads("[1, 2]")
+
+
+def test_huge_keyframe_lists_are_rejected() -> None:
+    obj = json.loads(sc.dumps(make_sidecar()))
+    obj["keyframes"] = [
+        {"t_ns": i, "step": 0, "source": "vlm"} for i in range(sc.MAX_KEYFRAMES + 1)
+    ]
+    obj["episode"]["end_ns"] = 10**12
+    with pytest.raises(SidecarError, match="limit"):
+        sc.loads(json.dumps(obj))
+
+
+def test_save_is_compare_and_swap(tmp_path: Path) -> None:
+    p = tmp_path / "ep.mcap.drawer_search.keyframes.json"
+    first = sc.save(p, make_sidecar(), None)
+    assert first.review.revision == 0
+    with pytest.raises(SidecarConflict) as e:
+        sc.save(p, make_sidecar(), None)  # expected no file, there is one
+    assert e.value.current_revision == 0
+    second = sc.save(p, make_sidecar(keyframes=(1,)), 0)
+    assert second.review.revision == 1
+    with pytest.raises(SidecarConflict):
+        sc.save(p, make_sidecar(keyframes=(3,)), 0)  # stale writer
+    assert sc.load(p).keyframes == second.keyframes  # nothing overwritten
+    assert [f.name for f in tmp_path.iterdir() if f.suffix == ".tmp"] == []
+
+
+def test_overwrite_bumps_past_the_current_revision(tmp_path: Path) -> None:
+    p = tmp_path / "s.json"
+    sc.save(p, make_sidecar(), None)
+    sc.save(p, make_sidecar(), 0)
+    assert sc.overwrite(p, make_sidecar()).review.revision == 2
+    p.write_text("garbage")
+    assert sc.overwrite(p, make_sidecar()).review.revision == 0
+
+
+def test_sidecar_path_next_to_episode_and_under_out(tmp_path: Path) -> None:
+    ep = tmp_path / "data" / "day1" / "ep_7"
+    assert sc.sidecar_path(ep, "t") == tmp_path / "data" / "day1" / "ep_7.t.keyframes.json"
+    out = sc.sidecar_path(ep, "t", tmp_path / "out", tmp_path / "data")
+    assert out == tmp_path / "out" / "day1" / "ep_7.t.keyframes.json"
+
+
+@given(
+    st.lists(st.integers(0, 10**6), unique=True, max_size=30),
+    st.sampled_from(sc.STATUSES),
+    st.integers(0, 10**6),
+)
+def test_load_dump_round_trip_property(times, status, revision) -> None:
+    times = sorted(times)
+    base = make_sidecar()
+    s = dataclasses.replace(
+        base,
+        episode=dataclasses.replace(base.episode, end_ns=10**6),
+        queries=tuple(sc.Query(t, "no", "NO", 1.0) for t in times),
+        keyframes=tuple(sc.Keyframe(t, i, "human") for i, t in enumerate(times)),
+        review=sc.Review(status, revision, (sc.Edit("add", 1, 2, "2026-01-01T00:00:00Z", 1),)),
+    )
+    assert sc.loads(sc.dumps(s)) == s
+
+
+@given(
+    st.recursive(
+        st.none()
+        | st.booleans()
+        | st.integers()
+        | st.floats(allow_nan=False)
+        | st.text(max_size=5),
+        lambda kids: (
+            st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4)
+        ),
+        max_leaves=20,
+    )
+)
+def test_arbitrary_json_only_raises_sidecar_error(obj) -> None:
+    try:
+        sc.sidecar_from_obj(obj)
+    except SidecarError:
+        pass
+
+
+def test_finite_check_covers_infinity() -> None:
+    obj = json.loads(sc.dumps(make_sidecar()))
+    obj["queries"][0]["latency_ms"] = math.inf
+    with pytest.raises(SidecarError):
+        sc.sidecar_from_obj(obj)
