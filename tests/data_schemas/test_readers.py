@@ -132,10 +132,9 @@ def test_truncated_files_of_every_format_are_refused(make_episode, fmt, tmp_path
     target = files[0]
     data = target.read_bytes()
     target.write_bytes(data[: len(data) * 2 // 3])
-    with pytest.raises(EpisodeError) as e:
-        with open_episode(path) as ep:
-            for cam in ep.image_topics():
-                ep.frames(cam, [int(t) for t in ep.topics[cam].times_ns])
+    with pytest.raises(EpisodeError) as e, open_episode(path) as ep:
+        for cam in ep.image_topics():
+            ep.frames(cam, [int(t) for t in ep.topics[cam].times_ns])
     assert "\n" not in str(e.value)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -166,10 +167,8 @@ def test_load_dump_round_trip_property(times, status, revision) -> None:
     )
 )
 def test_arbitrary_json_only_raises_sidecar_error(obj) -> None:
-    try:
+    with contextlib.suppress(SidecarError):
         sc.sidecar_from_obj(obj)
-    except SidecarError:
-        pass
 
 
 def test_finite_check_covers_infinity() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import random
 import time
 
@@ -38,7 +39,7 @@ def test_rate_limiter_spaces_request_starts() -> None:
         return starts
 
     starts = sorted(asyncio.run(main()))
-    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(starts)]
     assert min(gaps) >= 0.045
     assert starts[-1] - starts[0] >= 0.24
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -21,7 +23,7 @@ def test_query_times_follow_the_design_formula() -> None:
 def test_query_times_property(start, length, rate) -> None:
     ts = query_times(start, start + length, rate)
     assert ts[0] == start
-    assert all(b > a for a, b in zip(ts, ts[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(ts))
     assert ts[-1] <= start + length
     # no drift: the k-th time is exactly start + round(k / rate)
     k = len(ts) - 1
@@ -42,9 +44,9 @@ def test_rising_edges_examples() -> None:
 @given(answers, st.none() | st.integers(1, 5))
 def test_edges_are_increasing_yes_and_separated_by_no(ans, cap) -> None:
     edges = rising_edges(ans, cap)
-    assert all(b > a for a, b in zip(edges, edges[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(edges))
     assert all(ans[k] == "yes" for k in edges)
-    for a, b in zip(edges, edges[1:], strict=False):
+    for a, b in itertools.pairwise(edges):
         assert "no" in ans[a + 1 : b]
     if cap is not None:
         assert len(edges) <= cap

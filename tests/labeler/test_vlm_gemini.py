@@ -1,0 +1,161 @@
+"""GeminiBackend through the real google-genai SDK against FakeGeminiServer on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from labeler.vlm import BackendConfig
+from labeler.vlm.base import AuthError, RetryableError, VlmReply, VlmRequest
+from labeler.vlm.gemini import DEFAULT_MODEL, GeminiBackend
+from labeler.vlm.http_errors import BackendConfigError
+from tests.fakes.fault_matrix import MATRIX, Case
+from tests.fakes.vlm_requests import sample_request
+from tests.fakes.vlm_servers import Fault, FakeGeminiServer
+
+KEY = "AIzaCANARY-gemini-0123456789"
+
+
+@pytest.fixture
+def server() -> Iterator[FakeGeminiServer]:
+    with FakeGeminiServer(api_key=KEY) as srv:
+        yield srv  # type: ignore[misc]
+
+
+def ask_all(srv: FakeGeminiServer, requests: list[VlmRequest], timeout_s: float = 10.0,
+            model: str = "") -> list[VlmReply | BaseException]:
+    """Ask each request concurrently through one backend; replies or raised errors."""
+
+    async def run() -> list[Any]:
+        backend = GeminiBackend(BackendConfig(model=model, base_url=srv.url, api_key=KEY))
+        try:
+            return await asyncio.gather(
+                *(backend.ask(r, timeout_s) for r in requests), return_exceptions=True
+            )
+        finally:
+            await backend.aclose()
+
+    return asyncio.run(run())
+
+
+def ask(srv: FakeGeminiServer, request: VlmRequest, timeout_s: float = 10.0) -> VlmReply:
+    (out,) = ask_all(srv, [request], timeout_s)
+    if isinstance(out, BaseException):
+        raise out
+    return out
+
+
+def test_yes_and_no_answers(server: FakeGeminiServer) -> None:
+    yes, no = ask_all(server, [sample_request(yes=True, seed=1), sample_request(seed=2)])
+    assert isinstance(yes, VlmReply) and yes.text == "YES"
+    assert isinstance(no, VlmReply) and no.text == "NO"
+
+
+def test_images_arrive_byte_identical_after_their_captions(server: FakeGeminiServer) -> None:
+    request = sample_request(seed=3, strict=True)
+    ask(server, request)
+    (got,) = server.requests
+    assert got.images == tuple(img.jpeg for img in request.images)
+    # caption, image, caption, image, ..., prompt last
+    assert got.texts == (*(img.caption for img in request.images), request.text)
+    parts = got.body["contents"][0]["parts"] if got.body else []
+    kinds = ["text" if "text" in p else "image" for p in parts]
+    assert kinds == ["text", "image"] * len(request.images) + ["text"]
+    assert got.body and got.body["generationConfig"]["temperature"] == 0
+
+
+def test_default_model_key_in_header_not_url(server: FakeGeminiServer) -> None:
+    ask(server, sample_request())
+    (got,) = server.requests
+    assert got.model == DEFAULT_MODEL
+    assert got.headers["x-goog-api-key"] == KEY
+    assert KEY not in got.path
+
+
+def test_token_usage_is_parsed(server: FakeGeminiServer) -> None:
+    reply = ask(server, sample_request(yes=True))
+    (got,) = server.requests
+    assert got.tokens_in > 4 * 258
+    assert (reply.tokens_in, reply.tokens_out) == (got.tokens_in, got.tokens_out)
+
+
+@pytest.mark.parametrize("case", MATRIX, ids=[c.id for c in MATRIX])
+def test_fault_is_classified_after_exactly_one_request(
+    server: FakeGeminiServer, case: Case
+) -> None:
+    server.set_faults([case.fault])
+    (err,) = ask_all(server, [sample_request()])
+    assert type(err) is case.error, err
+    assert server.request_count == 1  # no SDK-level retry
+    assert isinstance(err, Exception)
+    message = str(err)
+    assert "\n" not in message and KEY not in message
+    if isinstance(err, RetryableError):
+        assert err.status == case.status
+        if case.retry_after is None:
+            assert err.retry_after is None
+        else:
+            assert err.retry_after == pytest.approx(case.retry_after, abs=30)
+    if isinstance(err, AuthError):
+        assert "GEMINI_API_KEY" in message
+
+
+def test_retry_info_delay_in_the_body_is_honoured(server: FakeGeminiServer) -> None:
+    server.set_faults([Fault.http(429, retry_delay="17s")])
+    (err,) = ask_all(server, [sample_request()])
+    assert isinstance(err, RetryableError) and err.retry_after == 17.0
+
+
+def test_hang_is_cut_at_the_timeout(server: FakeGeminiServer) -> None:
+    server.set_faults([Fault.hang()])
+    (err,) = ask_all(server, [sample_request()], timeout_s=0.5)
+    assert isinstance(err, RetryableError)
+    assert "within 0.5 s" in str(err)  # our deadline fired, not the server's hang limit
+    assert server.request_count == 1
+
+
+def test_wrong_key_is_an_auth_error_without_the_key() -> None:
+    with FakeGeminiServer(api_key="the-real-key") as srv:
+        (err,) = ask_all(srv, [sample_request()])
+    assert isinstance(err, AuthError)
+    assert "GEMINI_API_KEY" in str(err) and KEY not in str(err)
+
+
+def test_refused_connection_is_retryable() -> None:
+    with FakeGeminiServer() as srv:
+        pass  # stopped: its port now refuses connections
+    (err,) = ask_all(srv, [sample_request()])
+    assert isinstance(err, RetryableError) and err.status is None
+
+
+def test_key_never_logged_at_debug(server: FakeGeminiServer, caplog: pytest.LogCaptureFixture
+                                   ) -> None:
+    server.set_faults([Fault.ok(), Fault.http(500), Fault.http(401)])
+    with caplog.at_level(logging.DEBUG):
+        ask_all(server, [sample_request(seed=s) for s in range(3)])
+    assert "HTTP Request" in caplog.text  # httpx2's INFO line was captured
+    assert KEY not in caplog.text
+
+
+def test_64_asks_in_flight_at_once(server: FakeGeminiServer) -> None:
+    server.latency_s = 0.5
+    requests = [sample_request(yes=i % 2 == 0, seed=i) for i in range(64)]
+    replies = ask_all(server, requests)
+    assert [getattr(r, "text", r) for r in replies] == ["YES", "NO"] * 32
+    assert server.request_count == 64
+    assert server.max_in_flight == 64
+    assert all(server.nodelay)
+
+
+def test_params_and_missing_key() -> None:
+    backend = GeminiBackend(BackendConfig(model="gemini-3-pro", api_key=KEY))
+    assert backend.model == "gemini-3-pro" and backend.cacheable and backend.name == "gemini"
+    assert backend.params()["temperature"] == "0"
+    assert all(isinstance(v, str) for v in backend.params().values())
+    asyncio.run(backend.aclose())
+    with pytest.raises(BackendConfigError, match="GEMINI_API_KEY"):
+        GeminiBackend(BackendConfig(api_key=None))
