@@ -1,0 +1,154 @@
+"""Training configuration: one frozen dataclass, named presets in Python (no YAML).
+
+`PRESETS["paper"]` follows the paper's appendix (ResNet34 per camera, 7-layer 512-wide
+transformer decoder, 8 heads, dropout 0.1, chunk 50, 224 px). `PRESETS["small"]` keeps the
+same structure at a size that trains in minutes on two CPU cores.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal, get_args
+
+Method = Literal["current", "naive", "ptp", "bpp", "oracle"]
+METHODS: tuple[Method, ...] = get_args(Method)
+Backbone = Literal["resnet10", "resnet18", "resnet34"]
+BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
+Precision = Literal["auto", "bf16", "fp32"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that decides what a run computes. Saved as JSON in the run folder."""
+
+    #: Task name (data_schemas.tasks); selects history horizon/stride and the sidecars.
+    task: str = "drawer_search"
+    #: History method: current | naive | ptp | bpp | oracle (paper section 4).
+    method: Method = "bpp"
+    #: Name of the preset this config started from (informational).
+    preset: str = "small"
+    #: Image topics to use; empty means every image topic of the first episode.
+    cameras: tuple[str, ...] = ()
+    #: Square training resolution, px; frames are resized (aspect ratio not kept).
+    image_size: int = 64
+    #: Image encoder: BasicBlock ResNet depth.
+    backbone: Backbone = "resnet10"
+    #: Channels of the first ResNet stage (64 is the standard ResNet; smaller is narrower).
+    encoder_width: int = 16
+    #: Transformer width (token size).
+    d_model: int = 128
+    #: Transformer decoder layers.
+    n_layers: int = 2
+    #: Attention heads.
+    n_heads: int = 4
+    #: Dropout in the transformer.
+    dropout: float = 0.0
+    #: Actions predicted per sample (the action chunk), steps of the action stream.
+    chunk: int = 50
+    #: Training steps (optimizer updates).
+    steps: int = 2000
+    #: Global batch size (split across DDP processes).
+    batch_size: int = 32
+    #: Peak learning rate of AdamW.
+    lr: float = 3e-4
+    #: AdamW weight decay.
+    weight_decay: float = 1e-4
+    #: Linear warm-up steps before the cosine decay.
+    warmup_steps: int = 100
+    #: Final learning rate as a fraction of `lr` at the end of the cosine decay.
+    min_lr_ratio: float = 0.1
+    #: Gradient-norm clip (0 disables).
+    grad_clip: float = 1.0
+    #: Keyframe detection latency Delta for training, seconds (K_t^Delta, paper eq. 2).
+    latency_s: float = 3.0
+    #: Naive/PTP window horizon, seconds; None uses the task's `history_horizon_s`.
+    history_horizon_s: float | None = None
+    #: Naive/PTP window stride, seconds; None uses the task's `history_stride_s`.
+    history_stride_s: float | None = None
+    #: Weight of the PTP past-action loss.
+    ptp_weight: float = 1.0
+    #: DDPM diffusion steps used in training.
+    diffusion_steps: int = 100
+    #: DDIM steps used by the inference sampler.
+    inference_steps: int = 10
+    #: EMA decay of the weights kept for inference.
+    ema_decay: float = 0.995
+    #: Seed for initialisation, data order, noise and dropout.
+    seed: int = 0
+    #: "auto" (cuda if available, else cpu), "cpu", "cuda", "cuda:1", ...
+    device: str = "auto"
+    #: Matmul precision: auto (bf16 autocast on CUDA, fp32 on CPU), bf16 or fp32.
+    precision: Precision = "auto"
+    #: Log a metrics line every N steps.
+    log_every: int = 10
+    #: Save a checkpoint every N steps (and at the end).
+    ckpt_every: int = 500
+    #: DataLoader worker processes (0: load in the training process).
+    num_workers: int = 0
+    #: Frame cache folder; None uses RUN_DIR/../.bpp_frame_cache.
+    cache_dir: str | None = None
+
+    def replace(self, **kw: Any) -> TrainConfig:
+        return dataclasses.replace(self, **kw)
+
+    def to_json(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["cameras"] = list(self.cameras)
+        return d
+
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        kw = {k: v for k, v in d.items() if k in known}
+        if "cameras" in kw:
+            kw["cameras"] = tuple(kw["cameras"])
+        return TrainConfig(**kw)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    "paper": TrainConfig(
+        preset="paper",
+        image_size=224,
+        backbone="resnet34",
+        encoder_width=64,
+        d_model=512,
+        n_layers=7,
+        n_heads=8,
+        dropout=0.1,
+        chunk=50,
+        steps=100_000,
+        batch_size=64,
+        lr=1e-4,
+        warmup_steps=1000,
+        ema_decay=0.999,
+        log_every=50,
+        ckpt_every=5000,
+        num_workers=4,
+    ),
+    "small": TrainConfig(
+        preset="small",
+        image_size=64,
+        backbone="resnet10",
+        encoder_width=16,
+        d_model=128,
+        n_layers=2,
+        n_heads=4,
+        dropout=0.0,
+        chunk=50,
+        steps=2000,
+        batch_size=32,
+        lr=3e-4,
+        warmup_steps=100,
+        ema_decay=0.995,
+        log_every=10,
+        ckpt_every=500,
+        num_workers=0,
+    ),
+}
+
+
+def make_config(preset: str = "small", **overrides: Any) -> TrainConfig:
+    """The preset called `preset` with `overrides` applied (None values are ignored)."""
+    base = PRESETS[preset]
+    return base.replace(**{k: v for k, v in overrides.items() if v is not None})

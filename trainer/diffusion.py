@@ -1,0 +1,90 @@
+"""DDPM training objective, a DDIM sampler for inference, and EMA weights.
+
+Schedule: squared-cosine betas (Nichol & Dhariwal), `steps` training steps, epsilon
+prediction. The sampler runs DDIM (eta = 0) over `n` evenly spaced steps of the schedule.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+from torch import Tensor, nn
+
+
+def cosine_alpha_bars(steps: int, max_beta: float = 0.999) -> Tensor:
+    """Cumulative alpha products (steps,) float64 of the squared-cosine schedule."""
+
+    def f(t: float) -> float:
+        return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
+
+    betas = [min(1 - f((i + 1) / steps) / f(i / steps), max_beta) for i in range(steps)]
+    return torch.cumprod(1 - torch.tensor(betas, dtype=torch.float64), 0)
+
+
+class Diffusion:
+    """Noise schedule and the two uses of it: training targets and sampling."""
+
+    def __init__(self, steps: int = 100) -> None:
+        self.steps = steps
+        self.alpha_bars = cosine_alpha_bars(steps).float()
+
+    def add_noise(self, x0: Tensor, noise: Tensor, k: Tensor) -> Tensor:
+        """q(x_k | x_0): x0, noise (B, ...) and integer steps k (B,) -> noisy (B, ...)."""
+        ab = self.alpha_bars.to(x0.device)[k].view(-1, *([1] * (x0.dim() - 1)))
+        return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+
+    def loss(self, eps_pred: Tensor, noise: Tensor, mask: Tensor) -> Tensor:
+        """Masked epsilon MSE: preds/noise (B, chunk, A), mask (B, chunk) bool -> scalar."""
+        m = mask.to(eps_pred.dtype)[..., None]
+        se = (eps_pred.float() - noise) ** 2 * m
+        return se.sum() / (m.sum() * noise.shape[-1]).clamp(min=1)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        eps_fn: Callable[[Tensor, Tensor], Tensor],
+        shape: tuple[int, ...],
+        n: int,
+        generator: torch.Generator | None = None,
+        device: torch.device | str = "cpu",
+    ) -> Tensor:
+        """DDIM (eta = 0) with `n` steps. `eps_fn(x_k, k (B,)) -> eps`. Returns x_0 (shape)."""
+        x = torch.randn(shape, generator=generator, device="cpu").to(device)
+        ab = self.alpha_bars.to(device)
+        ks = torch.linspace(self.steps - 1, 0, max(1, n)).round().long().tolist()
+        for i, k in enumerate(ks):
+            kk = torch.full((shape[0],), k, dtype=torch.long, device=device)
+            eps = eps_fn(x, kk).float()
+            a = ab[k]
+            x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
+            a_prev = ab[ks[i + 1]] if i + 1 < len(ks) else torch.tensor(1.0, device=device)
+            x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
+        return x
+
+
+class Ema:
+    """Exponential moving average of a module's floating-point parameters and buffers.
+
+    Decay warms up as min(decay, (1 + n) / (10 + n)) so early weights are not frozen in.
+    """
+
+    def __init__(self, model: nn.Module, decay: float) -> None:
+        self.decay = decay
+        self.updates = 0
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.updates += 1
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        for k, v in model.state_dict().items():
+            s = self.shadow[k]
+            if s.dtype.is_floating_point:
+                s.mul_(d).add_(v.detach(), alpha=1 - d)
+            else:
+                s.copy_(v)
+
+    def copy_to(self, model: nn.Module) -> None:
+        model.load_state_dict(self.shadow)

@@ -1,0 +1,205 @@
+"""Episodes as arrays for training: actions, proprio, cached frames, task vector, keyframes.
+
+Everything is read once per run at startup; the training loop then only indexes arrays and
+memory-mapped frames.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from data_schemas.episode import Episode, vector_from_msg
+from data_schemas.errors import BppError, EpisodeError
+from data_schemas.hashing import episode_sha256
+from data_schemas.messages import JOINT_STATE
+from data_schemas.readers import open_episode
+from data_schemas.sidecar import load as load_sidecar
+from data_schemas.sidecar import sidecar_path
+from data_schemas.tasks import Task
+from trainer.frame_cache import CachedFrames, cached_frames
+
+ACTION_TOPIC = "/action"
+PROPRIO_TOPIC = "/joint_states"
+
+
+class DatasetError(BppError):
+    """The episodes cannot make a training set (missing sidecar, mismatched dims, ...)."""
+
+
+@dataclass(frozen=True)
+class EpisodeArrays:
+    """One episode, ready for sampling. Times are ns on the episode clock.
+
+    `actions`: (S, A) float32 at `action_times` (S,); `proprio`: (P, D) float32 at
+    `proprio_times`; `cameras[c]`: cached frames of camera c; `task_vector`: (V,) float32
+    (V may be 0); `keyframes_ns`: (K,) int64 keyframe query times from the sidecar
+    (bpp only, else empty); `oracle`: (O, Do) float32 at `oracle_times` (oracle only).
+    """
+
+    path: Path
+    sha256: str
+    start_ns: int
+    end_ns: int
+    action_times: np.ndarray
+    actions: np.ndarray
+    proprio_times: np.ndarray
+    proprio: np.ndarray
+    cameras: tuple[CachedFrames, ...]
+    task_vector: np.ndarray
+    keyframes_ns: np.ndarray
+    oracle_times: np.ndarray
+    oracle: np.ndarray
+
+
+def _vectors(ep: Episode, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    times, rows = [], []
+    for t, msg in ep.reader.iter_topic(topic):
+        times.append(t)
+        rows.append(vector_from_msg(msg))
+    if not rows:
+        raise EpisodeError(f"{ep.path}: {topic} has no messages; record the episode again")
+    dims = {r.shape[0] for r in rows}
+    if len(dims) != 1:
+        raise EpisodeError(f"{ep.path}: {topic} messages have different lengths {sorted(dims)}")
+    return np.asarray(times, dtype=np.int64), np.stack(rows).astype(np.float32)
+
+
+def _action_topic(ep: Episode) -> str:
+    if ACTION_TOPIC in ep.topics and ep.topics[ACTION_TOPIC].count:
+        return ACTION_TOPIC
+    cands = sorted(n for n, t in ep.topics.items() if "action" in n and t.count)
+    if not cands:
+        raise EpisodeError(f"{ep.path}: no {ACTION_TOPIC} topic; training needs recorded actions")
+    return cands[0]
+
+
+def _proprio_topic(ep: Episode, action_topic: str) -> str:
+    if PROPRIO_TOPIC in ep.topics and ep.topics[PROPRIO_TOPIC].count:
+        return PROPRIO_TOPIC
+    cands = sorted(
+        n
+        for n, t in ep.topics.items()
+        if t.msgtype == JOINT_STATE and n != action_topic and t.count
+    )
+    if not cands:
+        raise EpisodeError(f"{ep.path}: no {PROPRIO_TOPIC} topic; training needs joint states")
+    return cands[0]
+
+
+def _task_vector(ep: Episode) -> np.ndarray:
+    raw = ep.metadata("bpp.episode").get("task_vector", "[]")
+    try:
+        vec = json.loads(raw)
+        arr = np.asarray(vec, dtype=np.float32).reshape(-1)
+    except (ValueError, TypeError):
+        raise EpisodeError(
+            f"{ep.path}: metadata bpp.episode task_vector is not a JSON list "
+            "of numbers; record the episode again"
+        ) from None
+    return arr
+
+
+def _keyframes(path: Path, sha256: str, task: Task) -> np.ndarray:
+    sc_path = sidecar_path(path, task.name)
+    if not sc_path.exists():
+        raise DatasetError(
+            f"{path}: no sidecar {sc_path.name}; run `bpp-label {path} --task {task.name}` first"
+        )
+    sc = load_sidecar(sc_path)
+    if sc.episode.sha256 != sha256:
+        raise DatasetError(
+            f"{sc_path}: labels a different version of the episode (sha256 "
+            f"mismatch); relabel with `bpp-label {path} --task {task.name}`"
+        )
+    if not sc.complete and not sc.human_reviewed:
+        print(
+            f"warning: {sc_path}: incomplete ({sc.n_unknown} unknown answers); using the "
+            "keyframes found so far",
+            file=sys.stderr,
+        )
+    # Human-reviewed keyframes are taken as they are: no cap or re-derivation here.
+    return np.asarray([k.t_ns for k in sc.keyframes], dtype=np.int64)
+
+
+def _oracle(ep: Episode) -> tuple[np.ndarray, np.ndarray]:
+    if not ep.has_ground_truth():
+        raise DatasetError(
+            f"{ep.path}: no /bpp/ground_truth topic; --method oracle needs sim "
+            "episodes (bpp-sim record)"
+        )
+    recs = ep.ground_truth()
+    rows = []
+    for t, rec in recs:
+        o = rec.get("oracle")
+        if not isinstance(o, list):
+            raise DatasetError(f"{ep.path}: /bpp/ground_truth at t={t} has no 'oracle' list")
+        rows.append(np.asarray(o, dtype=np.float32))
+    dims = {r.shape for r in rows}
+    if len(dims) != 1:
+        raise DatasetError(f"{ep.path}: oracle vectors change length within the episode")
+    return np.asarray([t for t, _ in recs], dtype=np.int64), np.stack(rows)
+
+
+def choose_cameras(first: Episode, override: tuple[str, ...]) -> tuple[str, ...]:
+    """`override` (the --cameras flags) checked against the episode, else all image topics."""
+    return tuple(first.select_cameras((), override) if override else first.image_topics())
+
+
+def load_episode(
+    path: Path, task: Task, method: str, cameras: tuple[str, ...], size: int, cache_dir: Path
+) -> EpisodeArrays:
+    """Read one episode (and its sidecar for bpp). Raises `BppError` naming the file."""
+    sha = episode_sha256(path)
+    with open_episode(path) as ep:
+        missing = [c for c in cameras if c not in ep.image_topics()]
+        if missing:
+            raise EpisodeError(
+                f"{path}: camera {missing[0]} not found; image topics: "
+                f"{', '.join(ep.image_topics())}. Fix --cameras"
+            )
+        a_topic = _action_topic(ep)
+        a_t, a = _vectors(ep, a_topic)
+        p_t, p = _vectors(ep, _proprio_topic(ep, a_topic))
+        cams = tuple(cached_frames(ep, sha, c, size, cache_dir) for c in cameras)
+        kf = _keyframes(path, sha, task) if method == "bpp" else np.zeros(0, np.int64)
+        if method == "oracle":
+            o_t, o = _oracle(ep)
+        else:
+            o_t, o = np.zeros(0, np.int64), np.zeros((0, 0), np.float32)
+        return EpisodeArrays(
+            path=path,
+            sha256=sha,
+            start_ns=ep.start_ns,
+            end_ns=ep.end_ns,
+            action_times=a_t,
+            actions=a,
+            proprio_times=p_t,
+            proprio=p,
+            cameras=cams,
+            task_vector=_task_vector(ep),
+            keyframes_ns=kf,
+            oracle_times=o_t,
+            oracle=o,
+        )
+
+
+def check_dims(eps: list[EpisodeArrays]) -> None:
+    """All episodes must agree on action, proprio, task-vector and oracle sizes."""
+    first = eps[0]
+    for e in eps[1:]:
+        for name, a, b in (
+            ("action", e.actions.shape[1], first.actions.shape[1]),
+            ("proprio", e.proprio.shape[1], first.proprio.shape[1]),
+            ("task vector", e.task_vector.shape[0], first.task_vector.shape[0]),
+            ("oracle", e.oracle.shape[1], first.oracle.shape[1]),
+        ):
+            if a != b:
+                raise DatasetError(
+                    f"{e.path}: {name} size {a} differs from {b} in "
+                    f"{first.path}; train on episodes of one robot and task"
+                )

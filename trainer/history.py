@@ -1,0 +1,67 @@
+"""Which past moments a sample conditions on: latency-masked keyframes and naive windows.
+
+Pure functions over integer nanosecond times, so they can be property-tested and shared by
+the dataset (training) and the policy (inference).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from data_schemas.tasks import Task
+
+NS = 1_000_000_000
+
+
+def latency_mask(keyframe_times_ns: Sequence[int], t_ns: int, delta_ns: int) -> list[int]:
+    """K_t^Delta: the keyframes with time <= t - Delta, in their original order.
+
+    `keyframe_times_ns`: keyframe query times, ns. `delta_ns` >= 0: detection latency, ns.
+    A keyframe is never returned when it is later than `t_ns - delta_ns`.
+    """
+    if delta_ns < 0:
+        raise ValueError("latency must not be negative")
+    limit = t_ns - delta_ns
+    return [int(k) for k in keyframe_times_ns if k <= limit]
+
+
+def window_size(horizon_s: float, stride_s: float) -> int:
+    """Past frames in a naive window: horizon / stride, rounded (paper table: 25 s / 5 s = 5)."""
+    if horizon_s <= 0 or stride_s <= 0:
+        raise ValueError("history horizon and stride must be positive")
+    return max(1, round(horizon_s / stride_s))
+
+
+def naive_window(
+    t_ns: int, horizon_s: float, stride_s: float, episode_start_ns: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Uniformly strided past times before `t_ns`, oldest first.
+
+    Returns `(times_ns, valid)`: (T,) int64 times `t - k * stride` for k = T..1 (T from
+    `window_size`), and (T,) bool, False where the time would precede the episode start.
+    Invalid times are clamped to `episode_start_ns`, so no returned time ever crosses the
+    start; callers must ignore them through `valid`.
+    """
+    n = window_size(horizon_s, stride_s)
+    stride_ns = round(stride_s * NS)
+    ks = np.arange(n, 0, -1, dtype=np.int64)
+    times = np.int64(t_ns) - ks * np.int64(stride_ns)
+    valid = times >= episode_start_ns
+    return np.where(valid, times, np.int64(episode_start_ns)), valid
+
+
+def task_window(
+    task: Task, horizon_s: float | None = None, stride_s: float | None = None
+) -> tuple[float, float]:
+    """The (horizon, stride) in seconds for `task`, with optional overrides."""
+    return (
+        horizon_s if horizon_s is not None else task.history_horizon_s,
+        stride_s if stride_s is not None else task.history_stride_s,
+    )
+
+
+def newest_at_or_before(times_ns: np.ndarray, t_ns: np.ndarray | int) -> np.ndarray:
+    """Index of the newest entry of sorted `times_ns` at or before each `t_ns` (-1: none)."""
+    return np.searchsorted(times_ns, t_ns, side="right") - 1

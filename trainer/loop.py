@@ -1,0 +1,449 @@
+"""The training loop: AdamW, warm-up + cosine LR, EMA, logging, checkpoints, exact resume.
+
+Exactness: the batch of step s is a pure function of (seed, s) (`BatchPlan`), the LR a pure
+function of s (`lr_at`), and the diffusion noise, timesteps and dropout are drawn from RNGs
+seeded by (seed, s, rank) at the start of each step. A resumed run restores model, EMA,
+optimizer and step from the checkpoint and so repeats, bit for bit, what an uninterrupted
+run computes. The global torch RNG state is saved too (for anything outside the step).
+
+Non-finite guard: a batch, loss, gradient or weight that is NaN/inf (or weights beyond
+`MAX_ABS_WEIGHT`, which is how lr = 1e6 shows after one update) raises `NonFiniteError`
+within the step it happens; the CLI exits with code 3 and nothing is saved from that step.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
+
+from data_schemas.errors import BppError
+from data_schemas.readers import discover
+from data_schemas.tasks import Task
+from trainer import ddp
+from trainer.checkpoint import (
+    NonFiniteError,
+    flatten_optimizer,
+    load_checkpoint,
+    read_index,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    unflatten_optimizer,
+)
+from trainer.config import TrainConfig
+from trainer.dataset import BatchPlan, Stats, TrainingDataset, compute_stats
+from trainer.diffusion import Diffusion, Ema
+from trainer.episodes import DatasetError, check_dims, choose_cameras, load_episode
+from trainer.frame_cache import default_cache_dir
+from trainer.model import Policy
+
+EXIT_NONFINITE = 3
+MAX_ABS_WEIGHT = 1e4
+_FLOAT_KEYS = ("proprio", "actions", "task", "oracle", "past_actions")
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up to `cfg.lr` over `warmup_steps`, then cosine decay to min_lr_ratio*lr."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    span = max(1, cfg.steps - cfg.warmup_steps)
+    progress = min(1.0, (step - cfg.warmup_steps) / span)
+    floor = cfg.lr * cfg.min_lr_ratio
+    return floor + 0.5 * (cfg.lr - floor) * (1 + math.cos(math.pi * progress))
+
+
+def step_seed(seed: int, step: int, rank: int) -> int:
+    return int(np.random.default_rng([seed, step, rank, 7]).integers(0, 2**62))
+
+
+def resolve_device(cfg: TrainConfig, local_rank: int = 0) -> torch.device:
+    if cfg.device == "auto":
+        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    return torch.device(cfg.device)
+
+
+def use_bf16(cfg: TrainConfig, device: torch.device) -> bool:
+    return cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda")
+
+
+def autocast(device: torch.device, on: bool) -> Any:
+    return torch.autocast(device.type, dtype=torch.bfloat16) if on else nullcontext()
+
+
+def build_dataset(
+    paths: list[Path],
+    cfg: TrainConfig,
+    task: Task,
+    cache_dir: Path,
+    stats: Stats | None = None,
+    cameras: tuple[str, ...] | None = None,
+) -> tuple[TrainingDataset, tuple[str, ...]]:
+    """Episodes under `paths` as a dataset (frames cached under `cache_dir`)."""
+    eps_paths = discover(paths)
+    if not eps_paths:
+        raise DatasetError(
+            f"{', '.join(map(str, paths))}: no episodes found (*.mcap, *.bag or ROS 2 bag folders)"
+        )
+    if cameras is None:
+        from data_schemas.readers import open_episode
+
+        with open_episode(eps_paths[0]) as first:
+            cameras = choose_cameras(first, cfg.cameras)
+    eps = [load_episode(p, task, cfg.method, cameras, cfg.image_size, cache_dir) for p in eps_paths]
+    check_dims(eps)
+    stats = stats or compute_stats(eps, cfg, task)
+    return TrainingDataset(eps, cfg, task, stats), cameras
+
+
+def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    out = {k: v.to(device, non_blocking=True) for k, v in batch.items() if k != "frames"}
+    out["frames"] = [f.to(device, non_blocking=True) for f in batch["frames"]]
+    return out
+
+
+class Trainer:
+    """Model, EMA, optimizer and one `step(batch)`; used by `train` and the benchmark."""
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        stats: Stats,
+        n_cams: int,
+        device: torch.device,
+        info: ddp.DistInfo | None = None,
+    ) -> None:
+        self.cfg, self.stats, self.device = cfg, stats, device
+        self.info = info or ddp.DistInfo()
+        torch.manual_seed(cfg.seed)
+        self.model = Policy(cfg, stats, n_cams).to(device)
+        self.ema = Ema(self.model, cfg.ema_decay)
+        self.opt = torch.optim.AdamW(
+            self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
+        )
+        self.diffusion = Diffusion(cfg.diffusion_steps)
+        self.bf16 = use_bf16(cfg, device)
+        self.net: nn.Module = self.model
+        if self.info.enabled:
+            self.net = DistributedDataParallel(
+                self.model, device_ids=[device.index] if device.type == "cuda" else None
+            )
+
+    def step(self, batch: dict[str, Any], step: int) -> dict[str, float]:
+        """One optimizer update on `batch` (already on the device). Returns its metrics."""
+        cfg = self.cfg
+        seed = step_seed(cfg.seed, step, self.info.rank)
+        torch.manual_seed(seed)  # dropout
+        gen = torch.Generator().manual_seed(seed)
+        bad_batch = next((k for k in _FLOAT_KEYS if not bool(torch.isfinite(batch[k]).all())), None)
+        actions = batch["actions"]
+        B = actions.shape[0]
+        noise = torch.randn(actions.shape, generator=gen).to(self.device)
+        k = torch.randint(0, self.diffusion.steps, (B,), generator=gen).to(self.device)
+        noisy = self.diffusion.add_noise(actions, noise, k)
+        lr = lr_at(step, cfg)
+        for g in self.opt.param_groups:
+            g["lr"] = lr
+        self.net.train()
+        with autocast(self.device, self.bf16):
+            eps, past = self.net(batch, noisy, k)
+        loss_diff = self.diffusion.loss(eps, noise, batch["action_mask"])
+        loss = loss_diff
+        loss_ptp = torch.zeros((), device=self.device)
+        if past is not None:
+            m = batch["hist_valid"].float()[..., None]
+            se = (past.float() - batch["past_actions"]) ** 2 * m
+            loss_ptp = se.sum() / (m.sum() * past.shape[-1]).clamp(min=1)
+            loss = loss + cfg.ptp_weight * loss_ptp
+        flags = torch.stack(
+            [
+                loss.detach().float(),
+                loss_diff.detach().float(),
+                loss_ptp.detach().float(),
+                torch.tensor(float(bad_batch is not None), device=self.device),
+            ]
+        )
+        flags = ddp.all_reduce_sum(self.info, flags) / self.info.world
+        if bad_batch is not None or flags[3] > 0:
+            raise NonFiniteError(
+                f"step {step}: the batch has NaN/inf in {bad_batch or 'a rank'}; "
+                "check the episodes' actions and joint states"
+            )
+        if not bool(torch.isfinite(flags[0])):
+            raise NonFiniteError(
+                f"step {step}: loss is {float(flags[0])}; lower --lr or check the data"
+            )
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        max_norm = cfg.grad_clip if cfg.grad_clip > 0 else float("inf")
+        gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), max_norm)
+        if not bool(torch.isfinite(gnorm)):
+            raise NonFiniteError(
+                f"step {step}: gradient norm is {float(gnorm)}; lower --lr or check the data"
+            )
+        self.opt.step()
+        wmax = torch.stack([p.detach().abs().max() for p in self.model.parameters()]).max()
+        if not bool(torch.isfinite(wmax)) or float(wmax) > MAX_ABS_WEIGHT:
+            raise NonFiniteError(
+                f"step {step}: weights diverged (max |w| = {float(wmax):.3g}) "
+                f"at lr {lr:.3g}; lower --lr"
+            )
+        self.ema.update(self.model)
+        return {
+            "loss": float(flags[0]),
+            "loss_diffusion": float(flags[1]),
+            "loss_ptp": float(flags[2]),
+            "lr": lr,
+            "grad_norm": float(gnorm),
+        }
+
+    def state(
+        self,
+    ) -> tuple[
+        dict[str, torch.Tensor],
+        dict[str, torch.Tensor],
+        dict[str, torch.Tensor],
+        list[dict[str, Any]],
+    ]:
+        opt_t, groups = flatten_optimizer(self.opt.state_dict())
+        return self.model.state_dict(), self.ema.shadow, opt_t, groups
+
+    def restore(self, run_dir: Path) -> dict[str, Any]:
+        ck = load_checkpoint(run_dir)
+        self.model.load_state_dict(ck.model)
+        self.ema.shadow = {k: v.to(self.device) for k, v in ck.ema.items()}
+        self.ema.updates = int(ck.meta.get("ema_updates", 0))
+        self.opt.load_state_dict(
+            unflatten_optimizer(
+                {
+                    k: v.to(self.device) if not k.endswith(".step") else v
+                    for k, v in ck.optimizer.items()
+                },
+                ck.meta["optimizer_groups"],
+            )
+        )
+        set_rng_state(ck.meta["rng"])
+        return ck.meta
+
+
+def _batches(
+    ds: TrainingDataset, plan: BatchPlan, start: int, stop: int, workers: int
+) -> Iterator[dict[str, Any]]:
+    """Collated batches for steps [start, stop) in plan order."""
+    if workers <= 0:
+        for s in range(start, stop):
+            yield ds.collate([ds[int(i)] for i in plan.batch(s)])
+        return
+    sampler = [plan.batch(s).tolist() for s in range(start, stop)]
+    loader: torch.utils.data.DataLoader[Any] = torch.utils.data.DataLoader(
+        ds,  # type: ignore[arg-type]
+        batch_sampler=sampler,
+        collate_fn=ds.collate,
+        num_workers=workers,
+        persistent_workers=False,
+    )
+    yield from loader
+
+
+def plot_loss(run_dir: Path) -> None:
+    """metrics.jsonl -> loss.png (matplotlib, Agg backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [
+        json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line
+    ]
+    if not rows:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], lw=1)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.set_title(run_dir.name)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = run_dir / ".loss.png.tmp.png"
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(run_dir / "loss.png")
+
+
+def _trim_metrics(path: Path, before_step: int) -> None:
+    if not path.exists():
+        return
+    keep = [
+        line
+        for line in path.read_text().splitlines()
+        if line and json.loads(line)["step"] < before_step
+    ]
+    path.write_text("".join(line + "\n" for line in keep))
+
+
+@dataclass(frozen=True)
+class RunResult:
+    step: int
+    last_loss: float
+
+
+def train(
+    paths: list[Path],
+    cfg: TrainConfig,
+    task: Task,
+    run_dir: Path,
+    resume: bool = False,
+    stop_at: int | None = None,
+) -> RunResult:
+    """Train (or continue) a run in `run_dir`. Raises BppError/NonFiniteError."""
+    probe = resolve_device(cfg)
+    info = ddp.init(probe.type)
+    try:
+        return _train(paths, cfg, task, run_dir, resume, stop_at, info)
+    finally:
+        ddp.shutdown(info)
+
+
+def _train(
+    paths: list[Path],
+    cfg: TrainConfig,
+    task: Task,
+    run_dir: Path,
+    resume: bool,
+    stop_at: int | None,
+    info: ddp.DistInfo,
+) -> RunResult:
+    device = resolve_device(cfg, info.local_rank)
+    if cfg.batch_size % info.world:
+        raise BppError(f"--batch-size {cfg.batch_size} must divide by the {info.world} processes")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    meta: dict[str, Any] | None = None
+    stats: Stats | None = None
+    cameras: tuple[str, ...] | None = None
+    if resume:
+        meta = read_index(run_dir)
+        saved = TrainConfig.from_json(meta["config"])
+        # Only how long to train and how to log may change on resume; the rest is the run's.
+        cfg = saved.replace(
+            steps=cfg.steps,
+            log_every=cfg.log_every,
+            ckpt_every=cfg.ckpt_every,
+            num_workers=cfg.num_workers,
+            device=cfg.device,
+        )
+        stats = Stats.from_json(meta["stats"])
+        cameras = tuple(meta["cameras"])
+    cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir(run_dir)
+    if not info.is_main:
+        ddp.barrier(info)  # rank 0 builds the frame cache first
+    ds, cameras = build_dataset(paths, cfg, task, cache_dir, stats, cameras)
+    if info.is_main:
+        ddp.barrier(info)
+    stats = ds.stats
+    trainer = Trainer(cfg, stats, len(cameras), device, info)
+    start, time_offset = 0, 0.0
+    if resume:
+        meta = trainer.restore(run_dir)
+        start, time_offset = int(meta["step"]), float(meta.get("time_s", 0.0))
+    plan = BatchPlan(len(ds), cfg.batch_size, cfg.seed, info.rank, info.world)
+    stop = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
+    metrics_path = run_dir / "metrics.jsonl"
+    if info.is_main:
+        (run_dir / "config.json").write_text(
+            json.dumps(
+                {
+                    "config": cfg.to_json(),
+                    "stats": stats.to_json(),
+                    "cameras": list(cameras),
+                    "task": task.name,
+                    "episodes": [str(e.path) for e in ds.eps],
+                },
+                indent=1,
+            )
+            + "\n"
+        )
+        if resume:
+            _trim_metrics(metrics_path, start)
+        elif metrics_path.exists():
+            metrics_path.unlink()
+
+    def checkpoint(step: int, elapsed: float) -> None:
+        if not info.is_main:
+            return
+        model_sd, ema_sd, opt_t, groups = trainer.state()
+        save_checkpoint(
+            run_dir,
+            step,
+            model_sd,
+            ema_sd,
+            opt_t,
+            {
+                "config": cfg.to_json(),
+                "stats": stats.to_json(),
+                "cameras": list(cameras),
+                "task": task.name,
+                "optimizer_groups": groups,
+                "ema_updates": trainer.ema.updates,
+                "rng": rng_state(),
+                "time_s": elapsed,
+                "data_order": {
+                    "kind": "BatchPlan/1",
+                    "seed": cfg.seed,
+                    "batch_size": cfg.batch_size,
+                    "n_samples": len(ds),
+                    "world": info.world,
+                },
+                "episodes": [{"path": str(e.path), "sha256": e.sha256} for e in ds.eps],
+            },
+        )
+        plot_loss(run_dir)
+
+    t0 = time.perf_counter()
+    last = {"loss": float("nan")}
+    bar = tqdm(
+        total=stop,
+        initial=start,
+        disable=None if info.is_main else True,
+        desc=f"{cfg.method}",
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
+    mark_t, mark_step = t0, start
+    with open(metrics_path, "a") if info.is_main else nullcontext() as mf:
+        for step, batch in enumerate(_batches(ds, plan, start, stop, cfg.num_workers), start):
+            last = trainer.step(to_device(batch, device), step)
+            bar.update(1)
+            done = step + 1
+            if info.is_main and (step % cfg.log_every == 0 or done == stop):
+                now = time.perf_counter()
+                rate = (done - mark_step) * cfg.batch_size / max(now - mark_t, 1e-9)
+                mark_t, mark_step = now, done
+                row = {
+                    "step": step,
+                    **last,
+                    "time_s": round(time_offset + now - t0, 4),
+                    "samples_per_s": round(rate, 2),
+                }
+                assert mf is not None
+                mf.write(json.dumps(row) + "\n")
+                mf.flush()
+                bar.set_postfix(loss=f"{last['loss']:.4f}", lr=f"{last['lr']:.2e}")
+            if done % cfg.ckpt_every == 0 and done != stop:
+                checkpoint(done, time_offset + time.perf_counter() - t0)
+    bar.close()
+    if stop > start:
+        checkpoint(stop, time_offset + time.perf_counter() - t0)
+    return RunResult(step=stop, last_loss=last["loss"])

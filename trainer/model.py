@@ -1,0 +1,200 @@
+"""The policy network: per-camera ResNet encoders and a diffusion transformer decoder.
+
+Image tokens: each camera has its own ResNet (BasicBlock, GroupNorm, trained jointly),
+shared across timesteps: the current frame, naive-history frames and keyframes of a camera
+all go through that camera's encoder. The final feature map (C, h, w) is flattened into
+h*w tokens, each projected to `d_model`, plus learned embeddings for the spatial position,
+the camera, and the slot (current / history index / keyframe index).
+
+Memory tokens: [diffusion timestep, proprio, task vector?, oracle?, image tokens...].
+Queries: one token per chunk step (the noisy action projected, plus a learned position
+embedding). A `torch.nn.TransformerDecoder` (pre-norm) lets the action queries self-attend
+and cross-attend to the memory; padded history/keyframe tokens are hidden with a key
+padding mask. Output: predicted noise epsilon, (B, chunk, A).
+
+Only distinct, real frames are encoded: the batch carries each camera's distinct frames
+once (`frames[c]`: (U_c, S, S, 3) uint8) and index tensors into them; encoded tokens are
+gathered back per slot (encode once, scatter to every use).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from trainer.config import TrainConfig
+from trainer.dataset import Stats
+
+DEPTHS = {"resnet10": (1, 1, 1, 1), "resnet18": (2, 2, 2, 2), "resnet34": (3, 4, 6, 3)}
+
+
+def _norm(ch: int) -> nn.GroupNorm:
+    return nn.GroupNorm(min(32, max(1, ch // 4)), ch)
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.n1 = _norm(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.n2 = _norm(cout)
+        self.down: nn.Module = nn.Identity()
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), _norm(cout))
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = torch.relu(self.n1(self.conv1(x)))
+        y = self.n2(self.conv2(y))
+        return torch.relu(y + self.down(x))
+
+
+class ResNet(nn.Module):
+    """ResNet-10/18/34 trunk: (N, 3, S, S) float in [-1, 1] -> (N, 8*width, S/32, S/32)."""
+
+    def __init__(self, depth: str, width: int) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, width, 7, 2, 3, bias=False), _norm(width), nn.ReLU(), nn.MaxPool2d(3, 2, 1)
+        )
+        layers: list[nn.Module] = []
+        cin = width
+        for i, n in enumerate(DEPTHS[depth]):
+            cout = width * 2**i
+            for j in range(n):
+                layers.append(BasicBlock(cin, cout, 2 if (j == 0 and i > 0) else 1))
+                cin = cout
+        self.layers = nn.Sequential(*layers)
+        self.out_channels = cin
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.layers(self.stem(x))
+
+
+def feature_side(image_size: int) -> int:
+    """Side of the final ResNet feature map for a square input (stride 32, ceil)."""
+    s = image_size
+    for _ in range(5):
+        s = (s + 1) // 2
+    return s
+
+
+def timestep_embedding(t: Tensor, dim: int) -> Tensor:
+    """Sinusoidal embedding of integer diffusion steps: (B,) -> (B, dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10_000) * torch.arange(half, device=t.device) / half)
+    ang = t.float()[:, None] * freqs[None]
+    return torch.cat([ang.sin(), ang.cos()], dim=1)
+
+
+class Policy(nn.Module):
+    """Noise-prediction network eps_theta(noisy actions, k, observation)."""
+
+    def __init__(self, cfg: TrainConfig, stats: Stats, n_cams: int) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.cfg, self.n_cams = cfg, n_cams
+        self.encoders = nn.ModuleList(
+            ResNet(cfg.backbone, cfg.encoder_width) for _ in range(n_cams)
+        )
+        feat = 8 * cfg.encoder_width  # channels of the last ResNet stage
+        self.n_spatial = feature_side(cfg.image_size) ** 2
+        self.img_proj = nn.Linear(feat, d)
+        self.spatial_emb = nn.Parameter(torch.randn(self.n_spatial, d) * 0.02)
+        self.camera_emb = nn.Parameter(torch.randn(n_cams, d) * 0.02)
+        self.current_emb = nn.Parameter(torch.randn(d) * 0.02)
+        self.T, self.K = stats.history_len, stats.max_keyframes
+        self.hist_emb = nn.Parameter(torch.randn(max(self.T, 1), d) * 0.02) if self.T else None
+        self.kf_emb = nn.Parameter(torch.randn(max(self.K, 1), d) * 0.02) if self.K else None
+        self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        self.proprio_proj = nn.Linear(stats.proprio_dim, d)
+        self.task_proj = nn.Linear(stats.task_dim, d) if stats.task_dim else None
+        self.oracle_proj = nn.Linear(stats.oracle_dim, d) if stats.oracle_dim else None
+        self.type_emb = nn.Parameter(torch.randn(4, d) * 0.02)  # time, proprio, task, oracle
+        A = stats.action_dim
+        self.action_in = nn.Linear(A, d)
+        self.action_pos = nn.Parameter(torch.randn(cfg.chunk, d) * 0.02)
+        layer = nn.TransformerDecoderLayer(
+            d, cfg.n_heads, 4 * d, cfg.dropout, activation="gelu", batch_first=True, norm_first=True
+        )
+        self.decoder = nn.TransformerDecoder(layer, cfg.n_layers, norm=nn.LayerNorm(d))
+        self.action_out = nn.Linear(d, A)
+        # PTP: past actions regressed from each history slot's pooled image tokens.
+        self.ptp_head = (
+            nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, A))
+            if cfg.method == "ptp"
+            else None
+        )
+
+    # -- observation
+    def encode_frames(self, frames: list[Tensor]) -> list[Tensor]:
+        """Per camera: (U, S, S, 3) uint8 -> (U, n_spatial, d) tokens (camera emb added)."""
+        out = []
+        for c, (enc, f) in enumerate(zip(self.encoders, frames, strict=True)):
+            x = f.permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
+            fm = enc(x)  # (U, C, h, w)
+            tok = self.img_proj(fm.flatten(2).transpose(1, 2))  # (U, hw, d)
+            out.append(tok + self.spatial_emb + self.camera_emb[c])
+        return out
+
+    def observation(self, batch: dict[str, Any]) -> tuple[Tensor, Tensor, Tensor | None]:
+        """Memory tokens without the timestep: (B, M, d), key padding mask (B, M) (True =
+        ignore), and per-history-slot pooled tokens (B, T, d) for PTP (or None)."""
+        toks = self.encode_frames(batch["frames"])
+        B = batch["proprio"].shape[0]
+        d = self.cfg.d_model
+        parts = [self.proprio_proj(batch["proprio"])[:, None] + self.type_emb[1]]
+        masks = [torch.zeros(B, 1, dtype=torch.bool, device=batch["proprio"].device)]
+        if self.task_proj is not None:
+            parts.append(self.task_proj(batch["task"])[:, None] + self.type_emb[2])
+            masks.append(masks[0])
+        if self.oracle_proj is not None:
+            parts.append(self.oracle_proj(batch["oracle"])[:, None] + self.type_emb[3])
+            masks.append(masks[0])
+        hw = self.n_spatial
+        for c in range(self.n_cams):
+            parts.append(toks[c][batch["cur"][:, c]] + self.current_emb)
+            masks.append(masks[0].expand(B, hw))
+        pooled = None
+        if self.hist_emb is not None:
+            valid = batch["hist_valid"]  # (B, T)
+            slots = []
+            for c in range(self.n_cams):
+                h = toks[c][batch["hist"][..., c]] + self.hist_emb[:, None]  # (B, T, hw, d)
+                slots.append(h)
+                parts.append(h.reshape(B, -1, d))
+                masks.append((~valid)[..., None].expand(B, self.T, hw).reshape(B, -1))
+            pooled = torch.stack(slots, 2).mean(dim=(2, 3))  # (B, T, d)
+        if self.kf_emb is not None:
+            valid = batch["kf_valid"]
+            for c in range(self.n_cams):
+                k = toks[c][batch["kf"][..., c]] + self.kf_emb[:, None]  # (B, K, hw, d)
+                parts.append(k.reshape(B, -1, d))
+                masks.append((~valid)[..., None].expand(B, self.K, hw).reshape(B, -1))
+        return torch.cat(parts, 1), torch.cat(masks, 1), pooled
+
+    # -- denoiser
+    def denoise(self, noisy: Tensor, k: Tensor, memory: Tensor, pad: Tensor) -> Tensor:
+        """eps prediction: noisy (B, chunk, A), steps k (B,), memory (B, M, d) -> (B, chunk, A)."""
+        t_tok = self.time_mlp(timestep_embedding(k, self.cfg.d_model))[:, None] + self.type_emb[0]
+        mem = torch.cat([t_tok, memory], 1)
+        pad = torch.cat([torch.zeros_like(pad[:, :1]), pad], 1)
+        q = self.action_in(noisy) + self.action_pos
+        h = self.decoder(q, mem, memory_key_padding_mask=pad)
+        return self.action_out(h)
+
+    def ptp(self, pooled: Tensor) -> Tensor:
+        """Past actions (B, T, A) from pooled history tokens (B, T, d)."""
+        assert self.ptp_head is not None
+        return self.ptp_head(pooled)
+
+    def forward(
+        self, batch: dict[str, Any], noisy: Tensor, k: Tensor
+    ) -> tuple[Tensor, Tensor | None]:
+        memory, pad, pooled = self.observation(batch)
+        eps = self.denoise(noisy, k, memory, pad)
+        past = self.ptp(pooled) if self.ptp_head is not None and pooled is not None else None
+        return eps, past
