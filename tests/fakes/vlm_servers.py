@@ -54,12 +54,12 @@ FaultKind = Literal["ok", "status", "reset", "hang", "invalid_json", "empty", "g
 class Fault:
     """What the server does with one request.
 
-    kind: "ok" (answer normally; `text` overrides the answer), "status" (HTTP `status` with an
+    kind: "ok" (answer normally; `text` overrides the answer); "status" (HTTP `status` with an
     error body and optional `retry_after` header value, seconds or HTTP date; `retry_delay`
-    adds Gemini's RetryInfo body detail, e.g. "7s"), "reset" (TCP RST, no response), "hang"
-    (never answer; the connection is dropped when the client gives up), "invalid_json"
-    (200 with a truncated JSON body), "empty" (200 without candidates / choices), "garbage"
-    (200 with `text` or `GARBAGE_TEXT` as the answer).
+    adds Gemini's RetryInfo body detail, e.g. "7s"; `headers` adds more); "reset" (TCP RST,
+    no response); "hang" (never answer; the connection is dropped when the client gives up);
+    "invalid_json" (200 with a truncated JSON body); "empty" (200 without candidates /
+    choices); "garbage" (200 with `text` or `GARBAGE_TEXT` as the answer).
     """
 
     kind: FaultKind = "ok"
@@ -67,6 +67,7 @@ class Fault:
     retry_after: str | None = None
     retry_delay: str | None = None
     text: str | None = None
+    headers: tuple[tuple[str, str], ...] = ()
 
     @classmethod
     def ok(cls, text: str | None = None) -> Fault:
@@ -74,10 +75,15 @@ class Fault:
 
     @classmethod
     def http(
-        cls, status: int, retry_after: str | float | None = None, retry_delay: str | None = None
+        cls,
+        status: int,
+        retry_after: str | float | None = None,
+        retry_delay: str | None = None,
+        headers: dict[str, str] | None = None,
     ) -> Fault:
         ra = None if retry_after is None else str(retry_after)
-        return cls("status", status=status, retry_after=ra, retry_delay=retry_delay)
+        extra = tuple((headers or {}).items())
+        return cls("status", status=status, retry_after=ra, retry_delay=retry_delay, headers=extra)
 
     @classmethod
     def reset(cls) -> Fault:
@@ -213,6 +219,9 @@ class FakeVlmServer:
         self._start_error: BaseException | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._writers: set[asyncio.StreamWriter] = set()
+        self._gate_n = 0
+        self._gate_timeout_s = 0.0
+        self._gate_open: asyncio.Event | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -283,6 +292,17 @@ class FakeVlmServer:
         with self._lock:
             self._faults = faults
             self._fault_base = self._c.requests
+
+    def set_gate(self, n: int, timeout_s: float = 10.0) -> None:
+        """Hold every answer until `n` requests are in flight at once (or `timeout_s` passed).
+
+        Proves concurrency without timing: if the client never has `n` requests out, answers
+        come late and `max_in_flight` stays below `n`. `n=0` removes the gate.
+        """
+        with self._lock:
+            # A fresh Event binds to the server's loop on first use, so it may be made here.
+            self._gate_open = asyncio.Event()
+            self._gate_n, self._gate_timeout_s = n, timeout_s
 
     def reset_counters(self) -> None:
         with self._lock:
@@ -385,6 +405,9 @@ class FakeVlmServer:
             self._c.arrivals.append(t)
             self._c.in_flight += 1
             self._c.max_in_flight = max(self._c.max_in_flight, self._c.in_flight)
+            gate = self._gate_open if 0 < self._gate_n <= self._c.in_flight else None
+        if gate is not None:
+            gate.set()
         try:
             return await self._serve_counted(index, t, http, reader, writer)
         finally:
@@ -451,6 +474,12 @@ class FakeVlmServer:
         if fault.kind == "hang":
             await self._hang(reader)
             return False
+        with self._lock:
+            gate = self._gate_open if self._gate_n > 0 else None
+            gate_timeout = self._gate_timeout_s
+        if gate is not None:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(gate.wait(), gate_timeout)
         if self.latency_s > 0:
             assert self._stop is not None
             with contextlib.suppress(TimeoutError):
@@ -463,7 +492,9 @@ class FakeVlmServer:
             writer.transport.abort()
             return False
         if fault.kind == "status":
-            headers = {} if fault.retry_after is None else {"Retry-After": fault.retry_after}
+            headers = dict(fault.headers)
+            if fault.retry_after is not None:
+                headers["Retry-After"] = fault.retry_after
             payload = self.error_body(fault.status, "fault injected", fault.retry_delay)
             await _write(writer, fault.status, payload, headers)
             return True

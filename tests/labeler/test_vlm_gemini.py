@@ -15,7 +15,7 @@ from labeler.vlm.gemini import DEFAULT_MODEL, GeminiBackend
 from labeler.vlm.http_errors import BackendConfigError
 from tests.fakes.fault_matrix import MATRIX, Case
 from tests.fakes.vlm_requests import sample_request
-from tests.fakes.vlm_servers import Fault, FakeGeminiServer
+from tests.fakes.vlm_servers import FakeGeminiServer, Fault
 
 KEY = "AIzaCANARY-gemini-0123456789"
 
@@ -26,8 +26,9 @@ def server() -> Iterator[FakeGeminiServer]:
         yield srv  # type: ignore[misc]
 
 
-def ask_all(srv: FakeGeminiServer, requests: list[VlmRequest], timeout_s: float = 10.0,
-            model: str = "") -> list[VlmReply | BaseException]:
+def ask_all(
+    srv: FakeGeminiServer, requests: list[VlmRequest], timeout_s: float = 10.0, model: str = ""
+) -> list[VlmReply | BaseException]:
     """Ask each request concurrently through one backend; replies or raised errors."""
 
     async def run() -> list[Any]:
@@ -132,8 +133,9 @@ def test_refused_connection_is_retryable() -> None:
     assert isinstance(err, RetryableError) and err.status is None
 
 
-def test_key_never_logged_at_debug(server: FakeGeminiServer, caplog: pytest.LogCaptureFixture
-                                   ) -> None:
+def test_key_never_logged_at_debug(
+    server: FakeGeminiServer, caplog: pytest.LogCaptureFixture
+) -> None:
     server.set_faults([Fault.ok(), Fault.http(500), Fault.http(401)])
     with caplog.at_level(logging.DEBUG):
         ask_all(server, [sample_request(seed=s) for s in range(3)])
@@ -142,7 +144,7 @@ def test_key_never_logged_at_debug(server: FakeGeminiServer, caplog: pytest.LogC
 
 
 def test_64_asks_in_flight_at_once(server: FakeGeminiServer) -> None:
-    server.latency_s = 0.5
+    server.set_gate(64)
     requests = [sample_request(yes=i % 2 == 0, seed=i) for i in range(64)]
     replies = ask_all(server, requests)
     assert [getattr(r, "text", r) for r in replies] == ["YES", "NO"] * 32
