@@ -38,7 +38,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from http import HTTPStatus
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, Self
 
 #: Put this in the prompt to make the default answer "YES" (otherwise "NO").
 YES_MARKER = "[fake:yes]"
@@ -230,7 +230,7 @@ class FakeVlmServer:
         """Base URL to give the SDK."""
         return f"http://127.0.0.1:{self.port}{self.url_suffix}"
 
-    def start(self) -> FakeVlmServer:
+    def start(self) -> Self:
         if self._thread is not None:
             raise RuntimeError("server already started")
         self._thread = threading.Thread(target=self._run, name=f"{self.name}-server", daemon=True)
@@ -249,7 +249,7 @@ class FakeVlmServer:
         if self._thread is not None:
             self._thread.join(10.0)
 
-    def __enter__(self) -> FakeVlmServer:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

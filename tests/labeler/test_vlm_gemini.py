@@ -23,7 +23,7 @@ KEY = "AIzaCANARY-gemini-0123456789"
 @pytest.fixture
 def server() -> Iterator[FakeGeminiServer]:
     with FakeGeminiServer(api_key=KEY) as srv:
-        yield srv  # type: ignore[misc]
+        yield srv
 
 
 def ask_all(

@@ -25,7 +25,7 @@ MODEL = "qwen2.5-vl"
 @pytest.fixture
 def server() -> Iterator[FakeOpenAIServer]:
     with FakeOpenAIServer(api_key=KEY) as srv:
-        yield srv  # type: ignore[misc]
+        yield srv
 
 
 def ask_all(
