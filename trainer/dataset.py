@@ -27,7 +27,14 @@ import torch
 from data_schemas.tasks import Task
 from trainer.config import TrainConfig
 from trainer.episodes import EpisodeArrays
-from trainer.history import NS, latency_mask, naive_window, newest_at_or_before, task_window
+from trainer.history import (
+    NS,
+    latency_mask,
+    naive_window,
+    newest_at_or_before,
+    task_window,
+    window_size,
+)
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,8 @@ class Stats:
     oracle_dim: int
     max_keyframes: int
     history_len: int
+    history_horizon_s: float
+    history_stride_s: float
     control_rate_hz: float
     obs_rate_hz: float
 
@@ -73,8 +82,6 @@ def compute_stats(eps: list[EpisodeArrays], cfg: TrainConfig, task: Task) -> Sta
     acts = np.concatenate([e.actions for e in eps]).astype(np.float64)
     props = np.concatenate([e.proprio for e in eps]).astype(np.float64)
     horizon, stride = task_window(task, cfg.history_horizon_s, cfg.history_stride_s)
-    from trainer.history import window_size
-
     return Stats(
         action_mean=tuple(float(x) for x in acts.mean(0)),
         action_std=tuple(float(max(x, 1e-3)) for x in acts.std(0)),
@@ -84,6 +91,8 @@ def compute_stats(eps: list[EpisodeArrays], cfg: TrainConfig, task: Task) -> Sta
         oracle_dim=int(eps[0].oracle.shape[1]) if cfg.method == "oracle" else 0,
         max_keyframes=max(int(e.keyframes_ns.size) for e in eps) if cfg.method == "bpp" else 0,
         history_len=window_size(horizon, stride) if cfg.method in ("naive", "ptp") else 0,
+        history_horizon_s=float(horizon),
+        history_stride_s=float(stride),
         control_rate_hz=float(np.median([_rate(e.action_times) for e in eps])),
         obs_rate_hz=float(np.median([_rate(e.cameras[0].times_ns) for e in eps])),
     )
@@ -156,7 +165,9 @@ class TrainingDataset:
                     for c in range(self.n_cams):
                         hist[i, :, c] = self._frame_ids(ei, c, wt)
                 if K:
-                    ks = np.asarray(latency_mask(e.keyframes_ns.tolist(), int(t), delta_ns), np.int64)
+                    ks = np.asarray(
+                        latency_mask(e.keyframes_ns.tolist(), int(t), delta_ns), np.int64
+                    )
                     kv[i, : ks.size] = True
                     for c in range(self.n_cams):
                         kf[i, : ks.size, c] = self._frame_ids(ei, c, ks)

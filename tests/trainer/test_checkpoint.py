@@ -1,0 +1,137 @@
+"""Checkpoints: verified loads; tampered, pickled and bogus files are refused."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+import struct
+from pathlib import Path
+
+import pytest
+import torch
+
+from trainer.checkpoint import (
+    CheckpointError,
+    NonFiniteError,
+    flatten_optimizer,
+    load_checkpoint,
+    save_checkpoint,
+    unflatten_optimizer,
+)
+
+
+def _save(run: Path, step: int = 5, value: float = 1.0) -> None:
+    t = {"w": torch.full((3, 2), value), "b": torch.zeros(2)}
+    save_checkpoint(
+        run, step, t, t, {"state.0.exp_avg": torch.ones(2)}, {"config": {}, "stats": {}}
+    )
+
+
+def _retarget(run: Path, kind: str, data: bytes) -> Path:
+    """Replace a tensor file's bytes and update its sha256 in the index (a careful attacker)."""
+    idx = json.loads((run / "checkpoint.json").read_text())
+    path = run / idx["files"][kind]["name"]
+    path.write_bytes(data)
+    idx["files"][kind]["sha256"] = hashlib.sha256(data).hexdigest()
+    (run / "checkpoint.json").write_text(json.dumps(idx))
+    return path
+
+
+class _Sentinel:
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_roundtrip_and_old_steps_removed(tmp_path):
+    _save(tmp_path, 5)
+    _save(tmp_path, 10, value=2.0)
+    ck = load_checkpoint(tmp_path)
+    assert ck.step == 10 and torch.equal(ck.model["w"], torch.full((3, 2), 2.0))
+    assert sorted(p.name for p in tmp_path.glob("*.safetensors")) == [
+        "ema-00000010.safetensors",
+        "model-00000010.safetensors",
+        "optimizer-00000010.safetensors",
+    ]
+
+
+def test_tampered_tensor_file_is_refused(tmp_path):
+    _save(tmp_path)
+    p = tmp_path / "model-00000005.safetensors"
+    data = bytearray(p.read_bytes())
+    data[-1] ^= 0x01
+    p.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="sha256 does not match"):
+        load_checkpoint(tmp_path)
+
+
+def test_pickle_checkpoint_is_refused_and_never_run(tmp_path):
+    _save(tmp_path)
+    sentinel = tmp_path / "SENTINEL"
+    _retarget(tmp_path, "model", pickle.dumps(_Sentinel(str(sentinel))))
+    with pytest.raises(CheckpointError, match="pickle"):
+        load_checkpoint(tmp_path)
+    assert not sentinel.exists()
+    # A torch.save zip under the expected name is refused the same way.
+    buf = tmp_path / "zip.pt"
+    torch.save({"x": _Sentinel(str(sentinel))}, buf)
+    _retarget(tmp_path, "model", buf.read_bytes())
+    with pytest.raises(CheckpointError, match="pickle"):
+        load_checkpoint(tmp_path)
+    assert not sentinel.exists()
+
+
+def test_index_naming_a_non_safetensors_file_is_refused(tmp_path):
+    _save(tmp_path)
+    idx = json.loads((tmp_path / "checkpoint.json").read_text())
+    idx["files"]["model"]["name"] = "../model.pt"
+    (tmp_path / "checkpoint.json").write_text(json.dumps(idx))
+    with pytest.raises(CheckpointError, match="refusing"):
+        load_checkpoint(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "header",
+    [
+        struct.pack("<Q", 2**40) + b"{}",  # header longer than the file
+        struct.pack("<Q", 4) + b"[[[[",  # not a JSON object
+        struct.pack("<Q", 12) + b'{"a": 1}    ',  # JSON but not a tensor table
+        b"\x00\x01",  # too short
+    ],
+)
+def test_bogus_safetensors_header_is_refused(tmp_path, header):
+    _save(tmp_path)
+    _retarget(tmp_path, "ema", header)
+    with pytest.raises(CheckpointError):
+        load_checkpoint(tmp_path)
+
+
+def test_non_finite_tensors_are_never_saved(tmp_path):
+    _save(tmp_path, 5)
+    bad = {"w": torch.tensor([1.0, float("nan")])}
+    with pytest.raises(NonFiniteError):
+        save_checkpoint(tmp_path, 6, bad, bad, {}, {})
+    assert load_checkpoint(tmp_path).step == 5
+    assert not any(".tmp" in p.name for p in tmp_path.iterdir())
+
+
+def test_missing_checkpoint_names_the_fix(tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path)
+
+
+def test_optimizer_state_roundtrips_through_tensors():
+    p = torch.nn.Parameter(torch.ones(3))
+    opt = torch.optim.AdamW([p], lr=0.1)
+    p.grad = torch.ones(3)
+    opt.step()
+    tensors, groups = flatten_optimizer(opt.state_dict())
+    json.dumps(groups)
+    opt2 = torch.optim.AdamW([torch.nn.Parameter(torch.ones(3))], lr=0.1)
+    opt2.load_state_dict(unflatten_optimizer(tensors, groups))
+    assert torch.equal(
+        opt2.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"]
+    )

@@ -1,0 +1,129 @@
+"""Samples per method: shapes, padding masks, latency masking, errors, frame cache."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from data_schemas.errors import BppError
+from data_schemas.tasks import get_task
+from tests.trainer.conftest import NS, make_dataset_dir, write_episode, write_sidecar
+from trainer.config import make_config
+from trainer.episodes import DatasetError
+from trainer.frame_cache import cached_frames, entry_paths
+from trainer.loop import build_dataset
+
+TASK = get_task("fixed_password")
+
+
+def _ds(d: Path, tmp: Path, method: str, **kw):
+    cfg = make_config(
+        "small", task=TASK.name, method=method, image_size=32, chunk=8, latency_s=0.5, **kw
+    )
+    ds, cams = build_dataset([d], cfg, TASK, tmp / "cache")
+    return ds, cams
+
+
+@pytest.mark.parametrize("method", ["current", "naive", "ptp", "bpp", "oracle"])
+def test_sample_shapes_and_masks_per_method(dataset_dir, tmp_path, method):
+    ds, cams = _ds(dataset_dir, tmp_path, method)
+    assert len(cams) == 2
+    T = {"naive": 4, "ptp": 4}.get(method, 0)
+    K = 3 if method == "bpp" else 0
+    assert (ds.stats.history_len, ds.stats.max_keyframes) == (T, K)
+    assert ds.stats.oracle_dim == (3 if method == "oracle" else 0)
+    # 3 episodes x 3 s x 15 Hz frames (all before the last action).
+    assert len(ds) == 135
+    r = ds[0]
+    assert r["actions"].shape == (8, 3) and r["action_mask"].all()
+    assert r["hist"].shape == (T, 2) and r["kf"].shape == (K, 2)
+    assert r["task"].tolist() == [1.0, 0.0]
+    last = ds[44]  # the last frame of episode 0: the chunk runs past the end
+    assert last["action_mask"].sum() < 8 and last["action_mask"][0]
+    batch = ds.collate([ds[i] for i in range(0, 40, 5)])
+    assert batch["cur"].shape == (8, 2) and len(batch["frames"]) == 2
+    assert batch["frames"][0].shape[1:] == (32, 32, 3)
+    if method in ("naive", "ptp"):
+        assert not ds[0]["hist_valid"].any()  # t = episode start: all history is padding
+        assert ds[44]["hist_valid"].sum() == 2  # t = 2.93 s: only t-1 s and t-2 s exist
+        assert batch["past_actions"].shape == (8, T, 3)
+
+
+def test_bpp_keyframes_are_latency_masked(dataset_dir, tmp_path):
+    ds, _ = _ds(dataset_dir, tmp_path, "bpp")
+    ep_of = ds.index["ep"]
+    for i in range(len(ds)):
+        e = ds.eps[int(ep_of[i])]
+        t = int(e.cameras[0].times_ns[i - int(np.flatnonzero(ep_of == ep_of[i])[0])])
+        n_expected = int((e.keyframes_ns <= t - NS // 2).sum())
+        assert int(ds[i]["kf_valid"].sum()) == n_expected
+        assert not ds[i]["kf_valid"][n_expected:].any()
+
+
+def test_collate_loads_each_distinct_frame_once_and_never_padding(dataset_dir, tmp_path):
+    ds, _ = _ds(dataset_dir, tmp_path, "bpp")
+    items = [ds[44]] * 4  # same sample: one current frame, 2 real keyframes (of 3 slots)
+    batch = ds.collate(items)
+    assert batch["frames"][0].shape[0] == 1 + int(items[0]["kf_valid"].sum())
+
+
+def test_frame_cache_is_reused_and_rebuilt_when_the_episode_changes(tmp_path):
+    from data_schemas.hashing import episode_sha256
+    from data_schemas.readers import open_episode
+
+    ep = write_episode(tmp_path / "a.mcap", seed=1)
+    cam = "/cam_wrist/image/compressed"
+    with open_episode(ep) as e:
+        first = cached_frames(e, episode_sha256(ep), cam, 24, tmp_path / "c")
+        again = cached_frames(e, episode_sha256(ep), cam, 24, tmp_path / "c")
+    assert first.built and not again.built
+    assert np.array_equal(np.asarray(first.frames), np.asarray(again.frames))
+    assert first.frames.shape == (45, 24, 24, 3)
+    write_episode(ep, seed=2)  # new content, same path
+    with open_episode(ep) as e:
+        fresh = cached_frames(e, episode_sha256(ep), cam, 24, tmp_path / "c")
+    assert fresh.built
+    # A damaged entry (truncated data) is rebuilt too.
+    data, meta = entry_paths(tmp_path / "c", episode_sha256(ep), cam, 24)
+    data.write_bytes(data.read_bytes()[:100])
+    with open_episode(ep) as e:
+        assert cached_frames(e, episode_sha256(ep), cam, 24, tmp_path / "c").built
+    assert json.loads(meta.read_text())["count"] == 45
+
+
+def test_missing_and_stale_sidecars_and_non_sim_oracle_give_clear_errors(tmp_path):
+    d = tmp_path / "eps"
+    d.mkdir()
+    ep = write_episode(d / "x.mcap", seed=3, ground_truth=False)
+    with pytest.raises(DatasetError, match="no sidecar.*bpp-label"):
+        _ds(d, tmp_path, "bpp")
+    with pytest.raises(DatasetError, match="no /bpp/ground_truth"):
+        _ds(d, tmp_path, "oracle")
+    write_sidecar(ep, TASK.name, (1.0,))
+    write_episode(ep, seed=4, ground_truth=False)  # re-recorded after labeling
+    with pytest.raises(DatasetError, match="sha256 mismatch"):
+        _ds(d, tmp_path, "bpp")
+
+
+def test_human_reviewed_keyframes_are_used_as_they_are(tmp_path):
+    d = tmp_path / "eps"
+    d.mkdir()
+    ep = write_episode(d / "h.mcap", seed=5, keyframes_s=(0.4, 0.8, 1.2, 1.6, 2.0))
+    write_sidecar(ep, TASK.name, (0.4, 0.8, 1.2, 1.6, 2.0), source="human")
+    ds, _ = _ds(d, tmp_path, "bpp")
+    assert ds.stats.max_keyframes == 5  # no cap applied on top of the labels
+
+
+def test_no_episodes_is_an_error(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BppError, match="no episodes"):
+        _ds(tmp_path / "empty", tmp_path, "current")
+
+
+def test_more_episodes_give_more_samples(tmp_path):
+    d = make_dataset_dir(tmp_path, n=4)
+    ds, _ = _ds(d, tmp_path, "current")
+    assert len(ds) == 4 * 45

@@ -1,0 +1,51 @@
+"""Latency masking and naive windows: properties over arbitrary times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from data_schemas.tasks import BUILTIN_TASKS
+from trainer.history import NS, latency_mask, naive_window, task_window, window_size
+
+times = st.lists(st.integers(0, 100 * NS), max_size=20).map(sorted)
+
+
+@given(times, st.integers(0, 100 * NS), st.integers(0, 10 * NS))
+def test_latency_mask_never_returns_a_keyframe_later_than_t_minus_delta(kfs, t, delta):
+    out = latency_mask(kfs, t, delta)
+    assert all(k <= t - delta for k in out)
+    # ... and keeps every keyframe that is old enough, in order.
+    assert out == [k for k in kfs if k <= t - delta]
+
+
+def test_latency_mask_boundary_is_inclusive_and_rejects_negative_latency():
+    assert latency_mask([1 * NS, 2 * NS], 5 * NS, 3 * NS) == [1 * NS, 2 * NS]
+    assert latency_mask([1 * NS, 2 * NS + 1], 5 * NS, 3 * NS) == [1 * NS]
+    with pytest.raises(ValueError):
+        latency_mask([0], 0, -1)
+
+
+@given(
+    st.integers(0, 50 * NS), st.integers(0, 100 * NS), st.floats(0.1, 40.0), st.floats(0.1, 10.0)
+)
+def test_naive_window_never_crosses_the_episode_start(start, dt, horizon, stride):
+    t = start + dt
+    ts, valid = naive_window(t, horizon, stride, start)
+    assert ts.shape == valid.shape == (window_size(horizon, stride),)
+    assert (ts >= start).all()
+    assert (ts <= t).all()
+    # valid exactly where the strided time is inside the episode; strictly increasing there.
+    raw = t - np.arange(ts.size, 0, -1) * round(stride * NS)
+    assert (valid == (raw >= start)).all()
+    assert (np.diff(ts[valid]) > 0).all()
+    assert (ts[~valid] == start).all()
+
+
+def test_paper_history_parameters():
+    sizes = {n: window_size(*task_window(t)) for n, t in BUILTIN_TASKS.items()}
+    assert sizes["drawer_search"] == 5 and sizes["fixed_password"] == 4
+    assert sizes["ingredient_insertion"] == 5 and sizes["stacking_puzzle"] == 5
+    assert task_window(BUILTIN_TASKS["drawer_search"], 10.0, None) == (10.0, 5.0)

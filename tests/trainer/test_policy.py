@@ -1,0 +1,90 @@
+"""load_policy(run_dir).act from a trained run: shapes, history buffer, input checks."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.trainer.conftest import TINY
+from trainer.cli import main
+
+
+@pytest.fixture(scope="module")
+def runs(dataset_dir, tmp_path_factory):
+    root = tmp_path_factory.mktemp("policy_runs")
+    out = {}
+    for method in ("bpp", "naive", "oracle"):
+        out[method] = root / method
+        assert (
+            main(
+                [
+                    str(dataset_dir),
+                    "--task",
+                    "fixed_password",
+                    "--method",
+                    method,
+                    "--out",
+                    str(out[method]),
+                    *TINY,
+                    "--steps",
+                    "3",
+                ]
+            )
+            == 0
+        )
+    return out
+
+
+def _imgs(cams, value=0):
+    return {c: np.full((48, 64, 3), value, np.uint8) for c in cams}
+
+
+def test_import_trainer_does_not_import_torch():
+    code = "import sys, trainer; assert 'torch' not in sys.modules; print(trainer.__all__)"
+    assert (
+        "load_policy"
+        in subprocess.run(
+            [sys.executable, "-c", code], check=True, capture_output=True, text=True
+        ).stdout
+    )
+
+
+def test_bpp_policy_acts_with_any_number_of_keyframes(runs):
+    import trainer
+
+    p = trainer.load_policy(runs["bpp"])
+    c = p.config
+    assert (c.method, c.chunk, c.action_dim, c.proprio_dim, c.task_dim) == ("bpp", 8, 3, 3, 2)
+    assert c.max_keyframes == 3 and c.control_rate_hz == pytest.approx(50.0)
+    p.reset()
+    for n_kf in (0, 1, 5):  # more than the trained maximum: the first ones are used
+        a = p.act(_imgs(c.cameras), [0.1, 0.2, 0.3], [1.0, 0.0], [_imgs(c.cameras, 9)] * n_kf)
+        assert a.shape == (8, 3) and a.dtype == np.float32 and np.isfinite(a).all()
+    p.reset(seed=1)
+    a1 = p.act(_imgs(c.cameras), [0, 0, 0], [1, 0])
+    p.reset(seed=1)
+    assert np.array_equal(a1, p.act(_imgs(c.cameras), [0, 0, 0], [1, 0]))
+
+
+def test_naive_policy_buffers_history_and_oracle_needs_its_vector(runs):
+    import trainer
+    from trainer.policy import PolicyInputError
+
+    p = trainer.load_policy(runs["naive"])
+    assert p.config.history_len == 4
+    for i in range(6):
+        p.observe(_imgs(p.config.cameras, i), t_s=i * 0.5)
+    a = p.act(_imgs(p.config.cameras), [0, 0, 0], [1, 0], t_s=3.0)
+    assert a.shape == (8, 3)
+    assert len(p._buffer) == 7
+    with pytest.raises(PolicyInputError, match="backwards"):
+        p.act(_imgs(p.config.cameras), [0, 0, 0], [1, 0], t_s=1.0)
+    o = trainer.load_policy(runs["oracle"])
+    with pytest.raises(PolicyInputError, match="oracle"):
+        o.act(_imgs(o.config.cameras), [0, 0, 0], [1, 0])
+    assert o.act(_imgs(o.config.cameras), [0, 0, 0], [1, 0], oracle=[0, 1, 0]).shape == (8, 3)
+    with pytest.raises(PolicyInputError, match="missing camera"):
+        o.act({}, [0, 0, 0], [1, 0], oracle=[0, 1, 0])

@@ -1,0 +1,248 @@
+"""Inference API: `load_policy(run_dir)` -> a policy that acts from observations.
+
+```
+policy = load_policy("runs/ds_bpp")
+policy.reset()
+chunk = policy.act(obs_images={"/cam_wrist/image/compressed": rgb},   # (H, W, 3) uint8
+                   proprio=q,                                        # (D,) joint positions
+                   task_vector=v,                                    # (V,) or None
+                   keyframe_images=[{"/cam_wrist/image/compressed": kf_rgb}, ...],
+                   t_s=1.2)                                          # seconds since reset
+# chunk: (chunk, action_dim) float32 absolute joint targets at the control rate
+```
+
+Keyframes at inference are all keyframes detected so far (no latency mask; the paper's
+K_t), oldest first; beyond the training maximum only the first ones are used. `naive` and
+`ptp` policies keep their own history buffer: pass `t_s` (seconds since `reset`) to `act`,
+and call `observe(obs_images, t_s)` for frames seen between `act` calls so the strided
+window can be filled (missing slots are masked, as at an episode start in training).
+`oracle` policies need `oracle=` (the one-hot task state). Weights are the EMA weights;
+actions are sampled with DDIM (`inference_steps`, default 10).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from data_schemas.errors import BppError
+from trainer.checkpoint import load_checkpoint
+from trainer.config import TrainConfig
+from trainer.dataset import Stats
+from trainer.diffusion import Diffusion
+from trainer.frame_cache import resize_rgb
+from trainer.history import NS, naive_window, newest_at_or_before
+from trainer.model import Policy
+
+
+class PolicyInputError(BppError):
+    """act() got an observation that does not match the trained policy."""
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """What a caller needs to feed and interpret a policy."""
+
+    task: str
+    method: str
+    cameras: tuple[str, ...]
+    image_size: int
+    chunk: int
+    action_dim: int
+    proprio_dim: int
+    task_dim: int
+    oracle_dim: int
+    max_keyframes: int
+    history_len: int
+    history_horizon_s: float
+    history_stride_s: float
+    #: Rate of the action stream the chunk is expressed at, Hz.
+    control_rate_hz: float
+    #: Camera rate of the training data, Hz.
+    obs_rate_hz: float
+
+
+class LoadedPolicy:
+    """A trained policy in eval mode with EMA weights."""
+
+    def __init__(
+        self,
+        model: Policy,
+        cfg: TrainConfig,
+        stats: Stats,
+        config: PolicyConfig,
+        device: torch.device,
+    ) -> None:
+        self.model, self.train_cfg, self.stats, self.config = model, cfg, stats, config
+        self.device = device
+        self.diffusion = Diffusion(cfg.diffusion_steps)
+        self._a_mean = np.asarray(stats.action_mean, np.float32)
+        self._a_std = np.asarray(stats.action_std, np.float32)
+        self._p_mean = np.asarray(stats.proprio_mean, np.float32)
+        self._p_std = np.asarray(stats.proprio_std, np.float32)
+        self.reset()
+
+    def reset(self, seed: int = 0) -> None:
+        """Forget the history buffer and reseed the sampler (call at each episode start)."""
+        self._gen = torch.Generator().manual_seed(seed)
+        self._buffer: list[tuple[int, dict[str, np.ndarray]]] = []
+        self._last_t: int | None = None
+
+    def _prep(self, images: Mapping[str, np.ndarray], what: str) -> dict[str, np.ndarray]:
+        out = {}
+        for cam in self.config.cameras:
+            if cam not in images:
+                raise PolicyInputError(
+                    f"{what}: missing camera {cam}; the policy was trained "
+                    f"on {', '.join(self.config.cameras)}"
+                )
+            img = np.asarray(images[cam])
+            if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+                raise PolicyInputError(
+                    f"{what}: {cam} must be (H, W, 3) uint8, got {img.shape} {img.dtype}"
+                )
+            out[cam] = resize_rgb(img, self.config.image_size)
+        return out
+
+    def observe(self, obs_images: Mapping[str, np.ndarray], t_s: float) -> None:
+        """Add a frame to the history buffer (naive/ptp); other methods ignore it."""
+        if self.config.history_len:
+            self._push(round(t_s * NS), self._prep(obs_images, "observe"))
+
+    def _push(self, t_ns: int, frames: dict[str, np.ndarray]) -> None:
+        if self._buffer and t_ns < self._buffer[-1][0]:
+            raise PolicyInputError("observe/act: t_s must not go backwards; call reset()")
+        if self._buffer and t_ns == self._buffer[-1][0]:
+            self._buffer[-1] = (t_ns, frames)
+        else:
+            self._buffer.append((t_ns, frames))
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs_images: Mapping[str, np.ndarray],
+        proprio: Sequence[float] | np.ndarray,
+        task_vector: Sequence[float] | np.ndarray | None = None,
+        keyframe_images: Sequence[Mapping[str, np.ndarray]] = (),
+        oracle: Sequence[float] | np.ndarray | None = None,
+        t_s: float | None = None,
+    ) -> np.ndarray:
+        """The next action chunk, (chunk, action_dim) float32, in the action stream's units."""
+        c = self.config
+        cur = self._prep(obs_images, "act")
+        if t_s is None:
+            step = round(NS / c.obs_rate_hz) if c.obs_rate_hz > 0 else NS // 15
+            t_ns = 0 if self._last_t is None else self._last_t + step
+        else:
+            t_ns = round(t_s * NS)
+        self._last_t = t_ns
+        if c.history_len:
+            self._push(t_ns, cur)
+        p = np.asarray(proprio, np.float32).reshape(-1)
+        if p.shape[0] != c.proprio_dim:
+            raise PolicyInputError(
+                f"act: proprio has {p.shape[0]} values, expected {c.proprio_dim}"
+            )
+        tv = np.asarray(task_vector if task_vector is not None else [], np.float32).reshape(-1)
+        if tv.shape[0] != c.task_dim:
+            raise PolicyInputError(
+                f"act: task_vector has {tv.shape[0]} values, expected {c.task_dim}"
+            )
+        ov = np.zeros(0, np.float32)
+        if c.oracle_dim:
+            if oracle is None:
+                raise PolicyInputError("act: this is an oracle policy; pass oracle=")
+            ov = np.asarray(oracle, np.float32).reshape(-1)
+            if ov.shape[0] != c.oracle_dim:
+                raise PolicyInputError(
+                    f"act: oracle has {ov.shape[0]} values, expected {c.oracle_dim}"
+                )
+        # Frames per camera: [current, history slots..., keyframes...]; masks for padding.
+        hist_frames: list[dict[str, np.ndarray]] = []
+        hist_valid = np.zeros(c.history_len, bool)
+        if c.history_len:
+            times, valid = naive_window(
+                t_ns, c.history_horizon_s, c.history_stride_s, self._buffer[0][0]
+            )
+            bt = np.asarray([b[0] for b in self._buffer], np.int64)
+            idx = newest_at_or_before(bt, times)
+            for j in range(c.history_len):
+                ok = bool(valid[j]) and idx[j] >= 0
+                hist_valid[j] = ok
+                hist_frames.append(self._buffer[int(idx[j])][1] if ok else cur)
+        kfs = [
+            self._prep(k, f"keyframe {i}")
+            for i, k in enumerate(list(keyframe_images)[: c.max_keyframes])
+        ]
+        kf_valid = np.zeros(c.max_keyframes, bool)
+        kf_valid[: len(kfs)] = True
+        frames = []
+        for cam in c.cameras:
+            stack = [cur[cam]] + [h[cam] for h in hist_frames] + [k[cam] for k in kfs]
+            frames.append(torch.from_numpy(np.stack(stack)).to(self.device))
+        hist_ix = np.arange(1, 1 + c.history_len) * hist_valid
+        kf_ix = np.zeros(c.max_keyframes, np.int64)
+        kf_ix[: len(kfs)] = np.arange(1 + c.history_len, 1 + c.history_len + len(kfs))
+        n_cams = len(c.cameras)
+        batch: dict[str, Any] = {
+            "frames": frames,
+            "cur": torch.zeros(1, n_cams, dtype=torch.long),
+            "hist": torch.from_numpy(np.repeat(hist_ix[None, :, None], n_cams, 2)),
+            "hist_valid": torch.from_numpy(hist_valid[None]),
+            "kf": torch.from_numpy(np.repeat(kf_ix[None, :, None], n_cams, 2)),
+            "kf_valid": torch.from_numpy(kf_valid[None]),
+            "proprio": torch.from_numpy(((p - self._p_mean) / self._p_std)[None]),
+            "task": torch.from_numpy(tv[None]),
+            "oracle": torch.from_numpy(ov[None]),
+        }
+        batch = {k: v if k == "frames" else v.to(self.device) for k, v in batch.items()}
+        memory, pad, _ = self.model.observation(batch)
+
+        def eps_fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+            return self.model.denoise(x, k, memory, pad)
+
+        x = self.diffusion.sample(
+            eps_fn,
+            (1, c.chunk, c.action_dim),
+            self.train_cfg.inference_steps,
+            self._gen,
+            self.device,
+        )
+        a = x[0].float().cpu().numpy() * self._a_std + self._a_mean
+        return a.astype(np.float32)
+
+
+def load_policy(run_dir: str | Path, device: str = "cpu") -> LoadedPolicy:
+    """The EMA policy of the latest checkpoint in `run_dir` (verified; never unpickles)."""
+    run_dir = Path(run_dir)
+    ck = load_checkpoint(run_dir, kinds=("ema",))
+    cfg = TrainConfig.from_json(ck.meta["config"])
+    stats = Stats.from_json(ck.meta["stats"])
+    cameras = tuple(ck.meta["cameras"])
+    dev = torch.device(device)
+    model = Policy(cfg, stats, len(cameras))
+    model.load_state_dict(ck.ema)
+    model.to(dev).eval()
+    pc = PolicyConfig(
+        task=cfg.task,
+        method=cfg.method,
+        cameras=cameras,
+        image_size=cfg.image_size,
+        chunk=cfg.chunk,
+        action_dim=stats.action_dim,
+        proprio_dim=stats.proprio_dim,
+        task_dim=stats.task_dim,
+        oracle_dim=stats.oracle_dim,
+        max_keyframes=stats.max_keyframes,
+        history_len=stats.history_len,
+        history_horizon_s=stats.history_horizon_s,
+        history_stride_s=stats.history_stride_s,
+        control_rate_hz=stats.control_rate_hz,
+        obs_rate_hz=stats.obs_rate_hz,
+    )
+    return LoadedPolicy(model, cfg, stats, pc, dev)
