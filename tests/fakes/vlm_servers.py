@@ -230,6 +230,11 @@ class FakeVlmServer:
         """Base URL to give the SDK."""
         return f"http://127.0.0.1:{self.port}{self.url_suffix}"
 
+    @property
+    def running(self) -> bool:
+        """Whether the server thread is alive (False before start, after stop or lifetime)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def start(self) -> Self:
         if self._thread is not None:
             raise RuntimeError("server already started")
@@ -386,6 +391,10 @@ class FakeVlmServer:
                 if not keep_alive or _wants_close(req):
                     break
         except (ConnectionError, asyncio.IncompleteReadError, asyncio.LimitOverrunError):
+            pass
+        except asyncio.CancelledError:
+            # Only stop() cancels; ending normally keeps asyncio's stream callback from
+            # logging the cancellation as an error.
             pass
         except _ProtocolError as e:
             with contextlib.suppress(ConnectionError):
@@ -726,6 +735,26 @@ class FakeOpenAIServer(FakeVlmServer):
                 }
             }
         )
+
+
+def client_nodelay(port: int) -> list[bool]:
+    """TCP_NODELAY of every open socket in this process connected to 127.0.0.1:`port`.
+
+    Lets a test check the client side of a connection (the SDK's pool) without reaching
+    into its internals: the sockets are found among live objects.
+    """
+    import gc
+
+    flags = []
+    for obj in gc.get_objects():
+        if not isinstance(obj, socket.socket) or obj.family != socket.AF_INET:
+            continue
+        try:
+            if obj.fileno() != -1 and obj.getpeername()[1] == port:
+                flags.append(bool(obj.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)))
+        except OSError:
+            continue
+    return flags
 
 
 # -- HTTP/1.1 helpers ------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from labeler.vlm.gemini import DEFAULT_MODEL, GeminiBackend
 from labeler.vlm.http_errors import BackendConfigError
 from tests.fakes.fault_matrix import MATRIX, Case
 from tests.fakes.vlm_requests import sample_request
-from tests.fakes.vlm_servers import FakeGeminiServer, Fault
+from tests.fakes.vlm_servers import FakeGeminiServer, Fault, client_nodelay
 
 KEY = "AIzaCANARY-gemini-0123456789"
 
@@ -161,3 +161,16 @@ def test_params_and_missing_key() -> None:
     asyncio.run(backend.aclose())
     with pytest.raises(BackendConfigError, match="GEMINI_API_KEY"):
         GeminiBackend(BackendConfig(api_key=None))
+
+
+def test_client_sockets_have_tcp_nodelay(server: FakeGeminiServer) -> None:
+    async def run() -> list[bool]:
+        backend = GeminiBackend(BackendConfig(model="", base_url=server.url, api_key=KEY))
+        await asyncio.gather(*(backend.ask(sample_request(seed=i), 10.0) for i in range(4)))
+        flags = client_nodelay(server.port)  # the pool keeps the connections open
+        await backend.aclose()
+        return flags
+
+    server.set_gate(4)  # four connections at once
+    flags = asyncio.run(run())
+    assert len(flags) == 4 and all(flags)

@@ -16,7 +16,7 @@ from labeler.vlm.http_errors import BackendConfigError
 from labeler.vlm.openai_compat import MAX_TOKENS, NO_KEY, OpenAIBackend
 from tests.fakes.fault_matrix import MATRIX, Case
 from tests.fakes.vlm_requests import sample_request
-from tests.fakes.vlm_servers import FakeOpenAIServer, Fault
+from tests.fakes.vlm_servers import FakeOpenAIServer, Fault, client_nodelay
 
 KEY = "sk-CANARY-openai-0123456789"
 MODEL = "qwen2.5-vl"
@@ -178,3 +178,16 @@ def test_params_and_missing_model() -> None:
     asyncio.run(backend.aclose())
     with pytest.raises(BackendConfigError, match="--model"):
         OpenAIBackend(BackendConfig(model=""))
+
+
+def test_client_sockets_have_tcp_nodelay(server: FakeOpenAIServer) -> None:
+    async def run() -> list[bool]:
+        backend = OpenAIBackend(BackendConfig(model=MODEL, base_url=server.url, api_key=KEY))
+        await asyncio.gather(*(backend.ask(sample_request(seed=i), 10.0) for i in range(4)))
+        flags = client_nodelay(server.port)  # the pool keeps the connections open
+        await backend.aclose()
+        return flags
+
+    server.set_gate(4)  # four connections at once
+    flags = asyncio.run(run())
+    assert len(flags) == 4 and all(flags)
