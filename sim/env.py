@@ -1,0 +1,182 @@
+"""The closed-loop environment: `make_env(task, seed=..., image_size=...)`.
+
+Timing: the control loop runs at 50 Hz (10 physics steps of 2 ms per `step`); cameras tick
+at 15 Hz on the same clock: a frame is rendered at control step k when a 15 Hz tick fell in
+(t_{k-1}, t_k], and is stamped t_k. Observations hold the newest frame of each camera, exactly
+as a recorded episode shows them (`sim.record` writes what this env returns).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from data_schemas.errors import BppError
+from sim import robot
+from sim.render import CameraRenderer
+from sim.scene import build_model
+from sim.tasks import TASKS
+from sim.tasks.base import TaskSpec
+
+CONTROL_HZ = 50
+CAMERA_HZ = 15
+PHYSICS_PER_CONTROL = 10
+#: Image topic per camera name in recorded episodes.
+CAMERA_TOPICS = {"top": "/cam_top/image/compressed", "wrist": "/cam_wrist/image/compressed"}
+NS_PER_STEP = 1_000_000_000 // CONTROL_HZ
+
+
+class UnknownTaskError(BppError):
+    """A sim task name that is not in `sim.TASKS`."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the robot sees at `t_ns` (ns, episode clock starting at 0).
+
+    images: camera topic -> `(H, W, 3) uint8` RGB, the newest frame at or before `t_ns`.
+    proprio: `(5,) float32` joint positions (m), in `robot.JOINT_NAMES` order.
+    task_vector: `(V,) float32`. signals: ground-truth keyframe signals.
+    oracle: `(O,) float32` privileged task state. new_frames: topics rendered at this step.
+    """
+
+    t_ns: int
+    images: dict[str, np.ndarray]
+    proprio: np.ndarray
+    task_vector: np.ndarray
+    signals: dict[str, bool]
+    oracle: np.ndarray
+    new_frames: tuple[str, ...] = ()
+    velocity: np.ndarray | None = None
+
+
+def get_spec(task: str) -> TaskSpec:
+    try:
+        return TASKS[task]
+    except KeyError:
+        raise UnknownTaskError(
+            f"unknown sim task {task!r}; known: {', '.join(sorted(TASKS))} (see bpp-sim list)"
+        ) from None
+
+
+class SimEnv:
+    """One task's env. `reset(seed)` builds a freshly randomized episode."""
+
+    control_hz = CONTROL_HZ
+    camera_hz = CAMERA_HZ
+    action_dim = len(robot.ACTION_NAMES)
+    proprio_dim = len(robot.JOINT_NAMES)
+
+    def __init__(self, task: str, seed: int = 0, image_size: int = 128) -> None:
+        self.spec = get_spec(task)
+        self.seed = seed
+        self.image_size = image_size
+        self._episode = 0
+        self._renderer: CameraRenderer | None = None
+        self.physics_s = 0.0
+        self.render_s = 0.0
+        self.task_vector = np.zeros(self.spec.task_vector_dim, np.float32)
+
+    # -- episode state
+    @property
+    def score(self) -> float:
+        return float(self._task.score)
+
+    @property
+    def success(self) -> bool:
+        return bool(self._task.success)
+
+    @property
+    def done(self) -> bool:
+        return bool(self._task.done) or self._k * NS_PER_STEP >= self.spec.horizon_s * 1e9
+
+    @property
+    def t_ns(self) -> int:
+        return self._k * NS_PER_STEP
+
+    def reset(self, seed: int | None = None) -> Observation:
+        """Start a new episode (seed: `seed`, else the env seed plus the episode count)."""
+        if seed is None:
+            seed = self.seed + self._episode
+        self._episode += 1
+        self.episode_seed = seed
+        self._rng = np.random.default_rng(seed)
+        self._task = self.spec.make(self._rng)
+        self.model = build_model(self._task.parts())
+        self.data = mujoco.MjData(self.model)
+        self.data.qpos[:3] = robot.HOME[:3]
+        self.data.qpos[3:5] = robot.HOME[3]
+        self.data.ctrl[:] = robot.HOME
+        self._task.bind(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        self.task_vector = np.asarray(self._task.task_vector, np.float32)
+        if self._renderer is not None:
+            self._renderer.close()
+        self._renderer = CameraRenderer(self.model, tuple(CAMERA_TOPICS), self.image_size)
+        self._k = 0
+        self._images: dict[str, np.ndarray] = {}
+        self._expert_rng = np.random.default_rng([seed, 1])
+        return self._observe(render=True)
+
+    def step(self, action: np.ndarray) -> Observation:
+        """Apply `action` (`(4,)` joint targets, m) for one 20 ms control step."""
+        a = robot.clip_action(action)
+        self.data.ctrl[:] = a
+        t0 = time.perf_counter()
+        mujoco.mj_step(self.model, self.data, nstep=PHYSICS_PER_CONTROL)
+        self._k += 1
+        self._task.after_step(self.data, a, self._k / CONTROL_HZ)
+        self.physics_s += time.perf_counter() - t0
+        tick = (self._k * CAMERA_HZ) // CONTROL_HZ != ((self._k - 1) * CAMERA_HZ) // CONTROL_HZ
+        return self._observe(render=tick)
+
+    def _observe(self, render: bool) -> Observation:
+        new: tuple[str, ...] = ()
+        if render:
+            assert self._renderer is not None
+            t0 = time.perf_counter()
+            frames = self._renderer.render(self.data)
+            self.render_s += time.perf_counter() - t0
+            self._images = {CAMERA_TOPICS[c]: img for c, img in frames.items()}
+            new = tuple(self._images)
+        return Observation(
+            t_ns=self.t_ns,
+            images=dict(self._images),
+            proprio=self.data.qpos[:5].astype(np.float32),
+            task_vector=self.task_vector,
+            signals=self._task.signals(),
+            oracle=self._task.oracle(),
+            new_frames=new,
+            velocity=self.data.qvel[:5].astype(np.float32),
+        )
+
+    def expert(self) -> Callable[[Observation], np.ndarray]:
+        """The scripted expert for the current episode: a callable obs -> `(4,)` action.
+
+        It reads the simulator state (privileged, as a teleoperator sees the scene) and keeps
+        the last command once its script ends."""
+        gen: Iterator[np.ndarray] = self._task.expert(self.data, self._expert_rng)
+        last = [robot.HOME.copy()]
+
+        def policy(obs: Observation) -> np.ndarray:
+            del obs
+            nxt = next(gen, None)
+            if nxt is not None:
+                last[0] = nxt
+            return last[0].copy()
+
+        return policy
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def make_env(task: str, seed: int = 0, image_size: int = 128) -> SimEnv:
+    """The env for sim task `task` (a name in `sim.TASKS`); call `reset()` before `step()`."""
+    return SimEnv(task, seed=seed, image_size=image_size)

@@ -1,0 +1,85 @@
+"""What a task module provides: one episode's scene, event logic, scores and scripted expert.
+
+A task is a `TaskSpec` in `sim.TASKS`; `spec.make(rng)` builds a `TaskEpisode` whose scene is
+randomized from `rng` (one generator per episode seed). The env compiles `parts()`, calls
+`bind()` once, then `after_step()` after every 50 Hz control step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+from sim.scene import SceneParts
+
+
+class TaskEpisode(Protocol):
+    """One randomized episode of a task."""
+
+    #: `(V,) float32` task conditioning (variable_password's one-hot password; else empty).
+    task_vector: np.ndarray
+    #: Progress in [0, 1] and whether the task is solved / over (the env also stops at the
+    #: horizon).
+    score: float
+    success: bool
+    done: bool
+
+    def parts(self) -> SceneParts:
+        """The task's MJCF fragments and texture files."""
+        ...
+
+    def bind(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Look up ids and set the initial state (called once after compiling)."""
+        ...
+
+    def after_step(self, data: mujoco.MjData, action: np.ndarray, t_s: float) -> None:
+        """Update grasps, events, score and `done` after a control step at time `t_s`, s."""
+        ...
+
+    def signals(self) -> dict[str, bool]:
+        """Ground-truth keyframe signal(s) now, e.g. `{"button_pressed": True}`."""
+        ...
+
+    def oracle(self) -> np.ndarray:
+        """`(O,) float32` privileged task state (the paper's oracle one-hot)."""
+        ...
+
+    def expert(self, data: mujoco.MjData, rng: np.random.Generator) -> Iterator[np.ndarray]:
+        """The scripted demonstrator: yields one `(4,)` action per control step; it reads the
+        simulator state (privileged) between yields and keeps its own memory."""
+        ...
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A registered sim task."""
+
+    name: str
+    #: The `/bpp/ground_truth` signal whose rising edges are the keyframes.
+    signal: str
+    #: Episode horizon, s.
+    horizon_s: float
+    oracle_dim: int
+    task_vector_dim: int
+    summary: str
+    make: Callable[[np.random.Generator], TaskEpisode]
+
+
+def one_hot(i: int, n: int) -> np.ndarray:
+    """`(n,) float32` one-hot of `min(i, n - 1)`."""
+    v = np.zeros(n, np.float32)
+    v[min(max(i, 0), n - 1)] = 1.0
+    return v
+
+
+def body_id(model: mujoco.MjModel, name: str) -> int:
+    return int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name))
+
+
+def joint_qpos(model: mujoco.MjModel, name: str) -> int:
+    """Index into `qpos` of joint `name`."""
+    return int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)])

@@ -1,0 +1,206 @@
+"""ingredient_insertion: put exactly two lemons in the red bowl, then press the button.
+
+6-10 lemons lie at random on the table. A lemon that touches the bowl vanishes (alpha 0, no
+collisions, parked under the table), so the policy cannot count lemons in the bowl and must
+remember how many it inserted. Success iff exactly two lemons went in and then the button was
+pressed; the episode ends when the button is released.
+
+Signal `lemon_released`: True from the moment the gripper lets go of a lemon above the bowl
+until the hand closes again or leaves the bowl (the expert lingers 1.5-2 s so a 1 Hz query
+sees it). Oracle: one-hot of lemons in the bowl (3 classes, 0..2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import mujoco
+import numpy as np
+
+from sim import robot
+from sim.expert import Motion
+from sim.scene import SceneParts
+from sim.tasks import buttons
+from sim.tasks.base import TaskSpec, body_id, one_hot
+
+BOWL_XY = (0.24, 0.14)
+BOWL_R = 0.085
+BUTTON_XY = (-0.3, 0.2)
+LEMON_HALF = (0.02, 0.028, 0.02)
+#: Lemons that touched the bowl are parked here (m), out of every camera's view.
+PARK = (0.0, 0.0, -2.0)
+
+
+def lemon_positions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 2) lemon centres on the table, m, clear of the bowl, the button and each other."""
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        p = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.28, 0.26)])
+        if np.linalg.norm(p - BOWL_XY) < BOWL_R + 0.07 or np.linalg.norm(p - BUTTON_XY) < 0.1:
+            continue
+        if all(np.linalg.norm(p - q) > 0.085 for q in out):
+            out.append(p)
+    return np.array(out)
+
+
+class IngredientEpisode:
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.n = int(rng.integers(6, 11))
+        self.xy = lemon_positions(rng, self.n)
+        self.yaw = rng.uniform(-0.4, 0.4, self.n)
+        self.lemons = tuple(f"lemon{i}" for i in range(self.n))
+        self.grasper = robot.Grasper(self.lemons)
+        self.button = buttons.PressCounter(("button",), ("go",))
+        self.task_vector = np.zeros(0, np.float32)
+        self.in_bowl = [False] * self.n
+        self.inserted = 0
+        self.released = False
+        self.pressed_with: int | None = None
+        self.score = 0.0
+        self.success = False
+        self.done = False
+
+    def parts(self) -> SceneParts:
+        lx, ly, lz = LEMON_HALF
+        lemons = "".join(
+            f'<body name="{name}" pos="{x:.4f} {y:.4f} {lz + 0.001}" euler="0 0 {yaw:.3f}">'
+            f'<freejoint/><geom name="{name}" type="ellipsoid" size="{lx} {ly} {lz}" '
+            f'material="lemon" mass="0.05" friction="1.2 0.02 0.001"/></body>'
+            for name, (x, y), yaw in zip(self.lemons, self.xy, self.yaw, strict=True)
+        )
+        bx, by = BOWL_XY
+        walls = "".join(
+            f'<geom name="bowl_wall{k}" type="box" size="0.006 {BOWL_R * 0.29:.4f} 0.024" '
+            f'pos="{bx + BOWL_R * np.cos(a):.4f} {by + BOWL_R * np.sin(a):.4f} 0.026" '
+            f'euler="0 -0.25 {a:.4f}" material="bowl"/>'
+            for k, a in enumerate(np.linspace(0, 2 * np.pi, 12, endpoint=False))
+        )
+        bowl = (
+            f'<body name="bowl"><geom name="bowl_base" type="cylinder" '
+            f'size="{BOWL_R - 0.01} 0.004" pos="{bx} {by} 0.004" material="bowl"/>'
+            f"{walls}</body>"
+        )
+        button = buttons.button_xml("button", BUTTON_XY[0], BUTTON_XY[1], "cap_red", half=0.03)
+        assets = (
+            '<material name="lemon" rgba="0.98 0.85 0.12 1" specular="0.4"/>'
+            '<material name="bowl" rgba="0.85 0.08 0.08 1" specular="0.3"/>'
+            '<material name="cap_red" rgba="0.9 0.1 0.1 1" specular="0.4"/>'
+            '<material name="housing" rgba="0.2 0.21 0.23 1"/>'
+        )
+        return SceneParts(
+            assets_xml=assets,
+            world_xml=lemons + bowl + button,
+            equality_xml=robot.grasp_welds(self.lemons),
+        )
+
+    def bind(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model = model
+        self.grasper.bind(model)
+        self.button.bind(model)
+        self._lemon_bodies = [body_id(model, n) for n in self.lemons]
+        self._lemon_geoms = {
+            int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)): i
+            for i, n in enumerate(self.lemons)
+        }
+        bowl = body_id(model, "bowl")
+        self._bowl_geoms = {g for g in range(model.ngeom) if model.geom_bodyid[g] == bowl}
+        self._lemon_qpos = [
+            int(model.jnt_qposadr[model.body_jntadr[b]]) for b in self._lemon_bodies
+        ]
+
+    def lemon_xyz(self, data: mujoco.MjData, i: int) -> np.ndarray:
+        return data.xpos[self._lemon_bodies[i]].copy()
+
+    def over_bowl(self, data: mujoco.MjData) -> bool:
+        hand = data.site_xpos[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "pinch")]
+        return bool(np.linalg.norm(hand[:2] - BOWL_XY) < BOWL_R + 0.03)
+
+    def after_step(self, data: mujoco.MjData, action: np.ndarray, t_s: float) -> None:
+        held = self.grasper.held
+        self.grasper.update(data, float(action[3]), [not b for b in self.in_bowl])
+        over = self.over_bowl(data)
+        if held is not None and self.grasper.held is None and over:
+            self.released = True
+        if not over or action[3] < robot.GRIP_CLOSING:
+            self.released = False
+        self._vanish_touching(data)
+        if self.button.update(data) and self.pressed_with is None:
+            self.pressed_with = self.inserted
+        if self.pressed_with is not None and not self.button.is_down:
+            self.done = True
+        self.success = self.pressed_with == 2
+        self.score = float(self.success)
+
+    def _vanish_touching(self, data: mujoco.MjData) -> None:
+        for c in data.contact[: data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g1 in self._bowl_geoms:
+                g1, g2 = g2, g1
+            i = self._lemon_geoms.get(g1)
+            if i is None or g2 not in self._bowl_geoms or self.in_bowl[i]:
+                continue
+            self.in_bowl[i] = True
+            self.inserted += 1
+            g = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, self.lemons[i])
+            self.model.geom_rgba[g, 3] = 0.0
+            self.model.geom_contype[g] = 0
+            self.model.geom_conaffinity[g] = 0
+            self.model.body_gravcomp[self._lemon_bodies[i]] = 1.0
+            adr = self._lemon_qpos[i]
+            data.qpos[adr : adr + 3] = PARK
+            data.qvel[self.model.body_dofadr[self._lemon_bodies[i]] :][:6] = 0.0
+
+    def signals(self) -> dict[str, bool]:
+        return {"lemon_released": self.released}
+
+    def oracle(self) -> np.ndarray:
+        return one_hot(self.inserted, 3)
+
+    def expert(self, data: mujoco.MjData, rng: np.random.Generator) -> Iterator[np.ndarray]:
+        """Pick two random lemons (some grasps miss and are retried), drop each in the bowl,
+        then press the button."""
+        m = Motion(robot.HOME)
+        speed = rng.uniform(0.3, 0.5)
+        yield from m.hold(rng.uniform(0.2, 0.8))
+        order = [int(i) for i in rng.permutation(self.n)]
+        for i in order[:2]:
+            for attempt in range(4):
+                p = self.lemon_xyz(data, i)
+                aim = p[:2] + rng.normal(0.0, 0.003, 2)
+                if attempt == 0 and rng.random() < 0.25:
+                    aim[1] += rng.choice([-1.0, 1.0]) * rng.uniform(0.045, 0.055)  # a miss
+                yield from m.move((aim[0], aim[1], 0.12), speed * rng.uniform(0.8, 1.2))
+                yield from m.move((aim[0], aim[1], 0.004), rng.uniform(0.15, 0.25))
+                yield from m.close(rng.uniform(0.35, 0.5))
+                yield from m.move((aim[0], aim[1], 0.14), rng.uniform(0.15, 0.25))
+                if self.grasper.held == i:
+                    break
+                yield from m.open(rng.uniform(0.3, 0.6))  # missed: open and try again
+            drop = np.asarray(BOWL_XY) + rng.normal(0.0, 0.01, 2)
+            yield from m.move((drop[0], drop[1], 0.15), speed * rng.uniform(0.8, 1.2))
+            yield from m.hold(rng.uniform(0.1, 0.4))
+            yield from m.open(rng.uniform(1.6, 2.0))
+            yield from m.move((drop[0] - 0.13, drop[1] - 0.1, 0.15), speed)
+        hover, down = buttons.press_motion_z()
+        bx, by = np.asarray(BUTTON_XY) + rng.normal(0.0, 0.004, 2)
+        yield from m.close(0.3)
+        yield from m.move((bx, by, hover + 0.04), speed)
+        yield from m.move((bx, by, down), rng.uniform(0.12, 0.2))
+        yield from m.hold(rng.uniform(0.5, 0.8))
+        yield from m.move((bx, by, hover + 0.05), 0.2)
+        yield from m.hold(1.0)
+
+
+def make(rng: np.random.Generator) -> IngredientEpisode:
+    return IngredientEpisode(rng)
+
+
+SPEC = TaskSpec(
+    name="ingredient_insertion",
+    signal="lemon_released",
+    horizon_s=40.0,
+    oracle_dim=3,
+    task_vector_dim=0,
+    summary="drop exactly two of 6-10 lemons into the red bowl, then press the button",
+    make=make,
+)
