@@ -8,6 +8,7 @@ that step is saved; the previous checkpoint stays valid).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -132,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("bpp-train: interrupted; continue with --resume", file=sys.stderr)
         return 130
-    print(f"{args.out}: trained to step {result.step}, loss {result.last_loss:.4f}")
+    if os.environ.get("RANK", "0") == "0":
+        print(f"{args.out}: trained to step {result.step}, loss {result.last_loss:.4f}")
     return 0
 
 

@@ -98,7 +98,7 @@ def test_missing_and_stale_sidecars_and_non_sim_oracle_give_clear_errors(tmp_pat
     d = tmp_path / "eps"
     d.mkdir()
     ep = write_episode(d / "x.mcap", seed=3, ground_truth=False)
-    with pytest.raises(DatasetError, match="no sidecar.*bpp-label"):
+    with pytest.raises(DatasetError, match=r"no sidecar.*bpp-label"):
         _ds(d, tmp_path, "bpp")
     with pytest.raises(DatasetError, match="no /bpp/ground_truth"):
         _ds(d, tmp_path, "oracle")
