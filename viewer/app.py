@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import html
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -285,7 +286,7 @@ class ClientView:
     # ------------------------------------------------------------------ drawing
     def request_seek(self, t_s: float) -> None:
         """Show time `t_s` (seconds from the episode start); coalesces rapid requests."""
-        if self._suppress:
+        if self._suppress or not isinstance(t_s, float | int) or not math.isfinite(t_s):
             return
         t0 = time.perf_counter()
         with self._seek_lock:

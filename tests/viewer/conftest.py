@@ -28,6 +28,21 @@ CAMERAS = ("/cam_top/image/compressed", "/cam_wrist/image/compressed")
 SEC = 1_000_000_000
 
 
+#: What a browser sends first; viser counts a client as connected once it arrives.
+CAMERA_MESSAGE = {
+    "type": "ViewerCameraMessage",
+    "wxyz": (1.0, 0.0, 0.0, 0.0),
+    "position": (3.0, 3.0, 3.0),
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 480,
+    "image_width": 640,
+    "look_at": (0.0, 0.0, 0.0),
+    "up_direction": (0.0, 0.0, 1.0),
+}
+
+
 def frame_jpeg(cam: int, i: int, size: tuple[int, int] = (160, 120)) -> bytes:
     """A recognisable frame: a colour gradient, a moving square and the frame number."""
     w, h = size
@@ -98,10 +113,14 @@ def make_sidecar(
 
 
 def write_labeled(
-    folder: Path, name: str = "ep_a.mcap", seconds: float = 5.0, answers: str = "nnyynn"
+    folder: Path,
+    name: str = "ep_a.mcap",
+    seconds: float = 5.0,
+    answers: str = "nnyynn",
+    size: tuple[int, int] = (160, 120),
 ) -> tuple[Path, Path]:
     """An episode and its sidecar beside it; returns (episode, sidecar)."""
-    ep = write_episode(folder / name, seconds)
+    ep = write_episode(folder / name, seconds, size=size)
     start, end = SEC, SEC + int(seconds * SEC)
     sc_path = sidecar_path(ep, TASK)
     save(sc_path, make_sidecar(start, end, answers), expected_revision=None)

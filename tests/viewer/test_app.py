@@ -1,0 +1,202 @@
+"""The real app in headless Chromium: pick, scrub, edit, conflict, screenshot."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from playwright.sync_api import Browser, Page, sync_playwright
+
+from data_schemas.sidecar import Sidecar, load, save
+from data_schemas.tasks import get_task
+from tests.viewer.conftest import SEC, TASK, write_episode, write_labeled
+from viewer.app import ReviewApp
+from viewer.catalog import Catalog
+from viewer.security import start_server
+
+pytestmark = pytest.mark.slow
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+DOCS_SHOT = Path(__file__).resolve().parents[2] / "docs" / "viewer.png"
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    if not Path(CHROMIUM).exists():
+        pytest.skip("needs Debian's chromium at /usr/bin/chromium")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def review(tmp_path: Path) -> Iterator[tuple[str, Path]]:
+    root = tmp_path / "eps"
+    root.mkdir()
+    write_labeled(root, "ep_a.mcap", seconds=8.0, answers="nnyynnnyyn", size=(320, 240))
+    write_labeled(root, "ep_b.mcap", seconds=8.0, answers="nynnnyyn", size=(320, 240))
+    write_episode(root / "ep_c.mcap", 3.0)
+    server, _ = start_server("127.0.0.1", 0)
+    app = ReviewApp(server, Catalog([root], TASK), get_task(TASK))
+    try:
+        yield f"http://127.0.0.1:{server.get_port()}", root
+    finally:
+        app.stop()
+        server.stop()
+
+
+def _open(browser: Browser, url: str, outside: list[str]) -> Page:
+    page = browser.new_page(viewport={"width": 1440, "height": 900})
+    page.on(
+        "request",
+        lambda r: (
+            None
+            if r.url.startswith((url, "data:", "blob:", url.replace("http", "ws")))
+            else outside.append(r.url)
+        ),
+    )
+    page.goto(url)
+    page.get_by_role("button", name="Add keyframe").wait_for(timeout=30_000)
+    return page
+
+
+def _wait_for(cond: Callable[[], Any], what: str, timeout: float = 20.0) -> Any:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        got = cond()
+        if got:
+            return got
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _revision(path: Path, n: int) -> Callable[[], Sidecar | None]:
+    def check() -> Sidecar | None:
+        sc = load(path)
+        return sc if sc.review.revision == n else None
+
+    return check
+
+
+def _episode_value(page: Page) -> str:
+    return page.get_by_role("combobox").first.input_value()
+
+
+def _pick(page: Page, label: str) -> None:
+    page.get_by_role("combobox").first.click()
+    page.get_by_role("option", name=label).click()
+    _wait_for(lambda: _episode_value(page) == label, f"episode {label!r} selected")
+
+
+def _seek(page: Page, seconds: float) -> None:
+    box = page.locator("input.mantine-NumberInput-input").first
+    box.fill(str(seconds))
+    box.press("Enter")
+
+
+def test_pick_scrub_add_delete_accept_check_disk_each_time(browser: Browser, review):
+    url, root = review
+    outside: list[str] = []
+    page = _open(browser, url, outside)
+    sc_path = root / f"ep_b.mcap.{TASK}.keyframes.json"
+    assert page.get_by_role("option").count() == 0
+    page.get_by_role("combobox").first.click()
+    options = page.get_by_role("option").all_inner_texts()
+    assert options == [
+        "ep_a.mcap · unreviewed · 2 kf",
+        "ep_b.mcap · unreviewed · 2 kf",
+        "ep_c.mcap · unlabeled",
+    ]
+    page.keyboard.press("Escape")
+    _pick(page, "ep_b.mcap · unreviewed · 2 kf")
+    page.get_by_text("query 1/8").wait_for()
+    _seek(page, 3.4)
+    page.get_by_text("query 4/8 at 3.00 s").wait_for()  # nearest query follows the slider
+
+    page.get_by_role("button", name="Add keyframe").click()
+    sc = _wait_for(_revision(sc_path, 1), "the added keyframe on disk")
+    assert [(k.t_ns, k.source) for k in sc.keyframes] == [
+        (SEC + SEC, "vlm"),
+        (SEC + 3_400_000_000, "human"),
+        (SEC + 5 * SEC, "vlm"),
+    ]
+    assert sc.review.status == "edited"
+    assert (sc.review.history[-1].op, sc.review.history[-1].revision) == ("add", 1)
+    _wait_for(lambda: _episode_value(page) == "ep_b.mcap · edited · 3 kf", "the new status")
+
+    _seek(page, 5.2)
+    page.get_by_role("button", name="Delete keyframe").click()
+    sc = _wait_for(_revision(sc_path, 2), "the deletion on disk")
+    assert [k.t_ns for k in sc.keyframes] == [2 * SEC, 4_400_000_000]
+    assert sc.review.history[-1].op == "delete"
+
+    page.get_by_role("button", name="Nudge ▶").click()  # nearest is 4.4 s: to the 5 s query
+    sc = _wait_for(_revision(sc_path, 3), "the nudge on disk")
+    assert [k.t_ns for k in sc.keyframes] == [2 * SEC, 5 * SEC]
+
+    page.get_by_role("button", name="Accept episode").click()
+    sc = _wait_for(_revision(sc_path, 4), "the acceptance on disk")
+    assert sc.review.status == "accepted"
+    assert [e.op for e in sc.review.history] == ["add", "delete", "nudge", "accept"]
+
+    page.get_by_role("button", name="Next unreviewed").click()
+    _wait_for(lambda: _episode_value(page).startswith("ep_a.mcap"), "the next unreviewed")
+    assert outside == []  # the page loads nothing from anywhere else
+
+
+def test_conflicting_change_is_not_overwritten_and_reported(browser: Browser, review):
+    url, root = review
+    outside: list[str] = []
+    first, second = _open(browser, url, outside), _open(browser, url, outside)
+    sc_path = root / f"ep_a.mcap.{TASK}.keyframes.json"
+    # Another writer (a labeler run) saves between this tab's load and its click.
+    loaded = load(sc_path)
+    theirs = save(sc_path, dataclasses.replace(loaded, keyframes=()), 0)
+    _seek(first, 1.5)
+    first.get_by_role("button", name="Add keyframe").click()
+    first.locator("[data-outcome=conflict]").wait_for(timeout=20_000)
+    assert load(sc_path) == theirs  # nothing overwritten
+    first.get_by_text("revision 1 · 0 keyframes").wait_for()  # shows the new state
+    # Retrying on the reloaded state saves; the other tab's next save then conflicts.
+    first.get_by_role("button", name="Add keyframe").click()
+    _wait_for(_revision(sc_path, 2), "the retried save")
+    second.get_by_role("button", name="Accept episode").click()
+    second.locator("[data-outcome=conflict]").wait_for(timeout=20_000)
+    assert load(sc_path).review.status == "edited"
+    assert outside == []
+
+
+def test_screenshot_is_not_blank(browser: Browser, review, tmp_path: Path):
+    url, _root = review
+    page = _open(browser, url, [])
+    _seek(page, 4.2)
+    page.get_by_text("query 5/9").wait_for()
+    page.get_by_role("button", name="Add keyframe").click()
+    page.locator("[data-outcome=saved]").wait_for()
+    for close in page.locator(".mantine-Notification-closeButton").all():
+        close.click()
+    time.sleep(0.5)
+    png = page.screenshot()
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape[:2] == (900, 1440)
+    assert float(img.var()) > 500.0  # a blank or one-colour page is near 0
+    (tmp_path / "viewer.png").write_bytes(png)
+    if os.environ.get("BPP_WRITE_DOCS") == "1":
+        DOCS_SHOT.write_bytes(png)
