@@ -26,7 +26,7 @@ from sim.tasks.base import TaskSpec, body_id, one_hot
 BOWL_XY = (0.24, 0.14)
 BOWL_R = 0.085
 BUTTON_XY = (-0.3, 0.2)
-LEMON_HALF = (0.02, 0.028, 0.02)
+LEMON_HALF = (0.019, 0.027, 0.016)
 #: Lemons that touched the bowl are parked here (m), out of every camera's view.
 PARK = (0.0, 0.0, -2.0)
 
@@ -65,7 +65,7 @@ class IngredientEpisode:
         lemons = "".join(
             f'<body name="{name}" pos="{x:.4f} {y:.4f} {lz + 0.001}" euler="0 0 {yaw:.3f}">'
             f'<freejoint/><geom name="{name}" type="ellipsoid" size="{lx} {ly} {lz}" '
-            f'material="lemon" mass="0.05" friction="1.2 0.02 0.001"/></body>'
+            f'material="lemon" mass="0.05" condim="6" friction="1.2 0.02 0.01"/></body>'
             for name, (x, y), yaw in zip(self.lemons, self.xy, self.yaw, strict=True)
         )
         bx, by = BOWL_XY

@@ -19,6 +19,12 @@ from sim.tasks import buttons
 from sim.tasks.base import one_hot
 
 
+def hamming_score(entered: list[str], target: str) -> float:
+    """`(n - Hamming(entered[:n], target)) / n`; missing presses count as wrong."""
+    n = len(target)
+    return sum(a == b for a, b in zip(entered[:n], target, strict=False)) / n
+
+
 class PasswordEpisode:
     """Buttons with `labels` at `positions` ((N, 2) m); enter `target` (a digit string)."""
 
@@ -57,10 +63,8 @@ class PasswordEpisode:
     def after_step(self, data: mujoco.MjData, action: np.ndarray, t_s: float) -> None:
         self.counter.update(data)
         n = len(self.target)
-        entered = self.counter.pressed[:n]
-        hits = sum(a == b for a, b in zip(entered, self.target, strict=False))
-        self.score = hits / n
-        self.success = hits == n and len(self.counter.pressed) == n
+        self.score = hamming_score(self.counter.pressed, self.target)
+        self.success = self.score == 1.0
         if len(self.counter.pressed) >= n and not self.counter.is_down:
             self.done = True
 

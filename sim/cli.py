@@ -1,0 +1,99 @@
+"""`bpp-sim`: list the sim tasks and record scripted expert demos as MCAP episodes.
+
+```
+bpp-sim list
+bpp-sim record TASK OUT_DIR -n N [--seed S] [--image-size PX]
+```
+Episodes go to `OUT_DIR/<task>_<seed:04d>.mcap` for seeds S, S+1, ...; a failed demo is
+discarded and the next seed is used. Exit status: 0 all N recorded, 1 error or too many
+failures, 2 usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from data_schemas.errors import BppError
+from data_schemas.tasks import BUILTIN_TASKS
+
+#: Give up after this many attempts per requested episode.
+MAX_ATTEMPTS_PER_EPISODE = 3
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bpp-sim", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="list the sim tasks")
+    r = sub.add_parser("record", help="record scripted expert demos as MCAP episodes")
+    r.add_argument("task", metavar="TASK")
+    r.add_argument("out_dir", metavar="OUT_DIR", type=Path)
+    r.add_argument("-n", type=int, default=1, help="number of successful episodes (default 1)")
+    r.add_argument("--seed", type=int, default=0, help="first episode seed (default 0)")
+    r.add_argument("--image-size", type=int, default=128, help="square image side, px")
+    return p
+
+
+def _list() -> int:
+    from sim.tasks import TASKS
+
+    for name, spec in sorted(TASKS.items()):
+        task = BUILTIN_TASKS.get(name)
+        rate = f"{task.rate_hz:g} Hz" if task else "-"
+        print(
+            f"{name:22s} signal={spec.signal:15s} query rate={rate:6s} "
+            f"horizon={spec.horizon_s:g} s  {spec.summary}"
+        )
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from sim.env import get_spec, make_env
+    from sim.record import record_episode
+
+    get_spec(args.task)
+    if args.n < 1:
+        print("bpp-sim: -n must be at least 1", file=sys.stderr)
+        return 2
+    if not 16 <= args.image_size <= 512:
+        print("bpp-sim: --image-size must be between 16 and 512", file=sys.stderr)
+        return 2
+    env = make_env(args.task, seed=args.seed, image_size=args.image_size)
+    t0 = time.perf_counter()
+    done, failed, seed = 0, [], args.seed
+    try:
+        while done < args.n and seed - args.seed < args.n * MAX_ATTEMPTS_PER_EPISODE:
+            res = record_episode(args.task, seed, args.out_dir, env=env)
+            verdict = f"success={str(res.success).lower()} score={res.score:.2f}"
+            if res.path is None:
+                failed.append(seed)
+                print(f"seed {seed}: expert failed ({verdict}, {res.duration_s:.1f} s), discarded")
+            else:
+                done += 1
+                print(f"{res.path}  {res.duration_s:.1f} s  {verdict}")
+            seed += 1
+    finally:
+        env.close()
+    tried = done + len(failed)
+    print(
+        f"recorded {done}/{args.n} {args.task} episodes in {args.out_dir} "
+        f"({time.perf_counter() - t0:.1f} s); expert success rate {done}/{tried} "
+        f"({100 * done / tried:.0f}%)" + (f"; discarded seeds {failed}" if failed else "")
+    )
+    return 0 if done == args.n else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _list() if args.cmd == "list" else _record(args)
+    except BppError as e:
+        print(f"bpp-sim: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

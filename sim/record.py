@@ -1,0 +1,156 @@
+"""Recording expert demonstrations as ROS 2 MCAP episodes through `data_schemas.writer`.
+
+Recording is running the env with its expert and writing every observation and action:
+
+- `/cam_top/image/compressed`, `/cam_wrist/image/compressed`: JPEG, at each camera tick (15 Hz)
+- `/joint_states`: positions (= `Observation.proprio`) and velocities, 50 Hz
+- `/action`: the commanded joint targets sent at that time, 50 Hz (none at the final state)
+- `/bpp/ground_truth`: `{"signals": {...}, "oracle": [...]}` JSON, 50 Hz
+- metadata `bpp.episode`: task, seed, success, score, task_vector, image_size, sim
+
+Log time = sim time, on an episode clock starting at 0 ns.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from data_schemas.episode import GROUND_TRUTH_TOPIC
+from data_schemas.images import encode_jpeg
+from data_schemas.messages import (
+    COMPRESSED_IMAGE,
+    JOINT_STATE,
+    STRING,
+    compressed_image,
+    joint_state,
+    string,
+)
+from data_schemas.writer import McapEpisodeWriter
+from sim import robot
+from sim.env import Observation, SimEnv, make_env
+
+JOINT_TOPIC = "/joint_states"
+ACTION_TOPIC = "/action"
+METADATA = "bpp.episode"
+JPEG_QUALITY = 90
+
+
+@dataclass(frozen=True)
+class RecordResult:
+    """One recorded (or discarded) episode. Times are wall-clock seconds."""
+
+    task: str
+    seed: int
+    path: Path | None
+    success: bool
+    score: float
+    duration_s: float
+    steps: int
+    physics_s: float
+    render_s: float
+    encode_s: float
+    other_s: float  # expert, bookkeeping and MCAP writing
+
+
+def episode_path(out_dir: Path, task: str, seed: int) -> Path:
+    return out_dir / f"{task}_{seed:04d}.mcap"
+
+
+def ground_truth_json(obs: Observation) -> str:
+    return json.dumps(
+        {"signals": obs.signals, "oracle": [float(v) for v in obs.oracle]},
+        separators=(",", ":"),
+    )
+
+
+def _write_obs(w: McapEpisodeWriter, obs: Observation, quality: int) -> float:
+    """Write the state, ground truth and new frames of `obs`; returns JPEG encode time, s."""
+    t = obs.t_ns
+    vel = obs.velocity if obs.velocity is not None else np.zeros(0)
+    msg = joint_state(t, robot.JOINT_NAMES, obs.proprio.tolist(), vel.tolist())
+    w.write(JOINT_TOPIC, JOINT_STATE, t, msg)
+    w.write(GROUND_TRUTH_TOPIC, STRING, t, string(ground_truth_json(obs)))
+    enc = 0.0
+    for topic in obs.new_frames:
+        t0 = time.perf_counter()
+        jpg = encode_jpeg(obs.images[topic], quality)
+        enc += time.perf_counter() - t0
+        w.write(topic, COMPRESSED_IMAGE, t, compressed_image(t, jpg, frame_id=topic.split("/")[1]))
+    return enc
+
+
+def record_episode(
+    task: str,
+    seed: int,
+    out_dir: Path,
+    image_size: int = 128,
+    keep_failed: bool = False,
+    env: SimEnv | None = None,
+    quality: int = JPEG_QUALITY,
+) -> RecordResult:
+    """Run the expert on episode `seed` of `task` and write `out_dir/<task>_<seed:04d>.mcap`.
+
+    A failed demo is discarded (no file; `path` None) unless `keep_failed`."""
+    env = env or make_env(task, seed=seed, image_size=image_size)
+    env.physics_s = env.render_s = 0.0
+    t_start = time.perf_counter()
+    path = episode_path(out_dir, task, seed)
+    encode_s = 0.0
+    steps = 0
+    w = McapEpisodeWriter(path)
+    try:
+        obs = env.reset(seed=seed)
+        policy = env.expert()
+        encode_s += _write_obs(w, obs, quality)
+        while not env.done:
+            action = robot.clip_action(policy(obs))
+            w.write(
+                ACTION_TOPIC,
+                JOINT_STATE,
+                obs.t_ns,
+                joint_state(obs.t_ns, robot.ACTION_NAMES, action.tolist()),
+            )
+            obs = env.step(action)
+            steps += 1
+            encode_s += _write_obs(w, obs, quality)
+        keep = env.success or keep_failed
+        if keep:
+            w.write_metadata(
+                METADATA,
+                {
+                    "task": task,
+                    "seed": str(seed),
+                    "success": "true" if env.success else "false",
+                    "score": f"{env.score:.6g}",
+                    "task_vector": json.dumps([float(v) for v in env.task_vector]),
+                    "image_size": str(env.image_size),
+                    "sim": "true",
+                    "control_hz": str(env.control_hz),
+                    "camera_hz": str(env.camera_hz),
+                },
+            )
+            w.close()
+        else:
+            w.abort()
+    except BaseException:
+        w.abort()
+        raise
+    total = time.perf_counter() - t_start
+    return RecordResult(
+        task=task,
+        seed=seed,
+        path=path if keep else None,
+        success=env.success,
+        score=env.score,
+        duration_s=obs.t_ns / 1e9,
+        steps=steps,
+        physics_s=env.physics_s,
+        render_s=env.render_s,
+        encode_s=encode_s,
+        other_s=max(0.0, total - env.physics_s - env.render_s - encode_s),
+    )

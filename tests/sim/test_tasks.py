@@ -1,0 +1,94 @@
+"""Each scripted expert completes its task, with exactly one sampled rising edge per event."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+import sim
+from sim.tasks.password import hamming_score
+from tests.sim.helpers import QUERY_HZ, raw_onsets, run_expert, sampled_onsets
+
+EXPECTED = {"fixed_password": 7, "variable_password": 4, "ingredient_insertion": 2}
+SEEDS = {
+    "fixed_password": (0, 1),
+    "variable_password": (0, 1, 2),
+    "ingredient_insertion": (0, 1, 2),
+    "drawer_search": (0, 2, 3),
+}
+
+
+def _check(task: str, seed: int) -> None:
+    run = run_expert(task, seed)
+    assert run.success, f"{task} seed {seed}: score {run.score}"
+    signal = sim.TASKS[task].signal
+    times = [o.t_ns for o in run.observations]
+    values = [o.signals[signal] for o in run.observations]
+    start = min(o.t_ns for o in run.observations if len(o.images) == 2)
+    edges = sampled_onsets(times, values, start, QUERY_HZ[task])
+    if task == "drawer_search":
+        expected = int(run.observations[-1].oracle.sum())  # drawers opened
+        assert expected >= 1
+    else:
+        expected = EXPECTED[task]
+    assert raw_onsets(values) == expected
+    assert len(edges) == expected, f"{task} seed {seed}: edges at {edges}"
+
+
+@pytest.mark.parametrize("seed", SEEDS["fixed_password"])
+def test_fixed_password_expert_enters_the_password_with_seven_presses(seed: int) -> None:
+    _check("fixed_password", seed)
+
+
+@pytest.mark.parametrize("seed", SEEDS["variable_password"])
+def test_variable_password_expert_enters_its_password_with_four_presses(seed: int) -> None:
+    _check("variable_password", seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS["ingredient_insertion"])
+def test_ingredient_insertion_expert_drops_two_lemons_then_presses(seed: int) -> None:
+    _check("ingredient_insertion", seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS["drawer_search"])
+def test_drawer_search_expert_finds_the_key_with_one_onset_per_opened_drawer(seed: int) -> None:
+    _check("drawer_search", seed)
+
+
+def test_drawer_search_expert_checks_each_drawer_once_and_the_key_drawer_last() -> None:
+    run = run_expert("drawer_search", 5)
+    task = run.task_state
+    checked = run.observations[-1].oracle
+    assert checked[task.key_drawer] == 1.0  # type: ignore[attr-defined]
+    # The oracle only ever grows, one drawer at a time.
+    counts = [int(o.oracle.sum()) for o in run.observations]
+    assert all(b - a in (0, 1) for a, b in itertools.pairwise(counts))
+
+
+def test_variable_password_task_vector_is_the_one_hot_password() -> None:
+    env = sim.make_env("variable_password", seed=4, image_size=16)
+    obs = env.reset()
+    password = env._task.target  # type: ignore[attr-defined]
+    grid = obs.task_vector.reshape(4, 3)
+    assert grid.sum(axis=1).tolist() == [1.0] * 4
+    assert "".join(str(int(np.argmax(r)) + 1) for r in grid) == password
+    assert len(set(password)) < 4
+    env.close()
+
+
+def test_password_score_is_one_minus_normalized_hamming_distance() -> None:
+    assert hamming_score(list("1112134"), "1112134") == 1.0
+    assert hamming_score(list("1112131"), "1112134") == 6 / 7
+    assert hamming_score(list("21"), "1213") == 0.0  # missing presses count as wrong
+    assert hamming_score(list("1223"), "1213") == 0.75
+
+
+def test_ingredient_insertion_lemon_touching_the_bowl_vanishes() -> None:
+    run = run_expert("ingredient_insertion", 1)
+    task = run.task_state
+    assert sum(task.in_bowl) == 2  # type: ignore[attr-defined]
+    assert run.observations[-1].oracle.tolist() == [0.0, 0.0, 1.0]
