@@ -21,15 +21,19 @@ from labeler.vlm.base import RequestRejected, RetryableError, VlmReply, VlmReque
 from labeler.vlm.http_errors import (
     BackendConfigError,
     classify_status,
+    new_session,
     one_line,
     origin,
     parse_duration,
     parse_retry_after,
-    pooled_http_client,
+    session_for_loop,
     transport_error,
 )
 
 if TYPE_CHECKING:
+    import httpx2
+    from google import genai
+
     from data_schemas.episode import Episode
     from labeler.vlm import BackendConfig
 
@@ -48,7 +52,6 @@ class GeminiBackend:
     cacheable = True
 
     def __init__(self, cfg: BackendConfig) -> None:
-        from google import genai
         from google.genai import types
 
         if not cfg.api_key:
@@ -57,16 +60,27 @@ class GeminiBackend:
             )
         self.model = cfg.model or DEFAULT_MODEL
         self._key = cfg.api_key
+        self._base_url = cfg.base_url
         self._types = types
         self._where = origin(cfg.base_url) if cfg.base_url else "the Gemini API"
-        self._http = pooled_http_client()
-        self._client = genai.Client(
+        try:
+            self._session = new_session(self._make_client)
+        except ValueError as e:
+            raise BackendConfigError(
+                f"gemini: cannot set up the client: {one_line(str(e), self._key)}"
+            ) from None
+
+    def _make_client(self, http: httpx2.AsyncClient) -> genai.Client:
+        from google import genai
+
+        t = self._types
+        return genai.Client(
             vertexai=False,
-            api_key=cfg.api_key,
-            http_options=types.HttpOptions(
-                base_url=cfg.base_url,
-                retry_options=types.HttpRetryOptions(attempts=1),
-                httpx_async_client=self._http,
+            api_key=self._key,
+            http_options=t.HttpOptions(
+                base_url=self._base_url,
+                retry_options=t.HttpRetryOptions(attempts=1),
+                httpx_async_client=http,
             ),
         )
 
@@ -107,9 +121,10 @@ class GeminiBackend:
 
         contents = self.contents(request)
         config = self._config(timeout_s)
+        self._session = session = session_for_loop(self._session, self._make_client)
         try:
             async with asyncio.timeout(timeout_s):
-                response = await self._client.aio.models.generate_content(
+                response = await session.sdk.aio.models.generate_content(
                     model=self.model, contents=contents, config=config
                 )
         except TimeoutError:
@@ -156,9 +171,12 @@ class GeminiBackend:
         )
 
     async def aclose(self) -> None:
-        await self._client.aio.aclose()
-        self._client.close()
-        await self._http.aclose()
+        session = self._session
+        if session.loop not in (None, asyncio.get_running_loop()):
+            return  # made by a finished loop: nothing left to close from here
+        await session.sdk.aio.aclose()
+        session.sdk.close()
+        await session.http.aclose()
 
 
 def _retry_info_delay(details: object) -> float | None:

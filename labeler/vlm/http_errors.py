@@ -1,4 +1,4 @@
-"""Failure classification and the pooled HTTP client shared by the HTTP backends.
+"""HTTP plumbing shared by the remote backends: failure classification, pooled clients.
 
 Both SDKs raise their own exception trees; these helpers turn an HTTP status, its headers
 and a short server message into the engine's error types of `labeler.vlm.base`:
@@ -10,15 +10,21 @@ and a short server message into the engine's error types of `labeler.vlm.base`:
 
 Every message is one line, is cut to a bounded length and never contains the API key
 (it is redacted should a server echo it).
+
+`LoopSession` holds an SDK client with its pooled httpx2 client for one event loop: pooled
+connections belong to the loop that opened them, so a backend asked from a new loop (a
+second `asyncio.run`) gets a fresh pair instead of "Event loop is closed".
 """
 
 from __future__ import annotations
 
+import asyncio
 import email.utils
 import re
 import time
-from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 from data_schemas.errors import BppError
 from labeler.vlm.base import AuthError, RequestRejected, RetryableError, VlmError
@@ -38,6 +44,8 @@ _SPACES = re.compile(r"\s+")
 
 if TYPE_CHECKING:
     import httpx2
+
+T = TypeVar("T")
 
 
 class BackendConfigError(BppError):
@@ -148,6 +156,39 @@ def pooled_http_client() -> httpx2.AsyncClient:
         timeout=httpx2.Timeout(600.0, connect=30.0),
         follow_redirects=False,
     )
+
+
+@dataclass
+class LoopSession(Generic[T]):
+    """An SDK client `sdk` using `http`, bound to `loop` (None until first used)."""
+
+    http: httpx2.AsyncClient
+    sdk: T
+    loop: asyncio.AbstractEventLoop | None = None
+
+
+def new_session(make_sdk: Callable[[httpx2.AsyncClient], T]) -> LoopSession[T]:
+    """A fresh pooled HTTP client and the SDK client `make_sdk` builds on it."""
+    http = pooled_http_client()
+    return LoopSession(http=http, sdk=make_sdk(http))
+
+
+def session_for_loop(
+    current: LoopSession[T], make_sdk: Callable[[httpx2.AsyncClient], T]
+) -> LoopSession[T]:
+    """`current` if it may serve the running loop (binding it on first use), else a new one.
+
+    A session left behind by a finished loop is dropped, not closed: its sockets belong to
+    that loop and are released when it is garbage-collected.
+    """
+    loop = asyncio.get_running_loop()
+    if current.loop is None:
+        current.loop = loop
+    if current.loop is loop:
+        return current
+    fresh = new_session(make_sdk)
+    fresh.loop = loop
+    return fresh
 
 
 def transport_error(

@@ -20,14 +20,19 @@ from labeler.vlm.base import RetryableError, VlmError, VlmReply, VlmRequest
 from labeler.vlm.http_errors import (
     BackendConfigError,
     classify_status,
+    new_session,
     one_line,
     origin,
     parse_retry_after,
-    pooled_http_client,
+    session_for_loop,
     transport_error,
 )
 
 if TYPE_CHECKING:
+    import httpx2
+    from openai import AsyncOpenAI
+    from openai.types.chat import ChatCompletionContentPartParam, ChatCompletionMessageParam
+
     from data_schemas.episode import Episode
     from labeler.vlm import BackendConfig
 
@@ -49,8 +54,6 @@ class OpenAIBackend:
     cacheable = True
 
     def __init__(self, cfg: BackendConfig) -> None:
-        from openai import AsyncOpenAI
-
         if not cfg.model:
             raise BackendConfigError(
                 "openai: no model given; pass --model NAME with the model the server serves "
@@ -58,14 +61,24 @@ class OpenAIBackend:
             )
         self.model = cfg.model
         self._key = cfg.api_key or None
-        self._http = pooled_http_client()
-        self._client = AsyncOpenAI(
-            base_url=cfg.base_url,
-            api_key=cfg.api_key or NO_KEY,
+        self._base_url = cfg.base_url
+        try:
+            self._session = new_session(self._make_client)
+        except ValueError as e:
+            raise BackendConfigError(
+                f"openai: cannot set up the client: {one_line(str(e), self._key)}"
+            ) from None
+        self._where = origin(str(self._session.sdk.base_url))
+
+    def _make_client(self, http: httpx2.AsyncClient) -> AsyncOpenAI:
+        from openai import AsyncOpenAI
+
+        return AsyncOpenAI(
+            base_url=self._base_url,
+            api_key=self._key or NO_KEY,
             max_retries=0,
-            http_client=self._http,
+            http_client=http,
         )
-        self._where = origin(str(self._client.base_url))
 
     def params(self) -> dict[str, str]:
         return {"temperature": f"{TEMPERATURE:g}", "max_tokens": str(MAX_TOKENS)}
@@ -74,9 +87,9 @@ class OpenAIBackend:
         return None
 
     @staticmethod
-    def messages(request: VlmRequest) -> list[dict[str, Any]]:
+    def messages(request: VlmRequest) -> list[ChatCompletionMessageParam]:
         """The one user message for `request`: (caption, image) per image, then the prompt."""
-        content: list[dict[str, Any]] = []
+        content: list[ChatCompletionContentPartParam] = []
         for image in request.images:
             content.append({"type": "text", "text": image.caption})
             url = "data:image/jpeg;base64," + base64.b64encode(image.jpeg).decode("ascii")
@@ -88,13 +101,14 @@ class OpenAIBackend:
         import openai
 
         messages = self.messages(request)
+        self._session = session = session_for_loop(self._session, self._make_client)
         try:
             # asyncio.timeout is the hard cut: httpx timeouts restart with every byte a slow
             # server sends; the SDK timeout lets httpx clean up first.
             async with asyncio.timeout(timeout_s):
-                completion = await self._client.chat.completions.create(
+                completion = await session.sdk.chat.completions.create(
                     model=self.model,
-                    messages=messages,  # type: ignore[arg-type]
+                    messages=messages,
                     temperature=TEMPERATURE,
                     max_tokens=MAX_TOKENS,
                     n=1,
@@ -148,5 +162,8 @@ class OpenAIBackend:
         )
 
     async def aclose(self) -> None:
-        await self._client.close()
-        await self._http.aclose()
+        session = self._session
+        if session.loop not in (None, asyncio.get_running_loop()):
+            return  # made by a finished loop: nothing left to close from here
+        await session.sdk.close()
+        await session.http.aclose()

@@ -30,6 +30,7 @@ import binascii
 import collections
 import contextlib
 import json
+import os
 import re
 import socket
 import struct
@@ -738,22 +739,34 @@ class FakeOpenAIServer(FakeVlmServer):
 
 
 def client_nodelay(port: int) -> list[bool]:
-    """TCP_NODELAY of every open socket in this process connected to 127.0.0.1:`port`.
+    """TCP_NODELAY of every open socket of this process connected to 127.0.0.1:`port`.
 
     Lets a test check the client side of a connection (the SDK's pool) without reaching
-    into its internals: the sockets are found among live objects.
+    into its internals. Sockets are found through /proc/self/fd (a dup shares the socket's
+    options), or among live objects where /proc is missing.
     """
-    import gc
+    socks: list[socket.socket] = []
+    try:
+        fds = [int(fd) for fd in os.listdir("/proc/self/fd")]
+        owned = True
+    except OSError:
+        import gc
 
+        fds, owned = [], False
+        socks = [o for o in gc.get_objects() if isinstance(o, socket.socket)]
+    for fd in fds:
+        with contextlib.suppress(OSError):
+            socks.append(socket.fromfd(fd, socket.AF_INET, socket.SOCK_STREAM))
     flags = []
-    for obj in gc.get_objects():
-        if not isinstance(obj, socket.socket) or obj.family != socket.AF_INET:
-            continue
+    for sock in socks:
         try:
-            if obj.fileno() != -1 and obj.getpeername()[1] == port:
-                flags.append(bool(obj.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)))
-        except OSError:
-            continue
+            if sock.family == socket.AF_INET and sock.getpeername()[1] == port:
+                flags.append(bool(sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)))
+        except (OSError, IndexError):
+            pass
+        finally:
+            if owned:
+                sock.close()  # our dup only
     return flags
 
 

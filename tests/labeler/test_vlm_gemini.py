@@ -75,6 +75,7 @@ def test_default_model_key_in_header_not_url(server: FakeGeminiServer) -> None:
     assert got.model == DEFAULT_MODEL
     assert got.headers["x-goog-api-key"] == KEY
     assert KEY not in got.path
+    assert got.headers["x-server-timeout"] == "10"  # our deadline, told to the server
 
 
 def test_token_usage_is_parsed(server: FakeGeminiServer) -> None:
@@ -174,3 +175,12 @@ def test_client_sockets_have_tcp_nodelay(server: FakeGeminiServer) -> None:
     server.set_gate(4)  # four connections at once
     flags = asyncio.run(run())
     assert len(flags) == 4 and all(flags)
+
+
+def test_one_backend_serves_successive_event_loops(server: FakeGeminiServer) -> None:
+    backend = GeminiBackend(BackendConfig(model="", base_url=server.url, api_key=KEY))
+    first = asyncio.run(backend.ask(sample_request(yes=True), 10.0))
+    second = asyncio.run(backend.ask(sample_request(), 10.0))  # pool of a closed loop
+    asyncio.run(backend.aclose())
+    assert (first.text, second.text) == ("YES", "NO")
+    assert server.request_count == 2

@@ -191,3 +191,12 @@ def test_client_sockets_have_tcp_nodelay(server: FakeOpenAIServer) -> None:
     server.set_gate(4)  # four connections at once
     flags = asyncio.run(run())
     assert len(flags) == 4 and all(flags)
+
+
+def test_one_backend_serves_successive_event_loops(server: FakeOpenAIServer) -> None:
+    backend = OpenAIBackend(BackendConfig(model=MODEL, base_url=server.url, api_key=KEY))
+    first = asyncio.run(backend.ask(sample_request(yes=True), 10.0))
+    second = asyncio.run(backend.ask(sample_request(), 10.0))  # pool of a closed loop
+    asyncio.run(backend.aclose())
+    assert (first.text, second.text) == ("YES", "NO")
+    assert server.request_count == 2
