@@ -9,6 +9,7 @@ import http.client
 import json
 import socket
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -59,8 +60,21 @@ def post(
     return resp.status, {k.lower(): v for k, v in resp.getheaders()}, resp.read()
 
 
+_opened: list[http.client.HTTPConnection] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_connections() -> Iterator[None]:
+    yield
+    while _opened:
+        _opened.pop().close()
+
+
 def connect(srv: FakeVlmServer) -> http.client.HTTPConnection:
-    return http.client.HTTPConnection("127.0.0.1", srv.port, timeout=10)
+    """A client connection to `srv`, closed after the test."""
+    conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=10)
+    _opened.append(conn)
+    return conn
 
 
 def gemini_text(payload: bytes) -> str:

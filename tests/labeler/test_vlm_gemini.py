@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 from collections.abc import Iterator
 from typing import Any
@@ -177,10 +178,15 @@ def test_client_sockets_have_tcp_nodelay(server: FakeGeminiServer) -> None:
     assert len(flags) == 4 and all(flags)
 
 
+# The first loop's pooled sockets can only be released by the garbage collector.
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_one_backend_serves_successive_event_loops(server: FakeGeminiServer) -> None:
     backend = GeminiBackend(BackendConfig(model="", base_url=server.url, api_key=KEY))
     first = asyncio.run(backend.ask(sample_request(yes=True), 10.0))
     second = asyncio.run(backend.ask(sample_request(), 10.0))  # pool of a closed loop
     asyncio.run(backend.aclose())
+    del backend
+    gc.collect()  # release the first loop's sockets here, under this test's filters
     assert (first.text, second.text) == ("YES", "NO")
     assert server.request_count == 2
