@@ -1,8 +1,9 @@
 """The review app: one viser GUI per browser tab, wired to a `Session`.
 
 Layout: the control panel (right) holds the episode picker, playback, keyframe editing and
-"why the VLM said so" (answers plot, the nearest query with the images it sent); a
-"Cameras" panel (left) shows every camera of the episode at the slider time.
+"why the VLM said so" (answers plot; the nearest query's answer, latency and cache flag).
+On the left, one panel shows every camera of the episode at the slider time and one below
+it the images that query sent (previous and current frame per detector camera).
 
 Slider moves are coalesced: while a frame set is being sent, newer slider values replace
 older pending ones, so a fast scrub never queues stale work.
@@ -36,6 +37,7 @@ log = logging.getLogger(__name__)
 
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 PLAY_HZ = 15.0
+CAMERA_PANEL_PX = 640
 #: Slider marks get labels only while they stay readable.
 MAX_LABELED_MARKS = 12
 _PLACEHOLDER = np.full((48, 64, 3), 40, np.uint8)
@@ -85,9 +87,12 @@ class ClientView:
         gui.configure_theme(show_share_button=False, control_width="large")
         gui.set_panel_label(f"bpp review · {self.app.task.name}")
         self.cam_panel = gui.add_panel()
-        self.cam_tab = self.cam_panel.add_tab("Cameras")
+        self.cam_tab = self.cam_panel.add_tab("Cameras at the slider time")
         self.cam_panel.dock_left()
-        self.cam_panel.set_width(560)
+        self.cam_panel.set_width(CAMERA_PANEL_PX)
+        self.sent_panel = gui.add_panel()
+        self.query_folder = self.sent_panel.add_tab("Sent to the VLM (nearest query)")
+        self.sent_panel.dock_below(self.cam_panel)
         gui.main_panel.dock_right()
         gui.main_panel.set_width(460)
 
@@ -112,7 +117,6 @@ class ClientView:
             self.plot = gui.add_html("")
             gui.add_html(legend_html())
             self.query_info = gui.add_html("")
-            self.query_folder = gui.add_folder("Images sent")
 
         self.dropdown.on_update(self._on_pick)
         self.next_btn.on_click(lambda _: self._next_unreviewed())
@@ -182,6 +186,9 @@ class ClientView:
         with self.cam_tab:
             for cam in s.source.cameras:
                 self._cam_images[cam] = gui.add_image(_PLACEHOLDER, label=cam, format="jpeg")
+        # viser shows images at their own size (never larger): fit the panel to them.
+        widths = [w for w, _h in s.source.frame_sizes()]
+        self.cam_panel.set_width(min(CAMERA_PANEL_PX, max([320, *widths]) + 40))
         dur = max(0.01, (s.end_ns - s.start_ns) / 1e9)
         self._suppress += 1
         try:

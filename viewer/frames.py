@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import cv2
+import numpy as np
 
 from data_schemas.episode import Episode
 from data_schemas.images import ImageFrame
@@ -70,11 +73,18 @@ def to_jpeg(frame: ImageFrame) -> bytes:
 class FrameSource:
     """Frames of one open episode. Thread-safe."""
 
-    def __init__(self, episode: Episode, cache_frames: int = DEFAULT_CACHE_FRAMES) -> None:
+    def __init__(
+        self,
+        episode: Episode,
+        cache_frames: int = DEFAULT_CACHE_FRAMES,
+        to_bytes: Callable[[ImageFrame], bytes] = to_jpeg,
+    ) -> None:
         self.episode = episode
+        self.to_bytes = to_bytes
         self.cameras: list[str] = episode.image_topics()
         self.lock = threading.Lock()
         self.cache = LRU(cache_frames)
+        self._sizes: list[tuple[int, int]] | None = None
 
     def frame_times(self, topics: Sequence[str], t_ns: int) -> dict[str, int | None]:
         """Log time of the newest frame at or before `t_ns` per topic, ns."""
@@ -102,10 +112,22 @@ class FrameSource:
             with self.lock:
                 for tp, ft in missing.items():
                     frame = self.episode.frames(tp, [ft])[ft]
-                    data = to_jpeg(frame)
+                    data = self.to_bytes(frame)
                     self.cache.put((tp, ft), data)
                     out[tp] = CameraFrame(tp, ft, data)
         return [out[tp] for tp in wanted]
+
+    def frame_sizes(self) -> list[tuple[int, int]]:
+        """(width, height) in pixels of each camera's first frame (decoded once)."""
+        if self._sizes is None:
+            sizes = []
+            for cam in self.cameras:
+                t = int(self.episode.topics[cam].times_ns[0])
+                jpeg = self.frames_at(t, [cam])[0].jpeg
+                img = cv2.imdecode(np.frombuffer(jpeg or b"", np.uint8), cv2.IMREAD_COLOR)
+                sizes.append((0, 0) if img is None else (img.shape[1], img.shape[0]))
+            self._sizes = sizes
+        return self._sizes
 
     def close(self) -> None:
         with self.lock:
@@ -116,9 +138,15 @@ class EpisodePool:
     """Open episodes shared by sessions, at most `max_open` at once (least recently used
     ones are closed when nobody holds them)."""
 
-    def __init__(self, max_open: int = 4, cache_frames: int = DEFAULT_CACHE_FRAMES) -> None:
+    def __init__(
+        self,
+        max_open: int = 4,
+        cache_frames: int = DEFAULT_CACHE_FRAMES,
+        to_bytes: Callable[[ImageFrame], bytes] = to_jpeg,
+    ) -> None:
         self.max_open = max_open
         self.cache_frames = cache_frames
+        self.to_bytes = to_bytes
         self._lock = threading.Lock()
         self._open: OrderedDict[Path, FrameSource] = OrderedDict()
         self._users: dict[Path, int] = {}
@@ -131,7 +159,7 @@ class EpisodePool:
                 self._open.move_to_end(path)
                 self._users[path] = self._users.get(path, 0) + 1
                 return src
-        src = FrameSource(open_episode(path), self.cache_frames)
+        src = FrameSource(open_episode(path), self.cache_frames, self.to_bytes)
         with self._lock:
             if path in self._open:  # another session opened it meanwhile
                 src.close()
