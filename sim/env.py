@@ -71,8 +71,11 @@ class SimEnv:
     action_dim = len(robot.ACTION_NAMES)
     proprio_dim = len(robot.JOINT_NAMES)
 
-    def __init__(self, task: str, seed: int = 0, image_size: int = 128) -> None:
+    def __init__(
+        self, task: str, seed: int = 0, image_size: int = 128, render: bool = True
+    ) -> None:
         self.spec = get_spec(task)
+        self.render = render
         self.seed = seed
         self.image_size = image_size
         self._episode = 0
@@ -116,7 +119,8 @@ class SimEnv:
         self.task_vector = np.asarray(self._task.task_vector, np.float32)
         if self._renderer is not None:
             self._renderer.close()
-        self._renderer = CameraRenderer(self.model, tuple(CAMERA_TOPICS), self.image_size)
+        if self.render:
+            self._renderer = CameraRenderer(self.model, tuple(CAMERA_TOPICS), self.image_size)
         self._k = 0
         self._images: dict[str, np.ndarray] = {}
         self._expert_rng = np.random.default_rng([seed, 1])
@@ -136,8 +140,7 @@ class SimEnv:
 
     def _observe(self, render: bool) -> Observation:
         new: tuple[str, ...] = ()
-        if render:
-            assert self._renderer is not None
+        if render and self._renderer is not None:
             t0 = time.perf_counter()
             frames = self._renderer.render(self.data)
             self.render_s += time.perf_counter() - t0
@@ -177,6 +180,9 @@ class SimEnv:
             self._renderer = None
 
 
-def make_env(task: str, seed: int = 0, image_size: int = 128) -> SimEnv:
-    """The env for sim task `task` (a name in `sim.TASKS`); call `reset()` before `step()`."""
-    return SimEnv(task, seed=seed, image_size=image_size)
+def make_env(task: str, seed: int = 0, image_size: int = 128, render: bool = True) -> SimEnv:
+    """The env for sim task `task` (a name in `sim.TASKS`); call `reset()` before `step()`.
+
+    `render=False` skips the cameras (observations then hold no images), for physics-only
+    rollouts."""
+    return SimEnv(task, seed=seed, image_size=image_size, render=render)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes.util
 import os
+import weakref
 
 from data_schemas.errors import BppError
 
@@ -56,6 +57,8 @@ class CameraRenderer:
                 f"offscreen rendering with MUJOCO_GL={BACKEND} failed ({type(e).__name__}: "
                 f"{str(e).splitlines()[0] if str(e) else ''}); {INSTALL_HINT}"
             ) from None
+        # Free the GL context before interpreter teardown (mujoco's __del__ then fails noisily).
+        self._finalizer = weakref.finalize(self, self._r.close)
         self._cams = {c: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in cameras}
         self.cameras = cameras
 
@@ -68,4 +71,4 @@ class CameraRenderer:
         return out
 
     def close(self) -> None:
-        self._r.close()
+        self._finalizer()

@@ -87,8 +87,10 @@ def robot_body() -> str:
           <geom type="cylinder" size="0.02 0.01" pos="0 0 0.11" material="frame" mass="0.1"
                 contype="0" conaffinity="0"/>
           <site name="pinch" pos="0 0 0.012" size="0.004" rgba="1 0 0 0"/>
-          <camera name="wrist" pos="0 -0.05 0.078" xyaxes="1 0 0 0 0.707 0.707" fovy="80"/>
-          <geom type="box" size="0.012 0.01 0.008" pos="0 -0.04 0.09" material="frame"
+          <camera name="wrist" pos="0 -0.075 0.068" xyaxes="1 0 0 0 0.707 0.707" fovy="80"/>
+          <geom type="box" size="0.012 0.01 0.008" pos="0 -0.077 0.08" material="frame"
+                contype="0" conaffinity="0"/>
+          <geom type="box" size="0.005 0.034 0.004" pos="0 -0.043 0.085" material="frame"
                 contype="0" conaffinity="0"/>
           <body name="finger_left" pos="0 0 0.036">
             <joint name="finger_left" type="slide" axis="1 0 0" range="0 {FINGER_OPEN}"

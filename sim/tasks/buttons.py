@@ -61,7 +61,7 @@ def button_xml(name: str, x: float, y: float, material: str, half: float = HALF)
     h = half + 0.008
     return f"""
     <body name="{name}" pos="{x:.4f} {y:.4f} 0">
-      <geom type="box" size="{h:.4f} {h:.4f} 0.011" pos="0 0 0.011" material="housing"
+      <geom type="box" size="{h:.4f} {h:.4f} 0.006" pos="0 0 0.006" material="housing"
             contype="0" conaffinity="0"/>
       <body name="{name}_plunger" pos="0 0 {TOP_Z - 0.007:.4f}">
         <joint name="{name}_joint" type="slide" axis="0 0 1" range="{-TRAVEL} 0"
