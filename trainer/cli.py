@@ -60,6 +60,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--log-every", type=int)
     p.add_argument("--ckpt-every", type=int)
     p.add_argument("--num-workers", type=int)
+    p.add_argument(
+        "--episode-group",
+        type=int,
+        help="draw samples in runs of N from one episode (shares keyframes; default 1)",
+    )
     p.add_argument("--cache-dir", help="frame cache folder (default RUN_DIR/../.bpp_frame_cache)")
     p.add_argument("--history-horizon", type=float, dest="history_horizon_s")
     p.add_argument("--history-stride", type=float, dest="history_stride_s")
@@ -100,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             "log_every",
             "ckpt_every",
             "num_workers",
+            "episode_group",
             "cache_dir",
             "history_horizon_s",
             "history_stride_s",

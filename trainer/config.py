@@ -84,6 +84,9 @@ class TrainConfig:
     log_every: int = 10
     #: Save a checkpoint every N steps (and at the end).
     ckpt_every: int = 500
+    #: Samples drawn in runs of this many from one episode (1: plain shuffle). Runs share
+    #: keyframes, so bpp encodes fewer distinct keyframe images per batch.
+    episode_group: int = 1
     #: DataLoader worker processes (0: load in the training process).
     num_workers: int = 0
     #: Frame cache folder; None uses RUN_DIR/../.bpp_frame_cache.
@@ -128,7 +131,7 @@ PRESETS: dict[str, TrainConfig] = {
     ),
     "small": TrainConfig(
         preset="small",
-        image_size=64,
+        image_size=96,
         backbone="resnet10",
         encoder_width=16,
         d_model=128,

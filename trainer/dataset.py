@@ -267,17 +267,44 @@ class BatchPlan:
     tiled when the dataset is smaller than a batch). A resumed run therefore sees exactly
     the batches an uninterrupted run would, without saving sampler state. With DDP, rank r
     takes every `world`-th sample of the global batch.
+
+    `group` > 1 (with `episode_of`, (N,) episode index per sample) draws samples in runs
+    of `group` from one episode: each episode's samples are shuffled and cut into runs,
+    and the runs are shuffled. Samples of one episode share its keyframes, so a batch
+    holds fewer distinct keyframe images to encode (bpp's cost), at the price of more
+    correlated samples per batch.
     """
 
-    def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world: int = 1) -> None:
+    def __init__(
+        self,
+        n: int,
+        batch_size: int,
+        seed: int,
+        rank: int = 0,
+        world: int = 1,
+        episode_of: np.ndarray | None = None,
+        group: int = 1,
+    ) -> None:
         self.n, self.batch_size, self.seed, self.rank, self.world = n, batch_size, seed, rank, world
+        self.group = max(1, group)
+        self.episode_of = episode_of
         self.per_epoch = max(1, n // batch_size)
         self._epoch: tuple[int, np.ndarray] | None = None
+
+    def _order(self, epoch: int) -> np.ndarray:
+        rng = np.random.default_rng([self.seed, epoch])
+        if self.group == 1 or self.episode_of is None:
+            return rng.permutation(self.n)
+        runs: list[np.ndarray] = []
+        for e in np.unique(self.episode_of):
+            idx = rng.permutation(np.flatnonzero(self.episode_of == e))
+            runs.extend(idx[i : i + self.group] for i in range(0, idx.size, self.group))
+        return np.concatenate([runs[i] for i in rng.permutation(len(runs))])
 
     def global_batch(self, step: int) -> np.ndarray:
         epoch, j = divmod(step, self.per_epoch)
         if self._epoch is None or self._epoch[0] != epoch:
-            perm = np.random.default_rng([self.seed, epoch]).permutation(self.n)
+            perm = self._order(epoch)
             if perm.size < self.batch_size:
                 perm = np.resize(perm, self.batch_size)
             self._epoch = (epoch, perm)

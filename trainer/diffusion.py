@@ -79,12 +79,18 @@ class Ema:
     def update(self, model: nn.Module) -> None:
         self.updates += 1
         d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        floats, src, other = [], [], []
         for k, v in model.state_dict().items():
             s = self.shadow[k]
             if s.dtype.is_floating_point:
-                s.mul_(d).add_(v.detach(), alpha=1 - d)
+                floats.append(s)
+                src.append(v.detach())
             else:
-                s.copy_(v)
+                other.append((s, v))
+        # One fused call per op instead of two per tensor (hundreds of small tensors).
+        torch._foreach_lerp_(floats, src, 1 - d)
+        for s, v in other:
+            s.copy_(v)
 
     def copy_to(self, model: nn.Module) -> None:
         model.load_state_dict(self.shadow)

@@ -194,7 +194,9 @@ class Trainer:
                 f"step {step}: gradient norm is {float(gnorm)}; lower --lr or check the data"
             )
         self.opt.step()
-        wmax = torch.stack([p.detach().abs().max() for p in self.model.parameters()]).max()
+        with torch.no_grad():
+            params = [p.detach() for p in self.model.parameters()]
+            wmax = torch.stack(torch._foreach_norm(params, float("inf"))).max()
         if not bool(torch.isfinite(wmax)) or float(wmax) > MAX_ABS_WEIGHT:
             raise NonFiniteError(
                 f"step {step}: weights diverged (max |w| = {float(wmax):.3g}) "
@@ -358,7 +360,15 @@ def _train(
     if resume:
         meta = trainer.restore(run_dir)
         start, time_offset = int(meta["step"]), float(meta.get("time_s", 0.0))
-    plan = BatchPlan(len(ds), cfg.batch_size, cfg.seed, info.rank, info.world)
+    plan = BatchPlan(
+        len(ds),
+        cfg.batch_size,
+        cfg.seed,
+        info.rank,
+        info.world,
+        episode_of=ds.index["ep"],
+        group=cfg.episode_group,
+    )
     stop = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
     metrics_path = run_dir / "metrics.jsonl"
     if info.is_main:
@@ -405,6 +415,7 @@ def _train(
                     "batch_size": cfg.batch_size,
                     "n_samples": len(ds),
                     "world": info.world,
+                    "episode_group": cfg.episode_group,
                 },
                 "episodes": [{"path": str(e.path), "sha256": e.sha256} for e in ds.eps],
             },

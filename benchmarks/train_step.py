@@ -1,0 +1,133 @@
+"""Training step time per method (current, naive, ptp, bpp, oracle) on the small preset.
+
+All methods run in this one process on the same synthetic episodes (drawer_search-like:
+2 cameras at 15 Hz, 40 s, keyframes at 8/18/28 s, naive window 25 s / 5 s = 5 frames) with
+the same batch size. For each method it reports the model step time (batches collated
+beforehand, so only forward/backward/optimizer/EMA are timed), the loader time per batch
+(collate from the memory-mapped frame cache), frames encoded per batch, and ratios to
+`current`. Paper (Drawer Search training hours): bpp 1.29x current, naive 2.18x current.
+
+    .venv/bin/python benchmarks/train_step.py [--steps 12] [--episodes 16] [--precision fp32]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from data_schemas.tasks import get_task
+from tests.trainer.conftest import write_episode, write_sidecar
+from trainer.config import make_config
+from trainer.dataset import BatchPlan
+from trainer.loop import Trainer, build_dataset
+
+KEYFRAMES_S = (8.0, 18.0, 28.0)
+
+
+def make_episodes(root: Path, n: int) -> Path:
+    d = root / "eps"
+    d.mkdir(parents=True)
+    for i in range(n):
+        ep = write_episode(
+            d / f"ep_{i:02d}.mcap",
+            seed=i,
+            duration_s=40.0,
+            px=96,
+            keyframes_s=KEYFRAMES_S,
+            task="drawer_search",
+        )
+        write_sidecar(ep, "drawer_search", KEYFRAMES_S)
+    return d
+
+
+def setup(
+    data: Path, cache: Path, method: str, steps: int, precision: str, group: int
+) -> dict[str, Any]:
+    """Dataset, trainer and pre-collated batches for one method; loader time measured."""
+    task = get_task("drawer_search")
+    cfg = make_config(
+        "small", task=task.name, method=method, precision=precision, episode_group=group
+    )
+    ds, cams = build_dataset([data], cfg, task, cache)
+    plan = BatchPlan(len(ds), cfg.batch_size, cfg.seed, episode_of=ds.index["ep"], group=group)
+    t0 = time.perf_counter()
+    batches = [ds.collate([ds[int(i)] for i in plan.batch(s)]) for s in range(steps)]
+    load_s = (time.perf_counter() - t0) / len(batches)
+    trainer = Trainer(cfg, ds.stats, len(cams), torch.device("cpu"))
+    trainer.step(batches[0], 0)  # first step allocates
+    frames = statistics.mean(sum(f.shape[0] for f in b["frames"]) for b in batches)
+    return {"trainer": trainer, "batches": batches, "load_s": load_s, "frames": frames, "times": []}
+
+
+def measure(runs: dict[str, dict[str, Any]], rounds: int) -> None:
+    """Interleave methods step by step so machine load hits all of them alike."""
+    for r in range(rounds):
+        for run in runs.values():
+            b = run["batches"][r % len(run["batches"])]
+            t = time.perf_counter()
+            run["trainer"].step(b, r + 1)
+            run["times"].append(time.perf_counter() - t)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=12)
+    ap.add_argument("--episodes", type=int, default=16)
+    ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    ap.add_argument("--group", type=int, default=1, help="episode_group for every method")
+    ap.add_argument("--methods", default="current,naive,ptp,bpp,oracle")
+    args = ap.parse_args()
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        t = time.perf_counter()
+        data = make_episodes(root, args.episodes)
+        print(
+            f"wrote {args.episodes} episodes in {time.perf_counter() - t:.1f} s; "
+            f"threads={torch.get_num_threads()} precision={args.precision} "
+            f"group={args.group} batch=32 preset=small"
+        )
+        runs = {
+            m: setup(data, root / "cache", m, args.steps, args.precision, args.group)
+            for m in args.methods.split(",")
+        }
+        measure(runs, args.steps)
+    # The lower quartile of step times: robust to other processes on a shared machine.
+    res = {
+        m: {
+            "step_s": statistics.quantiles(r["times"], n=4)[0],
+            "load_s": r["load_s"],
+            "frames": r["frames"],
+        }
+        for m, r in runs.items()
+    }
+    base = res.get("current", next(iter(res.values())))["step_s"]
+    print(
+        f"\n{'method':<8} {'step ms':>8} {'x current':>10} {'frames/batch':>13} "
+        f"{'load ms':>8} {'load/step':>10}"
+    )
+    for m, r in res.items():
+        print(
+            f"{m:<8} {r['step_s'] * 1e3:8.1f} {r['step_s'] / base:10.2f} {r['frames']:13.1f} "
+            f"{r['load_s'] * 1e3:8.1f} {r['load_s'] / r['step_s']:10.2f}"
+        )
+    if "bpp" in res and "naive" in res:
+        print(
+            f"\nnaive / bpp = {res['naive']['step_s'] / res['bpp']['step_s']:.2f} "
+            "(goal >= 1.7); bpp / current = "
+            f"{res['bpp']['step_s'] / base:.2f} (goal <= 1.3)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
