@@ -2,7 +2,7 @@
 
 Layout: the control panel (right) holds the episode picker, playback, keyframe editing and
 "why the VLM said so" (answers plot; the nearest query's answer, latency and cache flag).
-On the left, one panel shows every camera of the episode at the slider time and one below
+On the left, one panel shows every camera of the episode at the slider time and one beside
 it the images that query sent (previous and current frame per detector camera).
 
 Slider moves are coalesced: while a frame set is being sent, newer slider values replace
@@ -37,7 +37,8 @@ log = logging.getLogger(__name__)
 
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 PLAY_HZ = 15.0
-CAMERA_PANEL_PX = 640
+CAMERA_PANEL_PX = 560
+SENT_PANEL_PX = 340
 #: Slider marks get labels only while they stay readable.
 MAX_LABELED_MARKS = 12
 _PLACEHOLDER = np.full((48, 64, 3), 40, np.uint8)
@@ -86,13 +87,16 @@ class ClientView:
         gui = self.client.gui
         gui.configure_theme(show_share_button=False, control_width="large")
         gui.set_panel_label(f"bpp review · {self.app.task.name}")
-        self.cam_panel = gui.add_panel()
-        self.cam_tab = self.cam_panel.add_tab("Cameras at the slider time")
-        self.cam_panel.dock_left()
-        self.cam_panel.set_width(CAMERA_PANEL_PX)
+        # The viser client puts the later-made left-docked panel at the edge: make the sent
+        # images' panel first so the cameras sit at the left edge with the sent images beside.
         self.sent_panel = gui.add_panel()
-        self.query_folder = self.sent_panel.add_tab("Sent to the VLM (nearest query)")
-        self.sent_panel.dock_below(self.cam_panel)
+        self.query_folder = self.sent_panel.add_tab("Sent to the VLM")
+        self.cam_panel = gui.add_panel()
+        self.cam_tab = self.cam_panel.add_tab("Cameras")
+        self.cam_panel.dock_left()
+        self.sent_panel.dock_left()
+        self.cam_panel.set_width(CAMERA_PANEL_PX)
+        self.sent_panel.set_width(SENT_PANEL_PX)
         gui.main_panel.dock_right()
         gui.main_panel.set_width(460)
 
