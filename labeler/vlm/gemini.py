@@ -108,7 +108,6 @@ class GeminiBackend:
         return t.GenerateContentConfig(
             temperature=TEMPERATURE,
             max_output_tokens=MAX_OUTPUT_TOKENS,
-            candidate_count=1,
             automatic_continuation=False,
             automatic_function_calling=t.AutomaticFunctionCallingConfig(disable=True),
             # Tells the server our deadline too (X-Server-Timeout); asyncio.timeout below is
@@ -117,6 +116,7 @@ class GeminiBackend:
         )
 
     async def ask(self, request: VlmRequest, timeout_s: float) -> VlmReply:
+        import httpx2
         from google.genai import errors
 
         contents = self.contents(request)
@@ -127,7 +127,7 @@ class GeminiBackend:
                 response = await session.sdk.aio.models.generate_content(
                     model=self.model, contents=contents, config=config
                 )
-        except TimeoutError:
+        except (TimeoutError, httpx2.TimeoutException):  # whichever deadline fired first
             raise RetryableError(
                 f"gemini: no answer from {self._where} within {timeout_s:g} s"
             ) from None

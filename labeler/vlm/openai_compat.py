@@ -111,10 +111,9 @@ class OpenAIBackend:
                     messages=messages,
                     temperature=TEMPERATURE,
                     max_tokens=MAX_TOKENS,
-                    n=1,
                     timeout=timeout_s,
                 )
-        except (TimeoutError, openai.APITimeoutError):
+        except (TimeoutError, openai.APITimeoutError):  # whichever deadline fired first
             raise RetryableError(
                 f"openai: no answer from {self._where} within {timeout_s:g} s"
             ) from None

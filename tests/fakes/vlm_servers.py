@@ -143,6 +143,19 @@ AnswerFn = Callable[[ReceivedRequest], str]
 FaultScript = Sequence[Fault] | Callable[[int, ReceivedRequest], Fault | None]
 
 
+def storm(fault: Fault, seconds: float) -> Callable[[int, ReceivedRequest], Fault | None]:
+    """A fault script playing `fault` for every request in the next `seconds`, then ok.
+
+    E.g. `server.set_faults(storm(Fault.http(429), 30.0))` for a 30 s rate-limit storm.
+    """
+    until = time.monotonic() + seconds
+
+    def script(index: int, request: ReceivedRequest) -> Fault | None:
+        return fault if request.t < until else None
+
+    return script
+
+
 def default_answer(request: ReceivedRequest) -> str:
     return "YES" if any(YES_MARKER in t for t in request.texts) else "NO"
 

@@ -22,6 +22,7 @@ from tests.fakes.vlm_servers import (
     FakeVlmServer,
     Fault,
     ReceivedRequest,
+    storm,
 )
 
 GEMINI_PATH = "/v1beta/models/gemini-test:generateContent"
@@ -296,3 +297,12 @@ def test_reset_counters_keeps_script_position() -> None:
         assert post(conn, OPENAI_PATH, openai_body())[0] == 502
         assert post(conn, OPENAI_PATH, openai_body())[0] == 200
         assert srv.request_count == 2
+
+
+def test_storm_plays_its_fault_until_it_ends() -> None:
+    with FakeOpenAIServer() as srv:
+        conn = connect(srv)
+        srv.set_faults(storm(Fault.http(429, retry_after="1"), 1.0))
+        first = post(conn, OPENAI_PATH, openai_body())
+        assert first[0] == 429 and first[1]["retry-after"] == "1"
+        assert wait_until(lambda: post(conn, OPENAI_PATH, openai_body())[0] == 200)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
@@ -42,6 +43,13 @@ def ask_all(
             await backend.aclose()
 
     return asyncio.run(run())
+
+
+def wait_until(cond: Callable[[], bool], limit_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + limit_s
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return cond()
 
 
 def ask(srv: FakeGeminiServer, request: VlmRequest, timeout_s: float = 10.0) -> VlmReply:
@@ -119,6 +127,7 @@ def test_hang_is_cut_at_the_timeout(server: FakeGeminiServer) -> None:
     assert isinstance(err, RetryableError)
     assert "within 0.5 s" in str(err)  # our deadline fired, not the server's hang limit
     assert server.request_count == 1
+    assert wait_until(lambda: server.in_flight == 0)  # the client dropped the connection
 
 
 def test_wrong_key_is_an_auth_error_without_the_key() -> None:

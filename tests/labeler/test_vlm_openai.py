@@ -6,7 +6,8 @@ import asyncio
 import base64
 import gc
 import logging
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
@@ -47,6 +48,13 @@ def ask_all(
             await backend.aclose()
 
     return asyncio.run(run())
+
+
+def wait_until(cond: Callable[[], bool], limit_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + limit_s
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return cond()
 
 
 def ask(srv: FakeOpenAIServer, request: VlmRequest, timeout_s: float = 10.0) -> VlmReply:
@@ -135,6 +143,7 @@ def test_hang_is_cut_at_the_timeout(server: FakeOpenAIServer) -> None:
     assert isinstance(err, RetryableError)
     assert "within 0.5 s" in str(err)  # our deadline fired, not the server's hang limit
     assert server.request_count == 1
+    assert wait_until(lambda: server.in_flight == 0)  # the client dropped the connection
 
 
 def test_wrong_key_is_an_auth_error_without_the_key() -> None:
