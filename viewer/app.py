@@ -37,8 +37,8 @@ log = logging.getLogger(__name__)
 
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 PLAY_HZ = 15.0
-CAMERA_PANEL_PX = 560
-SENT_PANEL_PX = 340
+CAMERA_PANEL_PX = 420
+SENT_PANEL_PX = 380
 #: Slider marks get labels only while they stay readable.
 MAX_LABELED_MARKS = 12
 _PLACEHOLDER = np.full((48, 64, 3), 40, np.uint8)
@@ -79,7 +79,8 @@ class ClientView:
         self._seek_lock = threading.Lock()
         self._label_to_key: dict[str, str] = {}
         self._cam_images: dict[str, viser.GuiImageHandle] = {}
-        self._query_images: list[tuple[viser.GuiImageHandle, viser.GuiImageHandle]] = []
+        #: per detector camera: (previous-query image or None when not sent, current image)
+        self._query_images: list[tuple[viser.GuiImageHandle | None, viser.GuiImageHandle]] = []
         self._build()
 
     # ------------------------------------------------------------------ layout
@@ -177,22 +178,28 @@ class ClientView:
             self._rebuild_for_episode()
             self.refresh_options()
             self.request_seek(0.0)
+        threading.Thread(target=self._check_fresh, args=(entry,), daemon=True).start()
+
+    def _check_fresh(self, entry: Entry) -> None:
+        """Hash the episode off the GUI threads, then flag a sidecar made from other bytes."""
+        try:
+            self.session.hash_episode()
+        except (OSError, AssertionError):
+            return
+        with self.lock:
+            if self.session.entry == entry and self.session.stale:
+                self._refresh_keyframes()
 
     def _rebuild_for_episode(self) -> None:
         gui, s = self.client.gui, self.session
         assert s.source is not None
         for h in self._cam_images.values():
             h.remove()
-        for a, b in self._query_images:
-            a.remove()
-            b.remove()
-        self._cam_images, self._query_images = {}, []
+        self._remove_query_images()
+        self._cam_images = {}
         with self.cam_tab:
             for cam in s.source.cameras:
                 self._cam_images[cam] = gui.add_image(_PLACEHOLDER, label=cam, format="jpeg")
-        # viser shows images at their own size (never larger): fit the panel to them.
-        widths = [w for w, _h in s.source.frame_sizes()]
-        self.cam_panel.set_width(min(CAMERA_PANEL_PX, max([320, *widths]) + 40))
         dur = max(0.01, (s.end_ns - s.start_ns) / 1e9)
         self._suppress += 1
         try:
@@ -203,11 +210,15 @@ class ClientView:
         self._rebuild_query_images()
         self._refresh_keyframes()
 
-    def _rebuild_query_images(self) -> None:
+    def _remove_query_images(self) -> None:
         for a, b in self._query_images:
-            a.remove()
+            if a is not None:
+                a.remove()
             b.remove()
         self._query_images = []
+
+    def _rebuild_query_images(self) -> None:
+        self._remove_query_images()
         sc, src = self.session.sidecar, self.session.source
         if sc is None or src is None:
             return
@@ -215,12 +226,13 @@ class ClientView:
         with self.query_folder:
             for cam in sc.detector.cameras:
                 if cam in src.episode.topics:
-                    self._query_images.append(
-                        (
-                            gui.add_image(_PLACEHOLDER, label=f"previous · {cam}", format="jpeg"),
-                            gui.add_image(_PLACEHOLDER, label=f"current · {cam}", format="jpeg"),
-                        )
+                    prev = (
+                        gui.add_image(_PLACEHOLDER, label=f"previous · {cam}", format="jpeg")
+                        if sc.detector.use_previous
+                        else None
                     )
+                    cur = gui.add_image(_PLACEHOLDER, label=f"current · {cam}", format="jpeg")
+                    self._query_images.append((prev, cur))
 
     def refresh_options(self) -> None:
         """Re-read every episode's review status into the dropdown, keeping the selection."""
@@ -269,6 +281,11 @@ class ClientView:
                 f"{len(kfs)} keyframes · {len(sc.queries)} queries"
                 + ("" if sc.complete else f" · <b>incomplete</b> ({sc.n_unknown} unknown)")
             )
+            if s.stale:
+                text += (
+                    '<br><b style="color:#c92a2a">the episode file changed since it was '
+                    "labeled</b>: keyframes may not match; relabel with <code>bpp-label</code>"
+                )
         self.info.content = f'<div style="font: 12px sans-serif">{text}</div>'
 
     # ------------------------------------------------------------------ playback
@@ -357,9 +374,17 @@ class ClientView:
             f"<b>{q.answer}</b> · latency {q.latency_ms:.0f} ms · "
             f"{'cached' if q.cached else 'not cached'}<br>raw: <code>{raw}</code></div>"
         )
-        for (prev_h, cur_h), (_cam, prev, cur) in zip(self._query_images, qv.images, strict=False):
-            _set_jpeg(prev_h, _jpeg(prev))
+        for (prev_h, cur_h), (cam, prev, cur) in zip(self._query_images, qv.images, strict=False):
+            if prev_h is not None:
+                prev_h.label = f"previous · {cam} · {self._frame_label(prev)}"
+                _set_jpeg(prev_h, _jpeg(prev))
+            cur_h.label = f"current · {cam} · {self._frame_label(cur)}"
             _set_jpeg(cur_h, _jpeg(cur))
+
+    def _frame_label(self, frame: CameraFrame | None) -> str:
+        if frame is None or frame.t_ns is None:
+            return "no frame yet"
+        return f"frame at {(frame.t_ns - self.session.start_ns) / 1e9:.2f} s"
 
     # ------------------------------------------------------------------ edits
     def _edit(self, op: EditOp) -> None:

@@ -101,6 +101,12 @@ class Catalog:
             self.skipped.append(f"{ep}: resolves outside {base}; skipped")
             log.warning("%s", self.skipped[-1])
             return
+        if ep.is_dir():  # a ROS 2 bag folder: each of its files must stay inside too
+            escaping = next((f for f in ep.rglob("*") if not is_inside(f, [base])), None)
+            if escaping is not None:
+                self.skipped.append(f"{ep}: {escaping.name} resolves outside {base}; skipped")
+                log.warning("%s", self.skipped[-1])
+                return
         real = Path(os.path.realpath(ep))
         sc = sidecar_path(ep, self.task, self.out_dir, root if root.is_dir() else root.parent)
         sc_base = [self.out_dir] if self.out_dir is not None else [base]

@@ -208,6 +208,14 @@ def disable_share_url(server: viser.ViserServer, stats: GuardStats) -> None:
     server.gui.configure_theme(show_share_button=False)
 
 
+class _QuietHandshakeFailures(logging.Filter):
+    """Browsers open speculative sockets and close them unused; websockets logs each as a
+    failed handshake with a traceback. Our own refusals are logged by this module."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.getMessage() != "opening handshake failed"
+
+
 def start_server(
     host: str, port: int, label: str | None = None
 ) -> tuple[viser.ViserServer, GuardStats]:
@@ -217,6 +225,9 @@ def start_server(
     Raises `ExposureError` when the guard could not be installed.
     """
     stats = GuardStats()
+    ws_logger = logging.getLogger("websockets.server")
+    if not any(isinstance(f, _QuietHandshakeFailures) for f in ws_logger.filters):
+        ws_logger.addFilter(_QuietHandshakeFailures())
     with origin_guarded(OriginPolicy.for_bind(host), stats):
         server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     if stats.installed == 0:

@@ -16,6 +16,7 @@ from datetime import UTC, datetime
 from typing import Literal
 
 from data_schemas.errors import BppError, SidecarConflict, SidecarError
+from data_schemas.hashing import episode_sha256
 from data_schemas.sidecar import Query, Sidecar, save
 from viewer import edits
 from viewer.catalog import Catalog, Entry, is_inside
@@ -71,6 +72,8 @@ class Session:
         self.t_ns = 0
         self.playing = False
         self.speed = 1.0
+        #: sha256 of the episode's bytes, computed in the background after `open`
+        self.episode_sha256: str | None = None
 
     # -- episode
     def open(self, entry: Entry) -> None:
@@ -81,6 +84,7 @@ class Session:
             self.entry, self.source = entry, source
             self.t_ns = source.episode.start_ns
             self.playing = False
+            self.episode_sha256 = None
             self.reload()
 
     def reload(self) -> None:
@@ -93,6 +97,23 @@ class Session:
             except SidecarError as e:
                 self.sidecar, self.sidecar_error = None, str(e)
             self.loaded_revision = None if self.sidecar is None else self.sidecar.review.revision
+
+    def hash_episode(self) -> str:
+        """Compute (once per open) the episode's sha256; seconds for a large episode."""
+        with self.lock:
+            entry = self.entry
+        assert entry is not None
+        sha = episode_sha256(entry.path)
+        with self.lock:
+            if self.entry == entry:
+                self.episode_sha256 = sha
+        return sha
+
+    @property
+    def stale(self) -> bool:
+        """True when the sidecar was made from other episode bytes than the file now has."""
+        sc, sha = self.sidecar, self.episode_sha256
+        return sc is not None and sha is not None and sc.episode.sha256 != sha
 
     def _release(self) -> None:
         if self.entry is not None:

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from data_schemas.hashing import episode_sha256
 from data_schemas.images import encode_jpeg
 from data_schemas.messages import COMPRESSED_IMAGE, JOINT_STATE, compressed_image, joint_state
 from data_schemas.sidecar import (
@@ -83,6 +84,7 @@ def make_sidecar(
     end_ns: int,
     answers: str = "nnyynnnyyn",
     cameras: tuple[str, ...] = (CAMERAS[1],),
+    sha256: str = "0" * 64,
 ) -> Sidecar:
     """A labeled, unreviewed sidecar with 1 Hz queries and vlm keyframes at rising edges."""
     queries = []
@@ -102,7 +104,7 @@ def make_sidecar(
         if q.answer != "unknown":
             prev = q.answer
     return Sidecar(
-        episode=EpisodeRef(path="ep.mcap", sha256="0" * 64, start_ns=start_ns, end_ns=end_ns),
+        episode=EpisodeRef(path="ep.mcap", sha256=sha256, start_ns=start_ns, end_ns=end_ns),
         task=TaskRef(name=TASK, prompt_sha256="1" * 64),
         detector=DetectorInfo(backend="stub", model="stub", rate_hz=1.0, cameras=cameras),
         queries=tuple(queries),
@@ -123,7 +125,8 @@ def write_labeled(
     ep = write_episode(folder / name, seconds, size=size)
     start, end = SEC, SEC + int(seconds * SEC)
     sc_path = sidecar_path(ep, TASK)
-    save(sc_path, make_sidecar(start, end, answers), expected_revision=None)
+    sc = make_sidecar(start, end, answers, sha256=episode_sha256(ep))
+    save(sc_path, sc, expected_revision=None)
     return ep, sc_path
 
 

@@ -156,6 +156,16 @@ def test_pick_scrub_add_delete_accept_check_disk_each_time(browser: Browser, rev
     assert sc.review.status == "accepted"
     assert [e.op for e in sc.review.history] == ["add", "delete", "nudge", "accept"]
 
+    _seek(page, 0.0)
+    page.get_by_role("button", name="Play").click()
+    box = page.locator("input.mantine-NumberInput-input").first
+    _wait_for(lambda: float(box.input_value() or 0) >= 0.5, "playback to advance the slider")
+    page.get_by_role("button", name="Pause").click()
+    time.sleep(0.3)
+    paused_at = float(box.input_value())
+    time.sleep(0.5)
+    assert float(box.input_value()) == paused_at
+
     page.get_by_role("button", name="Next unreviewed").click()
     _wait_for(lambda: _episode_value(page).startswith("ep_a.mcap"), "the next unreviewed")
     assert outside == []  # the page loads nothing from anywhere else

@@ -161,3 +161,25 @@ def test_sidecar_symlinked_out_of_root_is_not_read_or_followed(
     assert [e.key for e in cat.entries] == ["ok.mcap"]
     assert any("sidecar resolves outside" in s for s in cat.skipped)
     assert seen == []
+
+
+def test_bag_folder_with_a_file_symlinked_out_of_root_is_skipped(
+    make_episode, tmp_path: Path, opened_outside: tuple[Path, list[str]]
+):
+    outside, seen = opened_outside
+    root = tmp_path / "eps"
+    root.mkdir()
+    write_labeled(root, "ok.mcap", seconds=2.0)
+    real_bag = make_episode("bag", "bag2_sqlite", folder=outside, duration_s=1.0)
+    bag = root / "bag"
+    bag.mkdir()
+    for f in real_bag.iterdir():
+        if f.name == "metadata.yaml":
+            (bag / f.name).write_bytes(f.read_bytes())
+        else:
+            os.symlink(f, bag / f.name)
+    seen.clear()
+    cat = Catalog([root], TASK)
+    assert [e.key for e in cat.entries] == ["ok.mcap"]
+    assert any("resolves outside" in s for s in cat.skipped)
+    assert seen == []

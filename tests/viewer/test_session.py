@@ -123,3 +123,17 @@ def test_labeler_overwrite_between_load_and_click_is_not_overwritten(tmp_path: P
     assert s.edit("accept").kind == "conflict"
     assert load(sc_path) == written
     assert sidecar_path(ep, TASK) == sc_path
+
+
+def test_a_changed_episode_file_is_flagged_stale(tmp_path: Path):
+    ep, _ = write_labeled(tmp_path, "ep.mcap")
+    s = _session(tmp_path)
+    s.open(s.catalog.entries[0])
+    s.hash_episode()
+    assert not s.stale
+    with open(ep, "ab") as f:  # the recording was replaced or appended to after labeling
+        f.write(b"\0")
+    s.open(s.catalog.entries[0])
+    assert not s.stale  # unknown until hashed
+    s.hash_episode()
+    assert s.stale
