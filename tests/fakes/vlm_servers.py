@@ -4,9 +4,10 @@ Each server runs an asyncio loop in a daemon thread, listens on a free port, kee
 connections alive, sets TCP_NODELAY on every accepted socket and answers the REST shape its
 real counterpart uses, so the real SDKs can be driven against it:
 
-- `FakeGeminiServer`: `POST /v1beta/models/{model}:generateContent` (what google-genai's
-  `client.aio.models.generate_content` sends with `HttpOptions(base_url=server.url)`),
-  answering `candidates[0].content.parts[0].text` and `usageMetadata`.
+- `FakeGeminiServer`: `POST /{v1,v1beta,v1alpha}/models/{model}:generateContent` (what
+  google-genai's `client.aio.models.generate_content` sends with
+  `HttpOptions(base_url=server.url)`; SDK 3.9 uses v1 unless GOOGLE_GENAI_API_VERSION says
+  otherwise), answering `candidates[0].content.parts[0].text` and `usageMetadata`.
 - `FakeOpenAIServer`: `POST /v1/chat/completions` (`AsyncOpenAI(base_url=server.url)`),
   answering `choices[0].message.content` and `usage`.
 
@@ -29,148 +30,60 @@ import base64
 import binascii
 import collections
 import contextlib
+import dataclasses
 import json
-import os
 import re
 import socket
 import struct
 import threading
 import time
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from http import HTTPStatus
-from typing import Any, ClassVar, Literal, Self
+from typing import Any, ClassVar, Self
 
-#: Put this in the prompt to make the default answer "YES" (otherwise "NO").
-YES_MARKER = "[fake:yes]"
-#: What a "garbage" fault answers unless it carries its own text.
-GARBAGE_TEXT = "The robot arm is visible; the drawer is partly out of frame."
+from tests.fakes.faults import (
+    GARBAGE_TEXT,
+    YES_MARKER,
+    AnswerFn,
+    Fault,
+    FaultKind,
+    FaultScript,
+    ReceivedRequest,
+    default_answer,
+    storm,
+)
+from tests.fakes.http11 import (
+    STREAM_LIMIT,
+    ProtocolError,
+    Request,
+    client_nodelay,
+    read_request,
+    wants_close,
+    write_response,
+)
+
+__all__ = [
+    "GARBAGE_TEXT",
+    "TOKENS_PER_IMAGE",
+    "YES_MARKER",
+    "AnswerFn",
+    "FakeGeminiServer",
+    "FakeOpenAIServer",
+    "FakeVlmServer",
+    "Fault",
+    "FaultKind",
+    "FaultScript",
+    "ReceivedRequest",
+    "client_nodelay",
+    "default_answer",
+    "storm",
+]
+
 #: Prompt tokens the fakes charge per image (Gemini's figure for a <=384 px image).
 TOKENS_PER_IMAGE = 258
-
-FaultKind = Literal["ok", "status", "reset", "hang", "invalid_json", "empty", "garbage"]
-
-
-@dataclass(frozen=True)
-class Fault:
-    """What the server does with one request.
-
-    kind: "ok" (answer normally; `text` overrides the answer); "status" (HTTP `status` with an
-    error body and optional `retry_after` header value, seconds or HTTP date; `retry_delay`
-    adds Gemini's RetryInfo body detail, e.g. "7s"; `headers` adds more); "reset" (TCP RST,
-    no response); "hang" (never answer; the connection is dropped when the client gives up);
-    "invalid_json" (200 with a truncated JSON body); "empty" (200 without candidates /
-    choices); "garbage" (200 with `text` or `GARBAGE_TEXT` as the answer).
-    """
-
-    kind: FaultKind = "ok"
-    status: int = 200
-    retry_after: str | None = None
-    retry_delay: str | None = None
-    text: str | None = None
-    headers: tuple[tuple[str, str], ...] = ()
-
-    @classmethod
-    def ok(cls, text: str | None = None) -> Fault:
-        return cls("ok", text=text)
-
-    @classmethod
-    def http(
-        cls,
-        status: int,
-        retry_after: str | float | None = None,
-        retry_delay: str | None = None,
-        headers: dict[str, str] | None = None,
-    ) -> Fault:
-        ra = None if retry_after is None else str(retry_after)
-        extra = tuple((headers or {}).items())
-        return cls("status", status=status, retry_after=ra, retry_delay=retry_delay, headers=extra)
-
-    @classmethod
-    def reset(cls) -> Fault:
-        return cls("reset")
-
-    @classmethod
-    def hang(cls) -> Fault:
-        return cls("hang")
-
-    @classmethod
-    def invalid_json(cls) -> Fault:
-        return cls("invalid_json")
-
-    @classmethod
-    def empty(cls) -> Fault:
-        return cls("empty")
-
-    @classmethod
-    def garbage(cls, text: str = GARBAGE_TEXT) -> Fault:
-        return cls("garbage", text=text)
-
-
-@dataclass(frozen=True)
-class ReceivedRequest:
-    """One request as the server decoded it.
-
-    index: arrival order from 0; t: arrival time, `time.monotonic()` s; headers: lower-case
-    names; model: from the path (gemini) or the body (openai); texts: the text parts in
-    order; images: decoded image bytes in order (empty when the server does not record
-    images); n_images: how many images arrived; body: the JSON body (None when images are
-    not recorded, to bound memory); answer: the text answered (None for faults without one).
-    """
-
-    index: int
-    t: float
-    method: str
-    path: str
-    headers: dict[str, str]
-    model: str
-    texts: tuple[str, ...]
-    images: tuple[bytes, ...]
-    n_images: int
-    body: dict[str, Any] | None
-    fault: Fault
-    answer: str | None
-    tokens_in: int
-    tokens_out: int
-
-    @property
-    def prompt(self) -> str:
-        """All text parts joined by newlines."""
-        return "\n".join(self.texts)
-
-
-AnswerFn = Callable[[ReceivedRequest], str]
-FaultScript = Sequence[Fault] | Callable[[int, ReceivedRequest], Fault | None]
-
-
-def storm(fault: Fault, seconds: float) -> Callable[[int, ReceivedRequest], Fault | None]:
-    """A fault script playing `fault` for every request in the next `seconds`, then ok.
-
-    E.g. `server.set_faults(storm(Fault.http(429), 30.0))` for a 30 s rate-limit storm.
-    """
-    until = time.monotonic() + seconds
-
-    def script(index: int, request: ReceivedRequest) -> Fault | None:
-        return fault if request.t < until else None
-
-    return script
-
-
-def default_answer(request: ReceivedRequest) -> str:
-    return "YES" if any(YES_MARKER in t for t in request.texts) else "NO"
 
 
 class BadRequest(Exception):
     """The request body does not have the shape this server expects (answered with 400)."""
-
-
-@dataclass
-class _Http:
-    method: str
-    path: str
-    version: str
-    headers: dict[str, str]
-    body: bytes
 
 
 @dataclass
@@ -182,10 +95,6 @@ class _Counters:
     images: int = 0
     nodelay: list[bool] = field(default_factory=list)
     arrivals: list[float] = field(default_factory=list)
-
-
-_MAX_BODY = 64 << 20
-_STREAM_LIMIT = 1 << 20
 
 
 class FakeVlmServer:
@@ -288,7 +197,7 @@ class FakeVlmServer:
     async def _main(self) -> None:
         self._stop = asyncio.Event()
         server = await asyncio.start_server(
-            self._on_connection, "127.0.0.1", 0, backlog=4096, limit=_STREAM_LIMIT
+            self._on_connection, "127.0.0.1", 0, backlog=4096, limit=STREAM_LIMIT
         )
         self.port = server.sockets[0].getsockname()[1]
         self._ready.set()
@@ -398,11 +307,11 @@ class FakeVlmServer:
             self._c.nodelay.append(nodelay)
         try:
             while True:
-                req = await _read_request(reader)
+                req = await read_request(reader)
                 if req is None:
                     break
                 keep_alive = await self._serve(req, reader, writer)
-                if not keep_alive or _wants_close(req):
+                if not keep_alive or wants_close(req):
                     break
         except (ConnectionError, asyncio.IncompleteReadError, asyncio.LimitOverrunError):
             pass
@@ -410,16 +319,16 @@ class FakeVlmServer:
             # Only stop() cancels; ending normally keeps asyncio's stream callback from
             # logging the cancellation as an error.
             pass
-        except _ProtocolError as e:
+        except ProtocolError as e:
             with contextlib.suppress(ConnectionError):
-                await _write(writer, 400, _json_bytes({"error": str(e)}), {}, close=True)
+                await write_response(writer, 400, _json_bytes({"error": str(e)}), {}, close=True)
         finally:
             self._writers.discard(writer)
             writer.close()
             self._tasks.discard(task)
 
     async def _serve(
-        self, http: _Http, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+        self, http: Request, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
     ) -> bool:
         t = time.monotonic()
         with self._lock:
@@ -441,16 +350,16 @@ class FakeVlmServer:
         self,
         index: int,
         t: float,
-        http: _Http,
+        http: Request,
         reader: asyncio.StreamReader,
         writer: asyncio.StreamWriter,
     ) -> bool:
         model = self.route(http.method, http.path.split("?", 1)[0])
         if model is None:
-            await _write(writer, 404, self.error_body(404, f"no route {http.path}"), {})
+            await write_response(writer, 404, self.error_body(404, f"no route {http.path}"), {})
             return True
         if self.api_key is not None and not self.key_matches(http.headers):
-            await _write(writer, 401, self.error_body(401, "API key not valid."), {})
+            await write_response(writer, 401, self.error_body(401, "API key not valid."), {})
             return True
         try:
             body = json.loads(http.body)
@@ -458,7 +367,7 @@ class FakeVlmServer:
                 raise BadRequest("body is not a JSON object")
             model, texts, images = self.parse(model, body)
         except (ValueError, BadRequest, KeyError, TypeError, binascii.Error) as e:
-            await _write(writer, 400, self.error_body(400, f"bad request: {e}"), {})
+            await write_response(writer, 400, self.error_body(400, f"bad request: {e}"), {})
             return True
         n_text_tokens = sum(len(x.split()) for x in texts)
         draft = ReceivedRequest(
@@ -481,7 +390,7 @@ class FakeVlmServer:
         answer: str | None = None
         if fault.kind in ("ok", "garbage"):
             answer = fault.text if fault.text is not None else self.answer(draft)
-        record = _replace(
+        record = dataclasses.replace(
             draft,
             fault=fault,
             answer=answer,
@@ -519,16 +428,16 @@ class FakeVlmServer:
             if fault.retry_after is not None:
                 headers["Retry-After"] = fault.retry_after
             payload = self.error_body(fault.status, "fault injected", fault.retry_delay)
-            await _write(writer, fault.status, payload, headers)
+            await write_response(writer, fault.status, payload, headers)
             return True
         if fault.kind == "invalid_json":
-            await _write(writer, 200, self.ok_body(record, "YES")[:-7], {})
+            await write_response(writer, 200, self.ok_body(record, "YES")[:-7], {})
             return True
         if fault.kind == "empty":
-            await _write(writer, 200, self.empty_body(record), {})
+            await write_response(writer, 200, self.empty_body(record), {})
             return True
         assert answer is not None
-        await _write(writer, 200, self.ok_body(record, answer), {})
+        await write_response(writer, 200, self.ok_body(record, answer), {})
         return True
 
     def _fault_for(self, index: int, request: ReceivedRequest) -> Fault:
@@ -751,49 +660,7 @@ class FakeOpenAIServer(FakeVlmServer):
         )
 
 
-def client_nodelay(port: int) -> list[bool]:
-    """TCP_NODELAY of every open socket of this process connected to 127.0.0.1:`port`.
-
-    Lets a test check the client side of a connection (the SDK's pool) without reaching
-    into its internals. Sockets are found through /proc/self/fd (a dup shares the socket's
-    options), or among live objects where /proc is missing.
-    """
-    socks: list[socket.socket] = []
-    try:
-        fds = [int(fd) for fd in os.listdir("/proc/self/fd")]
-        owned = True
-    except OSError:
-        import gc
-
-        fds, owned = [], False
-        socks = [o for o in gc.get_objects() if isinstance(o, socket.socket)]
-    for fd in fds:
-        with contextlib.suppress(OSError):
-            socks.append(socket.fromfd(fd, socket.AF_INET, socket.SOCK_STREAM))
-    flags = []
-    for sock in socks:
-        try:
-            if sock.family == socket.AF_INET and sock.getpeername()[1] == port:
-                flags.append(bool(sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)))
-        except (OSError, IndexError):
-            pass
-        finally:
-            if owned:
-                sock.close()  # our dup only
-    return flags
-
-
-# -- HTTP/1.1 helpers ------------------------------------------------------------------------
-
-
-class _ProtocolError(Exception):
-    pass
-
-
-def _replace(r: ReceivedRequest, **changes: Any) -> ReceivedRequest:
-    import dataclasses
-
-    return dataclasses.replace(r, **changes)
+# -- helpers ------------------------------------------------------------------------------
 
 
 def _json_bytes(obj: object) -> bytes:
@@ -806,77 +673,3 @@ def _b64decode(data: object) -> bytes:
         raise BadRequest("base64 data must be a string")
     s = data.strip().replace("-", "+").replace("_", "/")
     return base64.b64decode(s + "=" * (-len(s) % 4), validate=True)
-
-
-def _wants_close(req: _Http) -> bool:
-    conn = req.headers.get("connection", "").lower()
-    return conn == "close" or (req.version == "HTTP/1.0" and conn != "keep-alive")
-
-
-async def _read_request(reader: asyncio.StreamReader) -> _Http | None:
-    """One request from a keep-alive connection; None at a clean end of stream."""
-    line = await reader.readline()
-    if not line:
-        return None
-    parts = line.decode("latin-1").rstrip("\r\n").split(" ")
-    if len(parts) != 3 or not parts[2].startswith("HTTP/1."):
-        raise _ProtocolError(f"bad request line {line[:80]!r}")
-    method, path, version = parts
-    headers: dict[str, str] = {}
-    while True:
-        h = await reader.readline()
-        if not h:
-            raise asyncio.IncompleteReadError(b"", None)
-        if h in (b"\r\n", b"\n"):
-            break
-        name, sep, value = h.decode("latin-1").partition(":")
-        if not sep:
-            raise _ProtocolError(f"bad header line {h[:80]!r}")
-        headers[name.strip().lower()] = value.strip()
-    if headers.get("transfer-encoding", "").lower() == "chunked":
-        body = await _read_chunked(reader)
-    else:
-        n = int(headers.get("content-length", "0") or 0)
-        if n < 0 or n > _MAX_BODY:
-            raise _ProtocolError(f"bad content-length {n}")
-        body = await reader.readexactly(n)
-    return _Http(method, path, version, headers, body)
-
-
-async def _read_chunked(reader: asyncio.StreamReader) -> bytes:
-    chunks: list[bytes] = []
-    total = 0
-    while True:
-        size_line = await reader.readline()
-        size = int(size_line.split(b";", 1)[0].strip() or b"0", 16)
-        if size == 0:
-            while (await reader.readline()) not in (b"\r\n", b"\n", b""):
-                pass  # trailers
-            return b"".join(chunks)
-        total += size
-        if total > _MAX_BODY:
-            raise _ProtocolError("chunked body too large")
-        chunks.append(await reader.readexactly(size))
-        await reader.readexactly(2)
-
-
-async def _write(
-    writer: asyncio.StreamWriter,
-    status: int,
-    body: bytes,
-    headers: dict[str, str],
-    close: bool = False,
-) -> None:
-    try:
-        reason = HTTPStatus(status).phrase
-    except ValueError:
-        reason = "Unknown"
-    head = [
-        f"HTTP/1.1 {status} {reason}",
-        "Content-Type: application/json; charset=utf-8",
-        f"Content-Length: {len(body)}",
-        "Connection: close" if close else "Connection: keep-alive",
-        *(f"{k}: {v}" for k, v in headers.items()),
-    ]
-    writer.write(("\r\n".join(head) + "\r\n\r\n").encode("latin-1") + body)
-    await writer.drain()

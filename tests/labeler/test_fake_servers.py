@@ -306,3 +306,20 @@ def test_storm_plays_its_fault_until_it_ends() -> None:
         first = post(conn, OPENAI_PATH, openai_body())
         assert first[0] == 429 and first[1]["retry-after"] == "1"
         assert wait_until(lambda: post(conn, OPENAI_PATH, openai_body())[0] == 200)
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [b"NONSENSE\r\n\r\n", b"POST /v1/chat/completions HTTP/1.1\r\nContent-Length: x\r\n\r\n"],
+    ids=["request-line", "content-length"],
+)
+def test_malformed_http_gets_400_and_close(raw: bytes) -> None:
+    with FakeOpenAIServer() as srv:
+        sock = socket.create_connection(("127.0.0.1", srv.port), timeout=10)
+        sock.sendall(raw)
+        reply = b""
+        while chunk := sock.recv(4096):
+            reply += chunk
+        sock.close()
+        assert reply.startswith(b"HTTP/1.1 400") and b"Connection: close" in reply
+        assert srv.running  # the server carries on
