@@ -27,7 +27,7 @@ MOMENTS: dict[str, Callable[[SimEnv, Observation], bool]] = {
     ),
 }
 DELAY_S = {
-    "drawer_search": 0.5,
+    "drawer_search": 1.0,
     "fixed_password": 0.2,
     "variable_password": 0.2,
     "ingredient_insertion": 0.0,

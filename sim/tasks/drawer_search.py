@@ -91,6 +91,8 @@ class DrawerEpisode:
         self.key_offset = np.array([rng.uniform(-0.04, 0.04), rng.uniform(0.06, 0.075)])
         self.key_yaw = rng.uniform(-0.3, 0.3)
         self.task_vector = np.zeros(0, np.float32)
+        #: Grasps the expert missed and retried (for tests and statistics).
+        self.missed_grasps = 0
         self.grasper = robot.Grasper(("key",))
         self.checked = np.zeros(6, np.float32)
         self.any_open = False
@@ -179,10 +181,17 @@ class DrawerEpisode:
             for level in levels:
                 i = cab * 3 + level
                 yield from self._open(m, rng, x, LEVEL_Z[level])
-                yield from m.hold(rng.uniform(0.7, 1.1))  # look inside
+                # Look inside: lift the fingers out of the handle so the wrist camera sees
+                # over the drawer front, then hook back in unless the key is there.
+                hooked = m.cmd[:3].copy()
+                look = hooked + np.array([0.0, rng.uniform(0.0, 0.03), rng.uniform(0.05, 0.065)])
+                yield from m.move(look, rng.uniform(0.15, 0.25))
+                yield from m.hold(rng.uniform(0.4, 0.8))
                 if i == self.key_drawer:
                     yield from self._fetch_key(m, data, rng, LEVEL_Z[level], speed)
                     return
+                yield from m.move((hooked[0], hooked[1], look[2]), 0.2, min_s=0.1)
+                yield from m.move(hooked, rng.uniform(0.15, 0.25))
                 yield from m.move((x, GAP_Y + 0.006, m.cmd[2]), rng.uniform(0.15, 0.22))
                 yield from m.hold(rng.uniform(0.5, 0.8))
             yield from m.move((x, GAP_Y, CAB_TOP + 0.06), 0.25)
@@ -215,6 +224,7 @@ class DrawerEpisode:
             yield from m.move((aim[0], aim[1], clear), 0.18)
             if self.grasper.held == 0:
                 break
+            self.missed_grasps += 1
         yield from m.move((m.cmd[0], m.cmd[1] - 0.06, clear), 0.2)
         tx, ty = np.asarray(TARGET_XY) + rng.normal(0.0, 0.012, 2)
         yield from m.move((tx, ty, max(clear, 0.12)), speed)

@@ -49,6 +49,8 @@ class IngredientEpisode:
         self.xy = lemon_positions(rng, self.n)
         self.yaw = rng.uniform(-0.4, 0.4, self.n)
         self.lemons = tuple(f"lemon{i}" for i in range(self.n))
+        #: Grasps the expert missed and retried (for tests and statistics).
+        self.missed_grasps = 0
         self.grasper = robot.Grasper(self.lemons)
         self.button = buttons.PressCounter(("button",), ("go",))
         self.task_vector = np.zeros(0, np.float32)
@@ -175,6 +177,7 @@ class IngredientEpisode:
                 yield from m.move((aim[0], aim[1], 0.14), rng.uniform(0.15, 0.25))
                 if self.grasper.held == i:
                     break
+                self.missed_grasps += 1
                 yield from m.open(rng.uniform(0.3, 0.6))  # missed: open and try again
             drop = np.asarray(BOWL_XY) + rng.normal(0.0, 0.01, 2)
             yield from m.move((drop[0], drop[1], 0.15), speed * rng.uniform(0.8, 1.2))

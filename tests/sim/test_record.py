@@ -139,3 +139,22 @@ def test_a_failed_demo_writes_no_file(tmp_path: Path) -> None:
     res = record_episode(TASK, 0, tmp_path, env=env)
     assert not res.success and res.path is None
     assert list(tmp_path.iterdir()) == []
+
+
+def test_stub_labels_on_a_recorded_episode_equal_the_signal_onsets(
+    recorded: Path, tmp_path: Path
+) -> None:
+    from labeler.cli import main as bpp_label
+    from tests.sim.helpers import sampled_onsets
+
+    out = tmp_path / "labels"
+    assert bpp_label([str(recorded), "--task", TASK, "--out", str(out), "--vlm", "stub"]) == 0
+    sidecar = json.loads(next(out.rglob("*.keyframes.json")).read_text())
+    with open_episode(recorded) as ep:
+        gt = ep.ground_truth()
+        start = max(int(ep.topics[t].times_ns[0]) for t in ep.image_topics())
+    edges = sampled_onsets(
+        [t for t, _ in gt], [r["signals"]["button_pressed"] for _, r in gt], start, 2.0
+    )
+    assert [k["t_ns"] for k in sidecar["keyframes"]] == edges
+    assert len(edges) == 4

@@ -12,6 +12,8 @@ from sim.tasks.password import hamming_score
 from tests.sim.helpers import QUERY_HZ, raw_onsets, run_expert, sampled_onsets
 
 EXPECTED = {"fixed_password": 7, "variable_password": 4, "ingredient_insertion": 2}
+#: Seeds whose expert misses a grasp and retries it.
+WITH_A_MISS = {("ingredient_insertion", 2), ("drawer_search", 3)}
 SEEDS = {
     "fixed_password": (0, 1),
     "variable_password": (0, 1, 2),
@@ -35,6 +37,8 @@ def _check(task: str, seed: int) -> None:
         expected = EXPECTED[task]
     assert raw_onsets(values) == expected
     assert len(edges) == expected, f"{task} seed {seed}: edges at {edges}"
+    if (task, seed) in WITH_A_MISS:  # the first grasp missed, was retried, and still succeeded
+        assert run.task_state.missed_grasps >= 1  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize("seed", SEEDS["fixed_password"])
