@@ -8,9 +8,10 @@ right one is coupled to the left by an equality, so one actuator drives both).
 The action is the vector of position-actuator targets, `(4,) float64`:
 `[x, y, z, finger]` in metres, applied at 50 Hz. Proprio is the joint positions, `(5,)`.
 
-Grasping is physical contact plus a weld "assist" (see `Grasper`): position-controlled fingers
-alone cannot hold a free body robustly at a 2 ms step, so when the fingers close around an
-object's grasp point, the object is welded to the hand until the fingers open again.
+Grasping is physical contact plus a weld "assist" (see `Grasper`): holding free bodies by
+friction alone with position-controlled fingers is fragile at a 2 ms step, so when the fingers
+close around an object's grasp point the object is welded to the hand until they open again.
+A grasp aimed off the grasp point finds nothing to weld and misses, as a real one would.
 """
 
 from __future__ import annotations
@@ -162,6 +163,8 @@ class Grasper:
         ]
         self._hand = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand")
         self._pinch = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "pinch")
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "finger_left")
+        self._finger = int(model.jnt_qposadr[jid])
         self._model = model
         self.held = None
 
@@ -171,16 +174,12 @@ class Grasper:
         if self.held is not None and not closing:
             data.eq_active[self._eqs[self.held]] = 0
             self.held = None
-        if self.held is None and closing and data.qpos[self._finger_adr()] < GRIP_CLOSING:
+        if self.held is None and closing and data.qpos[self._finger] < GRIP_CLOSING:
             pinch = data.site_xpos[self._pinch]
             for i, bid in enumerate(self._bids):
                 if allowed[i] and np.linalg.norm(data.xpos[bid] - pinch) < self.tolerance:
                     self._weld(data, i)
                     break
-
-    def _finger_adr(self) -> int:
-        jid = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_JOINT, "finger_left")
-        return int(self._model.jnt_qposadr[jid])
 
     def _weld(self, data: mujoco.MjData, i: int) -> None:
         # The weld keeps the current relative pose of the body in the hand frame.
