@@ -10,6 +10,9 @@ httpx2 client: pooled keep-alive connections without a connection cap (the engin
 requests in flight) and, unlike the SDK's default transport choice, never aiohttp, whose
 SDK path retries connection errors on its own. The key travels in the `x-goog-api-key`
 header, never in a URL, so httpx2's INFO log of request URLs cannot leak it.
+
+Token usage: `tokens_in` is the prompt count, `tokens_out` the answer plus thinking tokens
+(both are billed as output).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from __future__ import annotations
 import asyncio
 from typing import TYPE_CHECKING, Any
 
-from labeler.vlm.base import RequestRejected, RetryableError, VlmReply, VlmRequest
+from labeler.vlm.base import RetryableError, VlmError, VlmReply, VlmRequest
 from labeler.vlm.http_errors import (
     BackendConfigError,
     classify_status,
@@ -33,6 +36,7 @@ from labeler.vlm.http_errors import (
 if TYPE_CHECKING:
     import httpx2
     from google import genai
+    from google.genai import types as gtypes
 
     from data_schemas.episode import Episode
     from labeler.vlm import BackendConfig
@@ -93,17 +97,17 @@ class GeminiBackend:
     def prepare(self, episode: Episode, episode_key: str) -> None:
         return None
 
-    def contents(self, request: VlmRequest) -> Any:
+    def contents(self, request: VlmRequest) -> list[gtypes.Content]:
         """The user turn for `request`: (caption, image) per image, then the prompt."""
         t = self._types
-        parts: list[Any] = []
+        parts: list[gtypes.Part] = []
         for image in request.images:
             parts.append(t.Part.from_text(text=image.caption))
             parts.append(t.Part.from_bytes(data=image.jpeg, mime_type="image/jpeg"))
         parts.append(t.Part.from_text(text=request.text))
         return [t.Content(role="user", parts=parts)]
 
-    def _config(self, timeout_s: float) -> Any:
+    def _config(self, timeout_s: float) -> gtypes.GenerateContentConfig:
         t = self._types
         return t.GenerateContentConfig(
             temperature=TEMPERATURE,
@@ -154,7 +158,7 @@ class GeminiBackend:
         )
         return VlmReply(text=response.text or "", tokens_in=tokens_in, tokens_out=tokens_out)
 
-    def _api_error(self, e: Any) -> RetryableError | RequestRejected | Exception:
+    def _api_error(self, e: Any) -> VlmError:
         status = int(e.code or 0)
         headers = getattr(getattr(e, "response", None), "headers", None)
         retry_after = parse_retry_after(headers)

@@ -7,7 +7,8 @@ JPEG bytes), and the task prompt last.
 
 One attempt per `ask` (`max_retries=0`); the key travels in the Authorization header, never
 in a URL. `max_tokens` (not `max_completion_tokens`) is sent because every compatible
-server reads it.
+server reads it; OpenAI's own reasoning models refuse it and temperature 0 (HTTP 400,
+RequestRejected), so use a chat model there.
 """
 
 from __future__ import annotations
