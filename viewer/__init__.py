@@ -1,0 +1,1 @@
+"""`bpp-view`: the browser app for reviewing and correcting VLM keyframes (viser)."""
