@@ -120,6 +120,26 @@ HOSTILE_KEYS = [
     "link_out.mcap",
     "sub/../ep_a.mcap",
 ]
+# Encoded and doubled forms of "../" in front of a real name and an outside one.
+HOSTILE_KEYS += [
+    pre + name
+    for pre in (
+        "%2e%2e%2f",
+        "%252e%252e%252f",
+        "..%c0%af",
+        "....//",
+        "..;/",
+        "\\..\\",
+        "/proc/self/root/",
+        "dir_out/",
+        "\x00../",
+        "%00../",
+        "..\\",
+        "../../",
+    )
+    for name in ("ep_a.mcap", "evil.mcap")
+]
+assert len(HOSTILE_KEYS) >= 50
 
 
 def test_hostile_keys_and_symlinks_out_of_root_are_never_opened(
