@@ -39,6 +39,8 @@ MAX_RETRY_AFTER_S = 3600.0
 
 #: Idle keep-alive connections kept per client: enough for the engine's in-flight limits.
 MAX_KEEPALIVE = 512
+#: Hosts never sent through an environment proxy.
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 
 _SPACES = re.compile(r"\s+")
 
@@ -148,6 +150,8 @@ def pooled_http_client() -> httpx2.AsyncClient:
     with 20 kept alive, would queue or reconnect at higher concurrency). Timeouts here are
     only a backstop: each request carries its own and the backends cut at `timeout_s`.
     asyncio sets TCP_NODELAY on every TCP socket it opens, so no socket option is needed.
+    Proxies come from the environment as usual, except for loopback servers (a local vLLM
+    or Ollama), which are always reached directly.
     """
     import httpx2
 
@@ -155,6 +159,7 @@ def pooled_http_client() -> httpx2.AsyncClient:
         limits=httpx2.Limits(max_connections=None, max_keepalive_connections=MAX_KEEPALIVE),
         timeout=httpx2.Timeout(600.0, connect=30.0),
         follow_redirects=False,
+        mounts={f"all://{host}": None for host in LOOPBACK_HOSTS},
     )
 
 

@@ -199,3 +199,14 @@ def test_one_backend_serves_successive_event_loops(server: FakeGeminiServer) -> 
     gc.collect()  # release the first loop's sockets here, under this test's filters
     assert (first.text, second.text) == ("YES", "NO")
     assert server.request_count == 2
+
+
+def test_loopback_server_bypasses_an_environment_proxy(
+    server: FakeGeminiServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for var in ("HTTP_PROXY", "http_proxy", "ALL_PROXY", "all_proxy"):
+        monkeypatch.setenv(var, "http://127.0.0.9:9")  # nothing listens there
+    monkeypatch.delenv("NO_PROXY", raising=False)
+    monkeypatch.delenv("no_proxy", raising=False)
+    (reply,) = ask_all(server, [sample_request(yes=True)])
+    assert isinstance(reply, VlmReply) and reply.text == "YES"
