@@ -20,7 +20,7 @@ from sim import robot
 from sim.render import CameraRenderer
 from sim.scene import build_model
 from sim.tasks import TASKS
-from sim.tasks.base import TaskSpec
+from sim.tasks.base import TaskEpisode, TaskSpec
 
 CONTROL_HZ = 50
 CAMERA_HZ = 15
@@ -96,6 +96,11 @@ class SimEnv:
     @property
     def done(self) -> bool:
         return bool(self._task.done) or self._k * NS_PER_STEP >= self.spec.horizon_s * 1e9
+
+    @property
+    def task_state(self) -> TaskEpisode:
+        """The current episode's task logic and privileged state (for experts and tests)."""
+        return self._task
 
     @property
     def t_ns(self) -> int:

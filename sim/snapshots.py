@@ -22,8 +22,8 @@ MOMENTS: dict[str, Callable[[SimEnv, Observation], bool]] = {
     "fixed_password": lambda env, obs: obs.signals["button_pressed"],
     "variable_password": lambda env, obs: obs.signals["button_pressed"],
     "ingredient_insertion": lambda env, obs: (
-        env._task.grasper.held is not None  # type: ignore[attr-defined]
-        and env._task.over_bowl(env.data)  # type: ignore[attr-defined]
+        env.task_state.grasper.held is not None  # type: ignore[attr-defined]
+        and env.task_state.over_bowl(env.data)  # type: ignore[attr-defined]
     ),
 }
 DELAY_S = {

@@ -37,7 +37,7 @@ def run_expert(task: str, seed: int, image_size: int = 32) -> Run:
         actions.append(a)
         obs = env.step(a)
         observations.append(obs)
-    out = Run(observations, actions, env.success, env.score, env._task)
+    out = Run(observations, actions, env.success, env.score, env.task_state)
     env.close()
     return out
 

@@ -68,7 +68,7 @@ def test_different_seeds_shuffle_the_keypad() -> None:
     for seed in range(3):
         env = sim.make_env("fixed_password", seed=seed, image_size=16)
         env.reset()
-        labels.add(tuple(env._task.labels))  # type: ignore[attr-defined]
+        labels.add(tuple(env.task_state.labels))  # type: ignore[attr-defined]
         env.close()
     assert len(labels) == 3
 

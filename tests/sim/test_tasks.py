@@ -76,7 +76,7 @@ def test_drawer_search_expert_checks_each_drawer_once_and_the_key_drawer_last() 
 def test_variable_password_task_vector_is_the_one_hot_password() -> None:
     env = sim.make_env("variable_password", seed=4, image_size=16)
     obs = env.reset()
-    password = env._task.target  # type: ignore[attr-defined]
+    password = env.task_state.target  # type: ignore[attr-defined]
     grid = obs.task_vector.reshape(4, 3)
     assert grid.sum(axis=1).tolist() == [1.0] * 4
     assert "".join(str(int(np.argmax(r)) + 1) for r in grid) == password
