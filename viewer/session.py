@@ -9,10 +9,12 @@ and reports a conflict.
 from __future__ import annotations
 
 import bisect
+import functools
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Literal
 
 from data_schemas.errors import BppError, SidecarConflict, SidecarError
@@ -49,6 +51,23 @@ class QueryView:
     query: Query
     previous_t_ns: int | None
     images: list[tuple[str, CameraFrame | None, CameraFrame]]
+
+
+def _stat_key(path: Path) -> tuple[int, int, int]:
+    """(size, mtime ns, file count) of a file or bag folder: changes when its bytes do."""
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    stats = [f.stat() for f in files]
+    return (
+        sum(st.st_size for st in stats),
+        max((st.st_mtime_ns for st in stats), default=0),
+        len(stats),
+    )
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_sha256(path: Path, _stat: tuple[int, int, int]) -> str:
+    """sha256 of an episode, hashed once per content version (tabs share the result)."""
+    return episode_sha256(path)
 
 
 class Session:
@@ -103,7 +122,7 @@ class Session:
         with self.lock:
             entry = self.entry
         assert entry is not None
-        sha = episode_sha256(entry.path)
+        sha = _cached_sha256(entry.path, _stat_key(entry.path))
         with self.lock:
             if self.entry == entry:
                 self.episode_sha256 = sha
