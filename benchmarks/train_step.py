@@ -68,7 +68,7 @@ def setup(
     return {"trainer": trainer, "batches": batches, "load_s": load_s, "frames": frames, "times": []}
 
 
-def measure(runs: dict[str, dict[str, Any]], rounds: int) -> None:
+def measure(runs: dict[tuple[int, str], dict[str, Any]], rounds: int) -> None:
     """Interleave methods step by step so machine load hits all of them alike."""
     for r in range(rounds):
         for run in runs.values():
@@ -80,52 +80,55 @@ def measure(runs: dict[str, dict[str, Any]], rounds: int) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=12)
-    ap.add_argument("--episodes", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=6, help="distinct batches per method")
+    ap.add_argument("--rounds", type=int, default=15, help="timed steps per method")
+    ap.add_argument("--episodes", type=int, default=12)
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
-    ap.add_argument("--group", type=int, default=1, help="episode_group for every method")
+    ap.add_argument(
+        "--groups", default="1,8", help="episode_group values; every method is measured at each"
+    )
     ap.add_argument("--methods", default="current,naive,ptp,bpp,oracle")
     args = ap.parse_args()
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    groups = [int(g) for g in args.groups.split(",")]
+    methods = args.methods.split(",")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         t = time.perf_counter()
         data = make_episodes(root, args.episodes)
         print(
-            f"wrote {args.episodes} episodes in {time.perf_counter() - t:.1f} s; "
-            f"threads={torch.get_num_threads()} precision={args.precision} "
-            f"group={args.group} batch=32 preset=small"
+            f"{args.episodes} episodes written in {time.perf_counter() - t:.1f} s; "
+            f"torch threads={torch.get_num_threads()} precision={args.precision} "
+            f"batch=32 preset=small, {args.rounds} interleaved rounds"
         )
         runs = {
-            m: setup(data, root / "cache", m, args.steps, args.precision, args.group)
-            for m in args.methods.split(",")
+            (g, m): setup(data, root / "cache", m, args.steps, args.precision, g)
+            for g in groups
+            for m in methods
         }
-        measure(runs, args.steps)
-    # The lower quartile of step times: robust to other processes on a shared machine.
-    res = {
-        m: {
-            "step_s": statistics.quantiles(r["times"], n=4)[0],
-            "load_s": r["load_s"],
-            "frames": r["frames"],
-        }
-        for m, r in runs.items()
-    }
-    base = res.get("current", next(iter(res.values())))["step_s"]
-    print(
-        f"\n{'method':<8} {'step ms':>8} {'x current':>10} {'frames/batch':>13} "
-        f"{'load ms':>8} {'load/step':>10}"
-    )
-    for m, r in res.items():
+        t = time.perf_counter()
+        measure(runs, args.rounds)
+        print(f"measured in {time.perf_counter() - t:.1f} s")
+    for g in groups:
+        # The fastest of the interleaved steps: other processes on a shared machine only
+        # add time, so the minimum best estimates the step's own cost.
+        res = {m: runs[(g, m)] | {"step_s": min(runs[(g, m)]["times"])} for m in methods}
+        base = res["current"]["step_s"] if "current" in res else res[methods[0]]["step_s"]
         print(
-            f"{m:<8} {r['step_s'] * 1e3:8.1f} {r['step_s'] / base:10.2f} {r['frames']:13.1f} "
-            f"{r['load_s'] * 1e3:8.1f} {r['load_s'] / r['step_s']:10.2f}"
+            f"\nepisode_group={g}\n{'method':<8} {'step ms':>8} {'x current':>10} "
+            f"{'frames/batch':>13} {'load ms':>8} {'load/step':>10}"
         )
-    if "bpp" in res and "naive" in res:
-        print(
-            f"\nnaive / bpp = {res['naive']['step_s'] / res['bpp']['step_s']:.2f} "
-            "(goal >= 1.7); bpp / current = "
-            f"{res['bpp']['step_s'] / base:.2f} (goal <= 1.3)"
-        )
+        for m, r in res.items():
+            print(
+                f"{m:<8} {r['step_s'] * 1e3:8.1f} {r['step_s'] / base:10.2f} "
+                f"{r['frames']:13.1f} {r['load_s'] * 1e3:8.1f} "
+                f"{r['load_s'] / r['step_s']:10.2f}"
+            )
+        if "bpp" in res and "naive" in res:
+            print(
+                f"naive / bpp = {res['naive']['step_s'] / res['bpp']['step_s']:.2f} "
+                f"(goal >= 1.7); bpp / current = {res['bpp']['step_s'] / base:.2f} "
+                "(goal <= 1.3)"
+            )
     return 0
 
 

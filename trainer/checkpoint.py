@@ -37,6 +37,8 @@ FORMAT = "bpp.checkpoint/1"
 INDEX = "checkpoint.json"
 KINDS = ("model", "ema", "optimizer")
 _NAME = re.compile(r"^(model|ema|optimizer)-\d{8}\.safetensors$")
+#: Temp files a killed save leaves behind; the next save removes them.
+_TMP = re.compile(r"^\.((model|ema|optimizer)-\d{8}\.safetensors|checkpoint\.json)\.\d+\.tmp$")
 _MAX_HEADER = 100 << 20
 
 
@@ -184,7 +186,7 @@ def save_checkpoint(
     atomic_bytes(run_dir / INDEX, json.dumps(index, indent=1, allow_nan=False).encode())
     keep = {f["name"] for f in files.values()}
     for p in run_dir.iterdir():
-        if _NAME.match(p.name) and p.name not in keep:
+        if (_NAME.match(p.name) and p.name not in keep) or _TMP.match(p.name):
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
 

@@ -2,7 +2,11 @@
 
 `PRESETS["paper"]` follows the paper's appendix (ResNet34 per camera, 7-layer 512-wide
 transformer decoder, 8 heads, dropout 0.1, chunk 50, 224 px). `PRESETS["small"]` keeps the
-same structure at a size that trains in minutes on two CPU cores.
+same structure at a size that trains in minutes on two CPU cores (ResNet10 at 16 channels,
+96 px, 2 layers x 128 wide; ~0.1-0.15 s per step of 32 on 2 cores). The small preset draws
+samples in runs of 8 per episode (`episode_group`) so the keyframes of a batch repeat and
+are encoded once: bpp costs 1.23x current instead of 1.43x (benchmarks/train_step.py).
+The paper preset keeps plain shuffling.
 """
 
 from __future__ import annotations
@@ -147,6 +151,7 @@ PRESETS: dict[str, TrainConfig] = {
         log_every=10,
         ckpt_every=500,
         num_workers=0,
+        episode_group=8,
     ),
 }
 

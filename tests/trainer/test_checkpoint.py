@@ -135,3 +135,19 @@ def test_optimizer_state_roundtrips_through_tensors():
     assert torch.equal(
         opt2.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"]
     )
+
+
+def test_a_save_killed_midway_leaves_the_previous_checkpoint_loadable(tmp_path):
+    _save(tmp_path, 5)
+    # What a kill between the tensor files and the index leaves behind: new-step files
+    # (one complete, one partial) and a temp file, but the old checkpoint.json.
+    (tmp_path / "model-00000010.safetensors").write_bytes(
+        (tmp_path / "model-00000005.safetensors").read_bytes())
+    (tmp_path / "ema-00000010.safetensors").write_bytes(b"\x10\x00")
+    (tmp_path / ".optimizer-00000010.safetensors.123.tmp").write_bytes(b"partial")
+    ck = load_checkpoint(tmp_path)
+    assert ck.step == 5 and torch.equal(ck.model["w"], torch.full((3, 2), 1.0))
+    _save(tmp_path, 10, value=3.0)  # the next save replaces the leftovers
+    assert load_checkpoint(tmp_path).step == 10
+    assert not (tmp_path / "model-00000005.safetensors").exists()
+    assert not list(tmp_path.glob(".*.tmp"))

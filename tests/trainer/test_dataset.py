@@ -127,3 +127,20 @@ def test_more_episodes_give_more_samples(tmp_path):
     d = make_dataset_dir(tmp_path, n=4)
     ds, _ = _ds(d, tmp_path, "current")
     assert len(ds) == 4 * 45
+
+
+def test_batch_plan_is_a_pure_function_of_seed_and_step_and_groups_episodes():
+    from trainer.dataset import BatchPlan
+
+    ep_of = np.repeat(np.arange(6), 20)
+    a = BatchPlan(120, 16, seed=3, episode_of=ep_of, group=4)
+    b = BatchPlan(120, 16, seed=3, episode_of=ep_of, group=4)
+    assert np.array_equal(a.batch(17), b.batch(17))  # no hidden state: resume-safe
+    assert not np.array_equal(a.batch(0), BatchPlan(120, 16, seed=4).batch(0))
+    epoch = np.concatenate([a.batch(s) for s in range(a.per_epoch)])
+    assert np.unique(epoch).size == epoch.size == 112  # each sample once (tail dropped)
+    for s in range(a.per_epoch):
+        assert np.unique(ep_of[a.batch(s)]).size <= 4  # runs of 4 from one episode
+    r0 = BatchPlan(120, 16, 3, rank=0, world=2).batch(5)
+    r1 = BatchPlan(120, 16, 3, rank=1, world=2).batch(5)
+    assert sorted([*r0, *r1]) == sorted(BatchPlan(120, 16, 3).batch(5))
