@@ -7,14 +7,12 @@ backend tests and the engine's reliability tests.
 
 from __future__ import annotations
 
-import email.utils
-import time
 from dataclasses import dataclass
 
 from labeler.vlm.base import AuthError, RequestRejected, RetryableError, VlmError
 from tests.fakes.vlm_servers import Fault
 
-#: Seconds ahead of import time the HTTP-date Retry-After case points at.
+#: Seconds after the reply the HTTP-date Retry-After case points at.
 DATE_AHEAD_S = 120.0
 
 
@@ -29,17 +27,13 @@ class Case:
     retry_after: float | None = None
 
 
-def _http_date(ahead_s: float) -> str:
-    return email.utils.formatdate(time.time() + ahead_s, usegmt=True)
-
-
 MATRIX: tuple[Case, ...] = (
     Case("408", Fault.http(408), RetryableError, 408),
     Case("429", Fault.http(429), RetryableError, 429),
     Case("429-retry-after-s", Fault.http(429, retry_after="7"), RetryableError, 429, 7.0),
     Case(
         "429-retry-after-date",
-        Fault.http(429, retry_after=_http_date(DATE_AHEAD_S)),
+        Fault.http(429, retry_after_date_in_s=DATE_AHEAD_S),
         RetryableError,
         429,
         DATE_AHEAD_S,

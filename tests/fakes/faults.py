@@ -23,7 +23,8 @@ class Fault:
     """What the server does with one request.
 
     kind: "ok" (answer normally; `text` overrides the answer); "status" (HTTP `status` with an
-    error body and optional `retry_after` header value, seconds or HTTP date; `retry_delay`
+    error body and optional `retry_after` header value, seconds or HTTP date, or
+    `retry_after_date_in_s`, an HTTP date that many seconds after the reply; `retry_delay`
     adds Gemini's RetryInfo body detail, e.g. "7s"; `headers` adds more); "reset" (TCP RST,
     no response); "hang" (never answer; the connection is dropped when the client gives up);
     "invalid_json" (200 with a truncated JSON body); "empty" (200 without candidates /
@@ -33,6 +34,7 @@ class Fault:
     kind: FaultKind = "ok"
     status: int = 200
     retry_after: str | None = None
+    retry_after_date_in_s: float | None = None
     retry_delay: str | None = None
     text: str | None = None
     headers: tuple[tuple[str, str], ...] = ()
@@ -46,12 +48,20 @@ class Fault:
         cls,
         status: int,
         retry_after: str | float | None = None,
+        retry_after_date_in_s: float | None = None,
         retry_delay: str | None = None,
         headers: dict[str, str] | None = None,
     ) -> Fault:
         ra = None if retry_after is None else str(retry_after)
         extra = tuple((headers or {}).items())
-        return cls("status", status=status, retry_after=ra, retry_delay=retry_delay, headers=extra)
+        return cls(
+            "status",
+            status=status,
+            retry_after=ra,
+            retry_after_date_in_s=retry_after_date_in_s,
+            retry_delay=retry_delay,
+            headers=extra,
+        )
 
     @classmethod
     def reset(cls) -> Fault:

@@ -31,6 +31,7 @@ import binascii
 import collections
 import contextlib
 import dataclasses
+import email.utils
 import json
 import re
 import socket
@@ -427,6 +428,9 @@ class FakeVlmServer:
             headers = dict(fault.headers)
             if fault.retry_after is not None:
                 headers["Retry-After"] = fault.retry_after
+            elif fault.retry_after_date_in_s is not None:
+                when = time.time() + fault.retry_after_date_in_s
+                headers["Retry-After"] = email.utils.formatdate(when, usegmt=True)
             payload = self.error_body(fault.status, "fault injected", fault.retry_delay)
             await write_response(writer, fault.status, payload, headers)
             return True

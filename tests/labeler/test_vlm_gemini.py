@@ -110,7 +110,7 @@ def test_fault_is_classified_after_exactly_one_request(
         if case.retry_after is None:
             assert err.retry_after is None
         else:
-            assert err.retry_after == pytest.approx(case.retry_after, abs=30)
+            assert err.retry_after == pytest.approx(case.retry_after, abs=5)
     if isinstance(err, AuthError):
         assert "GEMINI_API_KEY" in message
 
