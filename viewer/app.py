@@ -19,6 +19,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -29,8 +30,9 @@ from data_schemas.errors import BppError
 from data_schemas.images import encode_jpeg
 from data_schemas.tasks import Task
 from viewer.catalog import Catalog, Entry
-from viewer.frames import CameraFrame, EpisodePool
+from viewer.frames import CameraFrame, EpisodePool, FrameSource
 from viewer.plot import answers_svg, legend_html
+from viewer.robot import JointTrack, Robot, RobotView
 from viewer.session import EditOp, Outcome, Session
 
 log = logging.getLogger(__name__)
@@ -123,6 +125,10 @@ class ClientView:
             gui.add_html(legend_html())
             self.query_info = gui.add_html("")
 
+        robot = self.app.robot
+        self.robot_view = RobotView(self.client.scene, robot) if robot else None
+        self.track: JointTrack | None = None
+
         self.dropdown.on_update(self._on_pick)
         self.next_btn.on_click(lambda _: self._next_unreviewed())
         self.accept_btn.on_click(lambda _: self._edit("accept"))
@@ -177,6 +183,12 @@ class ClientView:
                 return
             self._rebuild_for_episode()
             self.refresh_options()
+            if self.robot_view is not None and self.session.source is not None:
+                try:
+                    self.track = self.app.joint_track(self.session.source)
+                except BppError as e:
+                    self.track = None
+                    self._report(Outcome("error", str(e)))
             self.request_seek(0.0)
         threading.Thread(target=self._check_fresh, args=(entry,), daemon=True).start()
 
@@ -351,6 +363,8 @@ class ClientView:
                     if h is not None:
                         _set_jpeg(h, f.jpeg)
                 self._draw_query()
+                if self.robot_view is not None and self.track is not None:
+                    self.robot_view.pose(self.track.at(s.t_ns))
             self.client.flush()
 
     def _draw_query(self) -> None:
@@ -434,11 +448,15 @@ class ReviewApp:
         catalog: Catalog,
         task: Task,
         pool: EpisodePool | None = None,
+        robot: Robot | None = None,
     ) -> None:
         self.server = server
         self.catalog = catalog
         self.task = task
         self.pool = pool or EpisodePool()
+        self.robot = robot
+        self._tracks: dict[Path, JointTrack | None] = {}
+        self._tracks_lock = threading.Lock()
         self.views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -460,6 +478,18 @@ class ReviewApp:
             view = self.views.pop(client.client_id, None)
         if view is not None:
             view.close()
+
+    def joint_track(self, source: FrameSource) -> JointTrack | None:
+        """The episode's joint states for the robot view, read once per episode."""
+        path = source.episode.path
+        with self._tracks_lock:
+            if path in self._tracks:
+                return self._tracks[path]
+        with source.lock:  # readers are not thread-safe
+            track = JointTrack.from_episode(source.episode)
+        with self._tracks_lock:
+            self._tracks[path] = track
+        return track
 
     def refresh_all_options(self) -> None:
         with self._lock:

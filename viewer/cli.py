@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--urdf",
         type=Path,
         default=None,
-        help="robot description for real recordings (robot view; not shown yet)",
+        help="URDF of the robot: shown in the 3D view, posed from the episode's joint states "
+        "(box, cylinder and sphere visuals; meshes show as frames)",
     )
     p.add_argument(
         "--out",
@@ -60,8 +61,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         task = get_task(args.task, args.task_file)
-        if args.urdf is not None and not args.urdf.is_file():
-            raise BppError(f"{args.urdf}: no such URDF file; fix --urdf")
+        robot = None
+        if args.urdf is not None:
+            from viewer.robot import parse_urdf
+
+            if not args.urdf.is_file():
+                raise BppError(f"{args.urdf}: no such URDF file; fix --urdf")
+            robot = parse_urdf(args.urdf)
         if not 0 <= args.port <= 65535:
             raise BppError(f"--port {args.port}: must be 0..65535")
         # Imported late: viser is heavy and only needed once the arguments are valid.
@@ -85,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"bpp-view: cannot start the server on {args.host}:{args.port} ({e})", file=sys.stderr
         )
         return 1
-    app = ReviewApp(server, catalog, task)
+    app = ReviewApp(server, catalog, task, robot=robot)
     host = f"[{args.host}]" if ":" in args.host else args.host
     print(f"bpp-view: {len(catalog.entries)} episodes, task {task.name}")
     print(f"http://{host}:{server.get_port()}", flush=True)
