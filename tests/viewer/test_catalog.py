@@ -9,6 +9,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from data_schemas.sidecar import load, save, sidecar_path
 from tests.viewer.conftest import TASK, make_sidecar, write_episode, write_labeled
@@ -203,3 +205,22 @@ def test_bag_folder_with_a_file_symlinked_out_of_root_is_skipped(
     assert [e.key for e in cat.entries] == ["ok.mcap"]
     assert any("resolves outside" in s for s in cat.skipped)
     assert seen == []
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.one_of(st.text(max_size=300), st.binary(max_size=50), st.integers(), st.none()))
+def test_lookup_accepts_only_exact_keys(tmp_path_factory, key):
+    cat = _small_catalog(tmp_path_factory)
+    got = cat.lookup(key)
+    assert got is None if key != "ep_a.mcap" else got is cat.entries[0]
+
+
+_CATALOGS: dict[str, Catalog] = {}
+
+
+def _small_catalog(factory: pytest.TempPathFactory) -> Catalog:
+    if "c" not in _CATALOGS:
+        root = factory.mktemp("lookup")
+        write_labeled(root, "ep_a.mcap", seconds=1.0, answers="ny")
+        _CATALOGS["c"] = Catalog([root], TASK)
+    return _CATALOGS["c"]
