@@ -161,10 +161,14 @@ def test_pick_scrub_add_delete_accept_check_disk_each_time(browser: Browser, rev
     box = page.locator("input.mantine-NumberInput-input").first
     _wait_for(lambda: float(box.input_value() or 0) >= 0.5, "playback to advance the slider")
     page.get_by_role("button", name="Pause").click()
-    time.sleep(0.3)
-    paused_at = float(box.input_value())
-    time.sleep(0.5)
-    assert float(box.input_value()) == paused_at
+
+    def stopped() -> bool:
+        before = box.input_value()
+        time.sleep(0.4)
+        return box.input_value() == before
+
+    _wait_for(stopped, "playback to stop after Pause")
+    assert 0.5 <= float(box.input_value()) < 8.0
 
     page.get_by_role("button", name="Next unreviewed").click()
     _wait_for(lambda: _episode_value(page).startswith("ep_a.mcap"), "the next unreviewed")
