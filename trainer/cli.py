@@ -65,6 +65,12 @@ def parser() -> argparse.ArgumentParser:
         type=int,
         help="draw samples in runs of N from one episode (shares keyframes; default 1)",
     )
+    p.add_argument(
+        "--threads",
+        type=int,
+        help="CPU threads for torch (default: torch's choice; 1 is faster on a "
+        "machine shared with other jobs)",
+    )
     p.add_argument("--cache-dir", help="frame cache folder (default RUN_DIR/../.bpp_frame_cache)")
     p.add_argument("--history-horizon", type=float, dest="history_horizon_s")
     p.add_argument("--history-stride", type=float, dest="history_stride_s")
@@ -116,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
             "n_heads",
         )
     }
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(max(1, args.threads))
     try:
         task = get_task(args.task, args.task_file)
         cfg = make_config(

@@ -30,7 +30,7 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from data_schemas.errors import BppError
-from data_schemas.readers import discover
+from data_schemas.readers import discover, open_episode
 from data_schemas.tasks import Task
 from trainer import ddp
 from trainer.checkpoint import (
@@ -46,7 +46,13 @@ from trainer.checkpoint import (
 from trainer.config import TrainConfig
 from trainer.dataset import BatchPlan, Stats, TrainingDataset, compute_stats
 from trainer.diffusion import Diffusion, Ema
-from trainer.episodes import DatasetError, check_dims, choose_cameras, load_episode
+from trainer.episodes import (
+    DatasetError,
+    EpisodeArrays,
+    check_dims,
+    choose_cameras,
+    load_episode,
+)
 from trainer.frame_cache import default_cache_dir
 from trainer.model import Policy
 
@@ -97,12 +103,20 @@ def build_dataset(
         raise DatasetError(
             f"{', '.join(map(str, paths))}: no episodes found (*.mcap, *.bag or ROS 2 bag folders)"
         )
-    if cameras is None:
-        from data_schemas.readers import open_episode
-
-        with open_episode(eps_paths[0]) as first:
-            cameras = choose_cameras(first, cfg.cameras)
-    eps = [load_episode(p, task, cfg.method, cameras, cfg.image_size, cache_dir) for p in eps_paths]
+    eps: list[EpisodeArrays] = []
+    errors: list[str] = []
+    for p in eps_paths:
+        # The episode boundary: one bad episode is reported and skipped, the rest train.
+        try:
+            if cameras is None:  # the cameras of the first readable episode
+                with open_episode(p) as first:
+                    cameras = choose_cameras(first, cfg.cameras)
+            eps.append(load_episode(p, task, cfg.method, cameras, cfg.image_size, cache_dir))
+        except BppError as e:
+            errors.append(str(e))
+            print(f"skipping: {e}", file=sys.stderr)
+    if not eps or cameras is None:
+        raise DatasetError(f"no usable episodes ({len(errors)} skipped); first: {errors[0]}")
     check_dims(eps)
     stats = stats or compute_stats(eps, cfg, task)
     return TrainingDataset(eps, cfg, task, stats), cameras
@@ -272,7 +286,15 @@ def plot_loss(run_dir: Path) -> None:
     if not rows:
         return
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], lw=1)
+    steps = [r["step"] for r in rows]
+    losses = np.asarray([r["loss"] for r in rows], dtype=np.float64)
+    ax.plot(steps, losses, lw=0.8, alpha=0.4, label="loss")
+    smooth, acc = np.empty_like(losses), losses[0]
+    for i, v in enumerate(losses):  # EMA over logged points, for a readable trend
+        acc = 0.9 * acc + 0.1 * v if i else v
+        smooth[i] = acc
+    ax.plot(steps, smooth, lw=1.5, label="smoothed")
+    ax.legend(loc="upper right")
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_yscale("log")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from data_schemas import messages as m
 from data_schemas.hashing import episode_sha256
@@ -31,6 +32,8 @@ from data_schemas.tasks import get_task
 from data_schemas.writer import McapEpisodeWriter
 
 NS = 1_000_000_000
+# pytest -n 2 on two cores: one torch thread per worker avoids oversubscription stalls.
+torch.set_num_threads(1)
 CAMS = ("/cam_top/image/compressed", "/cam_wrist/image/compressed")
 JOINTS = ("j0", "j1", "j2")
 

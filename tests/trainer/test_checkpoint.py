@@ -142,7 +142,8 @@ def test_a_save_killed_midway_leaves_the_previous_checkpoint_loadable(tmp_path):
     # What a kill between the tensor files and the index leaves behind: new-step files
     # (one complete, one partial) and a temp file, but the old checkpoint.json.
     (tmp_path / "model-00000010.safetensors").write_bytes(
-        (tmp_path / "model-00000005.safetensors").read_bytes())
+        (tmp_path / "model-00000005.safetensors").read_bytes()
+    )
     (tmp_path / "ema-00000010.safetensors").write_bytes(b"\x10\x00")
     (tmp_path / ".optimizer-00000010.safetensors.123.tmp").write_bytes(b"partial")
     ck = load_checkpoint(tmp_path)

@@ -144,3 +144,15 @@ def test_batch_plan_is_a_pure_function_of_seed_and_step_and_groups_episodes():
     r0 = BatchPlan(120, 16, 3, rank=0, world=2).batch(5)
     r1 = BatchPlan(120, 16, 3, rank=1, world=2).batch(5)
     assert sorted([*r0, *r1]) == sorted(BatchPlan(120, 16, 3).batch(5))
+
+
+def test_a_truncated_episode_is_reported_and_skipped(tmp_path, capsys):
+    d = tmp_path / "eps"
+    d.mkdir()
+    write_episode(d / "good.mcap", seed=1)
+    bad = write_episode(d / "bad.mcap", seed=2)
+    bad.write_bytes(bad.read_bytes()[: bad.stat().st_size // 2])
+    ds, _ = _ds(d, tmp_path, "current")
+    assert [e.path.name for e in ds.eps] == ["good.mcap"]
+    err = capsys.readouterr().err
+    assert "skipping" in err and "bad.mcap" in err
