@@ -26,6 +26,8 @@ from labeler.vlm import BackendConfig, api_key_from_env, backend_names, make_bac
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="bpp-label",
+        epilog="Subcommands: bpp-label export ... (keyframes into LeRobot/MCAP copies), "
+        "bpp-label score ... (detector keyframes against reviewed labels).",
         description="Query a VLM at a fixed rate over recorded episodes and write keyframe "
         "sidecars (<episode>.<task>.keyframes.json).",
     )
@@ -136,7 +138,20 @@ def _usage_error(msg: str) -> int:
     return 2
 
 
+#: `bpp-label SUBCOMMAND ...`: other jobs on labeled episodes, each a module with `main(argv)`.
+SUBCOMMANDS: dict[str, str] = {
+    "export": "labeler.export_cli",
+    "score": "labeler.score_cli",
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SUBCOMMANDS:
+        import importlib
+
+        module = importlib.import_module(SUBCOMMANDS[argv[0]])
+        return int(module.main(argv[1:]))
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.WARNING,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 
 from labeler.vlm.base import VlmBackend
@@ -25,7 +25,7 @@ class BackendConfig:
     #: Server URL override (OpenAI-compatible servers; Gemini through its HTTP options).
     base_url: str | None = None
     #: Secret from the environment; never logged, cached or written.
-    api_key: str | None = None
+    api_key: str | None = field(default=None, repr=False)
     #: Stub: probability of answering YES when the truth is NO, and NO when it is YES.
     stub_fpr: float = 0.0
     stub_fnr: float = 0.0

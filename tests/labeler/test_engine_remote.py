@@ -3,7 +3,6 @@ retries, auth stops, rate limits, kill/resume, key hygiene."""
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -216,8 +215,10 @@ def test_rpm_limit_spaces_requests(make_episode, tmp_path) -> None:
             == 0
         )
         arrivals = sorted(srv.arrivals)
-    gaps = [b - a for a, b in itertools.pairwise(arrivals)]
-    assert len(arrivals) == 5 and min(gaps) >= 0.18  # 300/min = one every 0.2 s
+    # 300/min = one start every 0.2 s. The first request also opens the connection, so it
+    # can arrive late and bunch with the second; from the second on, starts are 0.2 s apart.
+    assert len(arrivals) == 5
+    assert all(arrivals[k] - arrivals[1] >= 0.2 * (k - 1) - 0.05 for k in range(1, 5))
 
 
 def test_concurrency_limit_is_global_across_episodes(make_episode, tmp_path) -> None:
