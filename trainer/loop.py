@@ -289,16 +289,21 @@ def plot_loss(run_dir: Path) -> None:
     steps = [r["step"] for r in rows]
     losses = np.asarray([r["loss"] for r in rows], dtype=np.float64)
     ax.plot(steps, losses, lw=0.8, alpha=0.4, label="loss")
-    smooth, acc = np.empty_like(losses), losses[0]
-    for i, v in enumerate(losses):  # EMA over logged points, for a readable trend
-        acc = 0.9 * acc + 0.1 * v if i else v
-        smooth[i] = acc
+    # Centered running mean over ~5% of the logged points: a readable trend without lag.
+    w = max(1, len(losses) // 20) | 1
+    pad = np.pad(losses, w // 2, mode="edge")
+    smooth = np.convolve(pad, np.ones(w) / w, mode="valid")
     ax.plot(steps, smooth, lw=1.5, label="smoothed")
     ax.legend(loc="upper right")
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_yscale("log")
-    ax.set_title(run_dir.name)
+    title = run_dir.name
+    cfg_path = run_dir / "config.json"
+    if cfg_path.exists():
+        c = json.loads(cfg_path.read_text())["config"]
+        title = f"{run_dir.name}: {c['method']} on {c['task']} ({c['preset']} preset)"
+    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     tmp = run_dir / ".loss.png.tmp.png"
@@ -360,6 +365,12 @@ def _train(
     if resume:
         meta = read_index(run_dir)
         saved = TrainConfig.from_json(meta["config"])
+        if (saved.method, saved.task) != (cfg.method, cfg.task):
+            raise BppError(
+                f"{run_dir}: holds a {saved.method} run of {saved.task}, not "
+                f"{cfg.method} of {cfg.task}; pass the same --method/--task or "
+                "another --out"
+            )
         # Only how long to train and how to log may change on resume; the rest is the run's.
         cfg = saved.replace(
             steps=cfg.steps,

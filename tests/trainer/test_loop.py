@@ -65,6 +65,8 @@ def test_resume_continues_exactly(dataset_dir, tmp_path):
     ]
     ca, cb = load_checkpoint(straight), load_checkpoint(split)
     assert all(np.array_equal(ca.ema[k].numpy(), cb.ema[k].numpy()) for k in ca.ema)
+    # Resuming as another method is refused instead of silently continuing the saved one.
+    assert _run(dataset_dir, split, *args, "--resume", method="naive") == 1
 
 
 def _nan_dataset(root: Path) -> Path:
