@@ -28,9 +28,11 @@ from data_schemas.hashing import episode_sha256
 from data_schemas.readers import open_episode
 from data_schemas.tasks import Task
 from labeler.cache import CachedReply, ResponseCache, request_key
-from labeler.limits import RateLimiter, backoff_s
+from labeler.executors.gate import Gate, LocalGate
+from labeler.limits import backoff_s
 from labeler.parse import parse_answer
 from labeler.plan import EpisodePlan, plan_episode
+from labeler.quota import QuotaExhausted, daily_quota_reason
 from labeler.schedule import rising_edges
 from labeler.vlm.base import (
     AuthError,
@@ -118,15 +120,18 @@ class Labeler:
         cache: ResponseCache | None,
         on_query: Callable[[int], None] | None = None,
         on_planned: Callable[[int], None] | None = None,
+        gate: Gate | None = None,
     ) -> None:
         self.cfg = cfg
         self.backend = backend
         self.cache = cache if backend.cacheable else None
         self.stats = RunStats()
         self._params = backend.params()
-        self._sem = asyncio.Semaphore(max(1, cfg.concurrency))
+        # Request slots: in flight, per minute, per day (a Ray run shares one across workers).
+        self._gate = gate if gate is not None else LocalGate(cfg.concurrency, cfg.rpm)
+        #: Why the run stopped early (the daily quota), else None; later episodes are not begun.
+        self.stopped: str | None = None
         self._window = asyncio.Semaphore(max(1, cfg.episode_window))
-        self._limiter = RateLimiter(cfg.rpm)
         self._rng = random.Random(cfg.seed)
         self._on_query = on_query or (lambda n: None)
         self._on_planned = on_planned or (lambda n: None)
@@ -146,6 +151,8 @@ class Labeler:
 
     async def _guarded(self, path: Path, root: Path) -> EpisodeResult:
         async with self._window:
+            if self.stopped is not None:
+                return EpisodeResult(path, "failed", f"{path}: not labeled: {self.stopped}")
             try:
                 return await self.label_episode(path, root)
             except AuthError:
@@ -338,6 +345,10 @@ class Labeler:
         except _QueryFailed as e:
             text = f"error: {e}"
             cached = False
+        except QuotaExhausted as e:  # this query stays unanswered; a later run asks it
+            self.stopped = str(e)
+            text = f"error: {e}"
+            cached = False
         finally:
             self._on_query(1)
         return sc.Query(request.t_ns, "unknown", text[:2000], round(latency, 1), cached, tokens)
@@ -347,8 +358,7 @@ class Labeler:
         cfg = self.cfg
         last: RetryableError | None = None
         for attempt in range(cfg.retries + 1):
-            async with self._sem:
-                await self._limiter.acquire()
+            async with self._gate.slot():
                 t0 = time.monotonic()
                 self.stats.requests += 1
                 try:
@@ -361,6 +371,9 @@ class Labeler:
                 except TimeoutError:
                     last = RetryableError(f"no reply within {cfg.timeout_s:g} s")
                 except RetryableError as e:
+                    reason = daily_quota_reason(e)
+                    if reason is not None:  # retrying cannot help before the quota resets
+                        raise QuotaExhausted(f"{reason}; run again once it resets") from None
                     last = e
                 except RequestRejected as e:
                     raise _QueryFailed(f"rejected: {e}") from None
