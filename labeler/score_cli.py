@@ -1,0 +1,452 @@
+"""`bpp-label score`: detector keyframes against reviewed labels or sim ground truth.
+
+```
+bpp-label score PATH... --task T [--task-file F] [--against reviewed|ground-truth]
+                [--tau S] [--out DIR] [--json FILE] [--compare SPEC ...]
+```
+
+Without `--compare`, the detector is what the sidecars at PATH (or under `--out DIR`) hold:
+the rising edges of their query answers, i.e. the VLM's keyframes before any review. Against
+`reviewed`, the reference is the same sidecars' keyframes after a person accepted or edited
+them (unreviewed episodes are skipped); against `ground-truth`, the rising edges of the
+task's `/bpp/ground_truth` signal at the task's query times.
+
+With `--compare SPEC` (repeatable), each SPEC is labeled afresh by the labeler engine, in
+process, into a temporary folder (the real sidecars are never touched), through the shared
+response cache, and scored against the same reference: one row per variant. A SPEC is
+
+- `prompts/v2.toml`: a task file (the default backend `--vlm`/`--model`),
+- `BACKEND[:MODEL]`: e.g. `gemini:gemini-2.5-flash`, `detector:detectors/fixed_password`,
+- or `key=value,...` with keys label, task_file, vlm, model, base_url, rate, stub_fpr,
+  stub_fnr, seed, max_image_side.
+
+Exit status: 0 scored; 1 nothing could be scored, or a variant failed on some episode;
+2 usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from data_schemas import sidecar as sc
+from data_schemas.errors import BppError, EpisodeError
+from data_schemas.readers import discover, open_episode
+from data_schemas.tasks import Task, get_task
+from labeler import scoring
+from labeler.schedule import effective_answers
+
+
+class ScoreError(BppError):
+    """A reference or detector result is missing or unreadable for one episode."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One `--compare` entry: a task (prompt) and a backend, labeled into a temp folder."""
+
+    label: str
+    task: Task
+    vlm: str
+    model: str = ""
+    base_url: str | None = None
+    rate_hz: float | None = None
+    stub_fpr: float = 0.0
+    stub_fnr: float = 0.0
+    seed: int = 0
+    max_image_side: int | None = None
+
+
+SPEC_KEYS = (
+    "label",
+    "task_file",
+    "vlm",
+    "model",
+    "base_url",
+    "rate",
+    "stub_fpr",
+    "stub_fnr",
+    "seed",
+    "max_image_side",
+)
+
+
+def parse_spec(spec: str, task: Task, vlm: str, model: str, base_url: str | None) -> Variant:
+    """A `--compare` SPEC as a `Variant` (defaults from the main flags). Raises BppError."""
+    kv: dict[str, str] = {}
+    if "=" in spec:
+        for part in spec.split(","):
+            key, sep, value = part.partition("=")
+            key = key.strip()
+            if not sep or key not in SPEC_KEYS:
+                raise BppError(
+                    f"--compare {spec!r}: unknown key {key!r}; keys: {', '.join(SPEC_KEYS)}"
+                )
+            kv[key] = value.strip()
+    elif spec.endswith(".toml"):
+        kv["task_file"] = spec
+    else:
+        name, _, m = spec.partition(":")
+        kv["vlm"] = name
+        if m:
+            kv["model"] = m
+    vtask = get_task("", Path(kv["task_file"])) if "task_file" in kv else task
+    try:
+        rate = float(kv["rate"]) if "rate" in kv else None
+        side = int(kv["max_image_side"]) if "max_image_side" in kv else None
+        fpr, fnr = float(kv.get("stub_fpr", 0)), float(kv.get("stub_fnr", 0))
+        seed = int(kv.get("seed", 0))
+    except ValueError as e:
+        raise BppError(f"--compare {spec!r}: {e}") from None
+    if rate is not None and rate <= 0:
+        raise BppError(f"--compare {spec!r}: rate must be positive")
+    return Variant(
+        label=kv.get("label", spec),
+        task=vtask,
+        vlm=kv.get("vlm", vlm),
+        model=kv.get("model", model if "vlm" not in kv else ""),
+        base_url=kv.get("base_url", base_url),
+        rate_hz=rate,
+        stub_fpr=fpr,
+        stub_fnr=fnr,
+        seed=seed,
+        max_image_side=side,
+    )
+
+
+# ---------------------------------------------------------------- references
+
+
+def reviewed_reference(path: Path, keep_phi: bool) -> tuple[scoring.Reference, sc.Sidecar]:
+    """The reviewed keyframes of the sidecar at `path`. Raises ScoreError if unreviewed.
+
+    phi is the sidecar's answers for accepted sidecars (the person kept the edges they
+    give) and unknown for edited ones; `keep_phi=False` drops it (when the same answers
+    are the detector being scored).
+    """
+    try:
+        side = sc.load(path)
+    except BppError as e:
+        raise ScoreError(str(e)) from None
+    if not side.human_reviewed:
+        raise ScoreError(
+            f"{path}: not reviewed yet; review it in bpp-view or use --against ground-truth"
+        )
+    phi: tuple[bool, ...] = ()
+    times: tuple[int, ...] = ()
+    if keep_phi and side.review.status == "accepted":
+        times = tuple(q.t_ns for q in side.queries)
+        phi = tuple(effective_answers([q.answer for q in side.queries]))
+    return scoring.Reference(tuple(k.t_ns for k in side.keyframes), times, phi), side
+
+
+def ground_truth_series(episode_path: Path, task: Task) -> tuple[list[int], list[bool], list[int]]:
+    """(gt times ns, signal values, query times ns at the task rate) of a sim episode."""
+    from labeler.plan import schedule_for
+
+    if not task.signal:
+        raise ScoreError(
+            f"task {task.name} has no ground-truth signal; use --against reviewed or give the "
+            "task a 'signal' in --task-file"
+        )
+    with open_episode(episode_path) as ep:
+        records = ep.ground_truth()
+        if not records or task.signal not in records[0][1]["signals"]:
+            raise ScoreError(
+                f"{episode_path}: no ground-truth signal {task.signal!r}; it was not recorded "
+                "for this task"
+            )
+        cameras = ep.select_cameras(task.cameras)
+        times = schedule_for(ep, cameras, task.rate_hz)
+    gt_t = [t for t, _ in records]
+    gt_v = [bool(r["signals"].get(task.signal, False)) for _, r in records]
+    return gt_t, gt_v, times
+
+
+def ground_truth_reference(episode_path: Path, task: Task) -> scoring.Reference:
+    gt_t, gt_v, times = ground_truth_series(episode_path, task)
+    return scoring.ground_truth_reference(times, gt_t, gt_v, task.max_keyframes)
+
+
+def detection_of(path: Path, task: Task) -> scoring.Detection:
+    """The detector's keyframes in a sidecar: the rising edges of its answers."""
+    try:
+        side = sc.load(path)
+    except BppError as e:
+        raise ScoreError(
+            f"{e}; label the episode first (bpp-label ... --task {task.name})"
+        ) from None
+    return scoring.detection_from_answers(
+        [q.t_ns for q in side.queries], [q.answer for q in side.queries], task.max_keyframes
+    )
+
+
+# ---------------------------------------------------------------- variants
+
+
+def run_variant(
+    variant: Variant,
+    items: Sequence[tuple[Path, Path]],
+    out_dir: Path,
+    cache_path: Path | None,
+    concurrency: int,
+) -> dict[Path, str]:
+    """Label `items` with `variant` into `out_dir`. Returns episode -> error message for the
+    episodes it could not label completely."""
+    from labeler.cache import ResponseCache
+    from labeler.engine import LabelConfig, Labeler
+    from labeler.vlm import BackendConfig, api_key_from_env, make_backend
+
+    backend = make_backend(
+        variant.vlm,
+        BackendConfig(
+            model=variant.model,
+            base_url=variant.base_url,
+            api_key=api_key_from_env(variant.vlm),
+            stub_fpr=variant.stub_fpr,
+            stub_fnr=variant.stub_fnr,
+            seed=variant.seed,
+            stub_signal=variant.task.signal,
+            max_image_side=variant.max_image_side,
+        ),
+    )
+    cache = ResponseCache(cache_path) if cache_path is not None and backend.cacheable else None
+    cfg = LabelConfig(
+        task=variant.task,
+        rate_hz=variant.rate_hz or variant.task.rate_hz,
+        concurrency=concurrency,
+        out_dir=out_dir,
+        max_image_side=variant.max_image_side,
+        seed=variant.seed,
+    )
+
+    async def go() -> list[Any]:
+        try:
+            return await Labeler(cfg, backend, cache).run(items)
+        finally:
+            await backend.aclose()
+
+    try:
+        results = asyncio.run(go())
+    finally:
+        if cache is not None:
+            cache.close()
+    return {
+        r.path: r.message or r.status
+        for r in results
+        if r.status in ("failed", "conflict", "incomplete")
+    }
+
+
+# ---------------------------------------------------------------- main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="bpp-label score",
+        description="Score detector keyframes against reviewed labels or sim ground truth "
+        "(edge precision/recall/F1 within ±tau, mean onset offset, per-query agreement).",
+    )
+    p.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="episodes or folders")
+    p.add_argument("--task", default="", help="task name (or the name in --task-file)")
+    p.add_argument("--task-file", type=Path, help="custom task as TOML ([task] table)")
+    p.add_argument(
+        "--against",
+        choices=("reviewed", "ground-truth"),
+        default="reviewed",
+        help="reference: human-reviewed sidecars (default) or sim ground truth",
+    )
+    p.add_argument("--tau", type=float, default=1.0, metavar="S", help="edge tolerance, s (1)")
+    p.add_argument(
+        "--out", type=Path, metavar="DIR", help="where the sidecars live (bpp-label --out)"
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the scores as JSON")
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="label and score a variant: TASK.toml, BACKEND[:MODEL] or key=value,... "
+        "(repeatable; one row each)",
+    )
+    p.add_argument("--vlm", default="stub", help="backend of --compare task files (default stub)")
+    p.add_argument("--model", default="", help="model of --compare task files")
+    p.add_argument("--base-url", help="server URL of --compare task files")
+    p.add_argument("--cache", type=Path, metavar="PATH", help="response cache (bpp-label's)")
+    p.add_argument("--no-cache", action="store_true", help="do not use the response cache")
+    p.add_argument("--concurrency", type=int, default=8, metavar="N", help="--compare requests")
+    p.add_argument(
+        "--keep", type=Path, metavar="DIR", help="keep --compare sidecars under DIR/<variant #>"
+    )
+    return p
+
+
+def _usage(msg: str) -> int:
+    print(f"bpp-label score: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not args.task and not args.task_file:
+        return _usage("--task is required (or --task-file)")
+    if args.tau < 0:
+        return _usage("--tau must not be negative")
+    try:
+        task = get_task(args.task, args.task_file)
+        variants = [parse_spec(s, task, args.vlm, args.model, args.base_url) for s in args.compare]
+    except BppError as e:
+        return _usage(str(e))
+    items: list[tuple[Path, Path]] = []
+    for p in args.paths:
+        try:
+            items.extend((ep, p if p.is_dir() else p.parent) for ep in discover([p]))
+        except EpisodeError as e:
+            print(f"error: {e}", file=sys.stderr)
+    if not items:
+        print("bpp-label score: no episodes found", file=sys.stderr)
+        return 1
+
+    # References, once per episode (shared by every variant).
+    refs: dict[Path, scoring.Reference] = {}
+    skipped: dict[str, str] = {}
+    for ep, root in items:
+        try:
+            if args.against == "reviewed":
+                refs[ep], _ = reviewed_reference(
+                    sc.sidecar_path(ep, task.name, args.out, root), keep_phi=bool(variants)
+                )
+            else:
+                refs[ep] = ground_truth_reference(ep, task)
+        except BppError as e:
+            skipped[str(ep)] = str(e)
+    scored = [(ep, root) for ep, root in items if ep in refs]
+    for msg in skipped.values():
+        print(f"skipped: {msg}", file=sys.stderr)
+    if not scored:
+        print("bpp-label score: no episode has a reference to score against", file=sys.stderr)
+        return 1
+
+    cache_path = None
+    if not args.no_cache:
+        from labeler.cache import default_cache_path
+
+        cache_path = args.cache or default_cache_path()
+    report: dict[str, Any] = {
+        "task": task.name,
+        "against": args.against,
+        "tau_s": args.tau,
+        "skipped": skipped,
+        "variants": [],
+    }
+    failed = False
+    if not variants:
+        per = score_episodes(
+            scored,
+            refs,
+            lambda ep, root: sc.sidecar_path(ep, task.name, args.out, root),
+            task,
+            args.tau,
+        )
+        report["variants"].append(_variant_json("sidecars", None, per))
+        failed = bool(per.errors)
+        rows = [(_rel(ep, root), scoring.score(c)) for (ep, root), c in per.counts.items()]
+        rows.append(("overall", scoring.overall(list(per.counts.values()))))
+        print(scoring.table(rows))
+    else:
+        rows = []
+        with tempfile.TemporaryDirectory(prefix="bpp-score-") as tmp:
+            base = args.keep or Path(tmp)
+            for k, v in enumerate(variants):
+                out_dir = base / f"variant_{k}"
+                try:
+                    errors = run_variant(v, scored, out_dir, cache_path, args.concurrency)
+                except (BppError, KeyError, ValueError) as e:
+                    print(f"error: --compare {v.label}: {str(e).strip(chr(39))}", file=sys.stderr)
+                    failed = True
+                    continue
+                per = score_episodes(
+                    scored,
+                    refs,
+                    lambda ep, root, v=v, out_dir=out_dir: sc.sidecar_path(
+                        ep, v.task.name, out_dir, root
+                    ),
+                    v.task,
+                    args.tau,
+                )
+                for ep, msg in errors.items():
+                    per.errors.setdefault(str(ep), msg)
+                failed = failed or bool(per.errors)
+                report["variants"].append(_variant_json(v.label, v, per))
+                rows.append((v.label, scoring.overall(list(per.counts.values()))))
+        print(scoring.table(rows, first="variant"))
+    for v in report["variants"]:
+        for msg in v["errors"].values():
+            print(f"error: {msg}", file=sys.stderr)
+    print(
+        f"{len(scored)} episodes against {args.against} (tau {args.tau:g} s); "
+        f"{len(skipped)} skipped"
+    )
+    if args.json is not None:
+        sc.atomic_write(args.json, (json.dumps(report, indent=1) + "\n").encode())
+    return 1 if failed else 0
+
+
+@dataclass
+class EpisodeScores:
+    counts: dict[tuple[Path, Path], scoring.Counts]
+    errors: dict[str, str]
+
+
+def score_episodes(
+    items: Sequence[tuple[Path, Path]],
+    refs: dict[Path, scoring.Reference],
+    sidecar_of: Any,
+    task: Task,
+    tau_s: float,
+) -> EpisodeScores:
+    """Counts per episode for the detector sidecars at `sidecar_of(episode, root)`."""
+    out = EpisodeScores({}, {})
+    for ep, root in items:
+        try:
+            det = detection_of(sidecar_of(ep, root), task)
+        except ScoreError as e:
+            out.errors[str(ep)] = str(e)
+            continue
+        out.counts[(ep, root)] = scoring.episode_counts(det, refs[ep], tau_s)
+    return out
+
+
+def _rel(ep: Path, root: Path) -> str:
+    try:
+        return str(ep.relative_to(root)) or ep.name
+    except ValueError:
+        return str(ep)
+
+
+def _variant_json(label: str, v: Variant | None, per: EpisodeScores) -> dict[str, Any]:
+    spec = None
+    if v is not None:
+        spec = {
+            "task": v.task.name,
+            "prompt_sha256": v.task.prompt_sha256,
+            "vlm": v.vlm,
+            "model": v.model,
+            "rate_hz": v.rate_hz or v.task.rate_hz,
+        }
+    return {
+        "label": label,
+        "spec": spec,
+        "overall": scoring.overall(list(per.counts.values())).to_json(),
+        "episodes": [
+            {"episode": str(ep), **scoring.score(c).to_json()} for (ep, _), c in per.counts.items()
+        ],
+        "errors": per.errors,
+    }

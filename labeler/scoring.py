@@ -1,0 +1,260 @@
+"""Scoring a detector's keyframes against reference keyframes: pure functions.
+
+A reference is either a person's reviewed keyframes (sidecars with review status
+accepted/edited) or, for sim episodes, the rising edges of the `/bpp/ground_truth` signal
+sampled at the task's query rate (the same schedule and keyframe cap labeling uses).
+
+Edges are matched one to one: a detected keyframe d and a reference keyframe r may pair
+when |d - r| <= tau. `match_keyframes` scans both lists in time order and pairs the earliest
+unmatched detected and reference keyframes that are within tau of each other; because every
+keyframe has the same window, this greedy scan finds a maximum matching (the property test
+checks it against brute force) and, among maximum matchings, pairs keyframes in time order.
+Matched pairs are true positives, unmatched detections false positives, unmatched references
+false negatives.
+
+Conventions: precision is 1 when nothing was detected, recall is 1 when there is nothing to
+find (so an episode with no keyframes on either side scores 1/1/1), F1 is 0 when precision
+and recall are both 0. Overall scores are micro-averaged: counts are summed over episodes
+before the ratios are taken, and the mean onset offset (detected - reference, s) is over all
+matched pairs. Per-query agreement compares the detector's answers (unknown skipped) with the
+reference's phi at the same query time (the newest reference value at or before it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from data_schemas.sidecar import Answer
+
+NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Reference:
+    """What a detector is scored against, for one episode.
+
+    `keyframes_ns`: reference keyframe times, ns, increasing. `phi_times_ns` / `phi`: a
+    reference yes/no series (times increasing, ns) or empty when none is known (edited
+    sidecars record keyframes, not a per-query phi).
+    """
+
+    keyframes_ns: tuple[int, ...]
+    phi_times_ns: tuple[int, ...] = ()
+    phi: tuple[bool, ...] = ()
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A detector's output on one episode: keyframes, query times (ns) and answers."""
+
+    keyframes_ns: tuple[int, ...]
+    times_ns: tuple[int, ...] = ()
+    answers: tuple[Answer, ...] = ()
+
+
+@dataclass(frozen=True)
+class Counts:
+    """Additive tallies: edge tp/fp/fn, sum of matched offsets (s), queries compared/agreeing."""
+
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    offset_sum_s: float = 0.0
+    compared: int = 0
+    agreed: int = 0
+    queries: int = 0
+    unknown: int = 0
+
+    def __add__(self, other: Counts) -> Counts:
+        return Counts(
+            self.tp + other.tp,
+            self.fp + other.fp,
+            self.fn + other.fn,
+            self.offset_sum_s + other.offset_sum_s,
+            self.compared + other.compared,
+            self.agreed + other.agreed,
+            self.queries + other.queries,
+            self.unknown + other.unknown,
+        )
+
+
+@dataclass(frozen=True)
+class Score:
+    """Ratios from `Counts`. `mean_offset_s` is None without matches, `agreement` None when
+    no query could be compared."""
+
+    counts: Counts
+    precision: float
+    recall: float
+    f1: float
+    mean_offset_s: float | None
+    agreement: float | None
+
+    def to_json(self) -> dict[str, object]:
+        c = self.counts
+        return {
+            "tp": c.tp,
+            "fp": c.fp,
+            "fn": c.fn,
+            "precision": self.precision,
+            "recall": self.recall,
+            "f1": self.f1,
+            "mean_offset_s": self.mean_offset_s,
+            "agreement": self.agreement,
+            "queries_compared": c.compared,
+            "queries": c.queries,
+            "unknown": c.unknown,
+        }
+
+
+def match_keyframes(
+    detected_ns: Sequence[int], reference_ns: Sequence[int], tau_ns: int
+) -> list[tuple[int, int]]:
+    """Maximum one-to-one matching of keyframes within ±`tau_ns`: (detected i, reference j)
+    index pairs in time order. Both inputs must be sorted ascending."""
+    if tau_ns < 0:
+        raise ValueError(f"tau must not be negative, got {tau_ns}")
+    pairs: list[tuple[int, int]] = []
+    i = j = 0
+    while i < len(detected_ns) and j < len(reference_ns):
+        d, r = detected_ns[i], reference_ns[j]
+        if abs(d - r) <= tau_ns:
+            pairs.append((i, j))
+            i += 1
+            j += 1
+        elif d < r:
+            i += 1  # too early for r, hence for every later reference too
+        else:
+            j += 1  # r is too early for d, hence for every later detection too
+    return pairs
+
+
+def phi_at(times_ns: Sequence[int], phi: Sequence[bool], t_ns: int) -> bool | None:
+    """The newest reference value at or before `t_ns`; None before the first one."""
+    i = int(np.searchsorted(np.asarray(times_ns, dtype=np.int64), t_ns, side="right")) - 1
+    return None if i < 0 else bool(phi[i])
+
+
+def episode_counts(detection: Detection, reference: Reference, tau_s: float) -> Counts:
+    """Tallies of one episode (see the module docstring for the matching rule)."""
+    tau_ns = round(tau_s * NS_PER_S)
+    det, ref = sorted(detection.keyframes_ns), sorted(reference.keyframes_ns)
+    pairs = match_keyframes(det, ref, tau_ns)
+    offset = sum((det[i] - ref[j]) / NS_PER_S for i, j in pairs)
+    compared = agreed = 0
+    if reference.phi_times_ns:
+        for t, a in zip(detection.times_ns, detection.answers, strict=True):
+            truth = phi_at(reference.phi_times_ns, reference.phi, t)
+            if a == "unknown" or truth is None:
+                continue
+            compared += 1
+            agreed += (a == "yes") == truth
+    return Counts(
+        tp=len(pairs),
+        fp=len(det) - len(pairs),
+        fn=len(ref) - len(pairs),
+        offset_sum_s=offset,
+        compared=compared,
+        agreed=agreed,
+        queries=len(detection.answers),
+        unknown=sum(a == "unknown" for a in detection.answers),
+    )
+
+
+def score(counts: Counts) -> Score:
+    """Precision, recall, F1, mean offset and agreement from tallies."""
+    c = counts
+    precision = c.tp / (c.tp + c.fp) if c.tp + c.fp else 1.0
+    recall = c.tp / (c.tp + c.fn) if c.tp + c.fn else 1.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return Score(
+        counts=c,
+        precision=precision,
+        recall=recall,
+        f1=f1,
+        mean_offset_s=c.offset_sum_s / c.tp if c.tp else None,
+        agreement=c.agreed / c.compared if c.compared else None,
+    )
+
+
+def overall(per_episode: Sequence[Counts]) -> Score:
+    """Micro-averaged score over episodes."""
+    total = Counts()
+    for c in per_episode:
+        total = total + c
+    return score(total)
+
+
+def ground_truth_reference(
+    query_times_ns: Sequence[int],
+    gt_times_ns: Sequence[int],
+    gt_values: Sequence[bool],
+    cap: int | None = None,
+) -> Reference:
+    """The sim reference: ground truth sampled at the query schedule, rising edges (first
+    `cap` kept, as labeling does), and the full ground-truth series as phi."""
+    from labeler.schedule import rising_edges
+
+    sampled: list[Answer] = []
+    for t in query_times_ns:
+        v = phi_at(gt_times_ns, gt_values, t)
+        sampled.append("yes" if v else "no")
+    edges = rising_edges(sampled, cap)
+    return Reference(
+        keyframes_ns=tuple(int(query_times_ns[k]) for k in edges),
+        phi_times_ns=tuple(int(t) for t in gt_times_ns),
+        phi=tuple(bool(v) for v in gt_values),
+    )
+
+
+def detection_from_answers(
+    times_ns: Sequence[int], answers: Sequence[Answer], cap: int | None = None
+) -> Detection:
+    """A detector's keyframes as labeling derives them: rising edges of its answers."""
+    from labeler.schedule import rising_edges
+
+    edges = rising_edges(answers, cap)
+    return Detection(
+        keyframes_ns=tuple(int(times_ns[k]) for k in edges),
+        times_ns=tuple(int(t) for t in times_ns),
+        answers=tuple(answers),
+    )
+
+
+def _fmt(v: float | None, digits: int = 2) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def table(rows: Sequence[tuple[str, Score]], first: str = "episode") -> str:
+    """Plain-text fixed-width table: one row per (name, score)."""
+    header = (first, "tp", "fp", "fn", "prec", "recall", "F1", "offset_s", "agree", "queries")
+    cells = [list(header)]
+    for name, s in rows:
+        c = s.counts
+        cells.append(
+            [
+                name,
+                str(c.tp),
+                str(c.fp),
+                str(c.fn),
+                _fmt(s.precision),
+                _fmt(s.recall),
+                _fmt(s.f1),
+                _fmt(s.mean_offset_s, 3),
+                _fmt(s.agreement, 3),
+                str(c.queries),
+            ]
+        )
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = [
+        "  ".join(
+            c.ljust(w) if i == 0 else c.rjust(w)
+            for i, (c, w) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in cells
+    ]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
