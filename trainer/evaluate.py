@@ -1,0 +1,210 @@
+"""Closed-loop evaluation of a run: N episodes in its sim task, summary and eval.json.
+
+`evaluate(run_dir, settings)` loads the run's EMA policy, rolls out episodes with seeds
+`seed, seed + 1, ...` (keep them apart from the demo seeds), and writes `RUN_DIR/eval.json`
+atomically. The score is the task's metric from the paper's appendix (`env.score`, e.g.
+the password tasks' Hamming score); the 95% intervals are Wilson for the success rate and a
+seeded percentile bootstrap for the mean score.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from data_schemas.errors import BppError
+from data_schemas.tasks import Task, get_task
+from trainer.detector import DetectorSettings, make_detector
+from trainer.rollout import EpisodeResult, RolloutConfig, run_episode
+
+SCHEMA = "bpp.eval/1"
+#: Seeds of evaluation episodes start here by default, far from demo seeds (0, 1, ...).
+DEFAULT_SEED = 100_000
+
+
+class EvalError(BppError):
+    """The run cannot be evaluated (not a sim task, no checkpoint, ...)."""
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """The `bpp-eval` flags, resolved."""
+
+    episodes: int = 20
+    seed: int = DEFAULT_SEED
+    detector: DetectorSettings = field(default_factory=DetectorSettings)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    #: Render size, px; None: the size the run's demos were recorded at (else the policy's).
+    image_size: int | None = None
+    #: Episodes to save as MP4 + filmstrip in RUN_DIR/eval_media/.
+    videos: int = 0
+    out: Path | None = None
+    device: str = "cpu"
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval for k successes out of n (n > 0)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def bootstrap_mean(
+    x: np.ndarray, seed: int = 0, n_boot: int = 2000, level: float = 0.95
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of `x` `(N,)` (seeded, deterministic)."""
+    x = np.asarray(x, np.float64)
+    if x.size == 0:
+        return (0.0, 0.0)
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, (n_boot, x.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return (float(lo), float(hi))
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    """Write JSON to `path` through a temp file in the same folder, fsync, os.replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _recorded_image_size(run_dir: Path) -> int | None:
+    """The `image_size` metadata of the first demo listed in the run's config, if any."""
+    try:
+        doc = json.loads((run_dir / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    for p in doc.get("episodes", []) if isinstance(doc, dict) else []:
+        path = Path(p if isinstance(p, str) else p.get("path", ""))
+        if not path.is_file():
+            continue
+        try:
+            from data_schemas.readers import open_episode
+
+            with open_episode(path) as ep:
+                size = ep.metadata("bpp.episode").get("image_size")
+            return int(size) if size else None
+        except (BppError, ValueError, OSError):
+            return None
+    return None
+
+
+def summarize(results: list[EpisodeResult], seed: int) -> dict[str, Any]:
+    """Score, success rate and their 95% intervals over `results`."""
+    n = len(results)
+    scores = np.asarray([r.score for r in results], np.float64)
+    k = sum(r.success for r in results)
+    return {
+        "score": float(scores.mean()) if n else 0.0,
+        "score_ci95": list(bootstrap_mean(scores, seed)),
+        "score_ci_method": "percentile bootstrap of the mean, 2000 resamples",
+        "success_rate": k / n if n else 0.0,
+        "success_ci95": list(wilson(k, n)),
+        "success_ci_method": "Wilson score interval",
+        "episodes": n,
+    }
+
+
+def evaluate(
+    run_dir: Path, settings: EvalSettings, task: Task | None = None
+) -> tuple[dict[str, Any], list[EpisodeResult]]:
+    """Evaluate the run in `run_dir`; writes eval.json (and media) and returns its content."""
+    import torch
+
+    from sim.env import make_env
+    from sim.tasks import TASKS
+    from trainer.checkpoint import CheckpointError, read_index
+    from trainer.policy import load_policy
+
+    t0 = time.perf_counter()
+    run_dir = Path(run_dir)
+    try:
+        policy = load_policy(run_dir, device=settings.device)
+    except (CheckpointError, FileNotFoundError) as e:
+        raise EvalError(f"{run_dir}: {e}") from None
+    pc = policy.config
+    task = task or get_task(pc.task)
+    if pc.task not in TASKS:
+        raise EvalError(
+            f"{run_dir}: task {pc.task!r} has no sim scene (sim tasks: "
+            f"{', '.join(sorted(TASKS))}); bpp-eval runs only sim tasks"
+        )
+    size = settings.image_size or _recorded_image_size(run_dir) or pc.image_size
+    detector = make_detector(settings.detector, task) if pc.method == "bpp" else None
+    env = make_env(pc.task, seed=settings.seed, image_size=size)
+    results: list[EpisodeResult] = []
+    media: list[str] = []
+    try:
+        for i in range(settings.episodes):
+            keep = i < settings.videos
+            cfg = RolloutConfig(
+                execute_steps=settings.rollout.execute_steps,
+                max_steps=settings.rollout.max_steps,
+                jpeg_quality=settings.rollout.jpeg_quality,
+                keep_frames=keep,
+            )
+            res = run_episode(env, policy, task, settings.seed + i, cfg, detector)
+            if keep:
+                from trainer.media import save_episode_media
+
+                media += [
+                    str(p.relative_to(run_dir))
+                    for p in save_episode_media(run_dir / "eval_media", res, pc.cameras)
+                ]
+                res.frames.clear()
+                res.keyframe_images.clear()
+            results.append(res)
+    finally:
+        env.close()
+        if detector is not None:
+            detector.close()
+    step = int(read_index(run_dir).get("step", -1))
+    doc: dict[str, Any] = {
+        "schema": SCHEMA,
+        "task": pc.task,
+        "method": pc.method,
+        "run_dir": str(run_dir),
+        "policy_step": step,
+        **summarize(results, settings.seed),
+        "seed": settings.seed,
+        "detector": settings.detector.to_json() if pc.method == "bpp" else None,
+        "rollout": {
+            "execute_steps": settings.rollout.execute_steps,
+            "chunk": pc.chunk,
+            "max_steps": settings.rollout.max_steps,
+            "jpeg_quality": settings.rollout.jpeg_quality,
+            "image_size": size,
+            "control_hz": env.control_hz,
+            "query_rate_hz": task.rate_hz,
+        },
+        "results": [r.to_json() for r in results],
+        "media": media,
+        "wall_s": round(time.perf_counter() - t0, 2),
+        "policy_s": round(sum(r.policy_s for r in results), 2),
+        "host": {"python": platform.python_version(), "torch": torch.__version__},
+    }
+    atomic_write_json(settings.out or run_dir / "eval.json", doc)
+    return doc, results

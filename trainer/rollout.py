@@ -1,0 +1,202 @@
+"""One closed-loop episode of a trained policy in a sim env, with the detector in the loop.
+
+Per 50 Hz control step at sim time t:
+1. if a query is due (the task's rate), the detector is asked about the current frames;
+   its answer is released `latency` s later on the sim clock (`detector.OnlineKeyframes`);
+2. answers released by t update the rising-edge keyframes; a keyframe's images are the
+   frames of its query time;
+3. every `execute_steps` steps the policy plans a new chunk from the current observation
+   and *all* keyframes detected so far (paper sec. 4: no latency mask at inference); the
+   chunk's first `execute_steps` actions run open-loop.
+
+Frames the policy sees are JPEG round-tripped at the recording quality, so they match the
+recorded frames it was trained on. History methods (naive/ptp) get every new camera frame
+through `policy.observe` (the camera rate); oracle policies get `Observation.oracle`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from data_schemas.images import encode_jpeg
+from data_schemas.tasks import Task
+from sim.env import NS_PER_STEP, Observation, SimEnv
+from trainer.detector import (
+    DetectedKeyframe,
+    Detector,
+    DetectorQuery,
+    OnlineKeyframes,
+    next_query_due,
+)
+from trainer.policy import LoadedPolicy
+
+#: Default open-loop steps per chunk at 50 Hz (0.2 s): long enough to keep inference cost
+#: low on a CPU, short enough to react to a missed press; the chunk is 50.
+DEFAULT_EXECUTE_STEPS = 10
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """How one episode runs. `max_steps` None: the task's horizon (env.done)."""
+
+    execute_steps: int = DEFAULT_EXECUTE_STEPS
+    max_steps: int | None = None
+    #: JPEG quality for the round trip of policy frames (0: feed raw renders).
+    jpeg_quality: int = 90
+    #: Keep every camera frame for videos/filmstrips.
+    keep_frames: bool = False
+
+
+@dataclass
+class EpisodeResult:
+    """One rollout. Times are ns on the episode clock; `wall_s` is seconds of wall time.
+
+    `frames`: (t_ns, camera -> (H, W, 3) uint8) at each camera tick when kept.
+    """
+
+    seed: int
+    score: float
+    success: bool
+    steps: int
+    sim_s: float
+    keyframes: list[DetectedKeyframe]
+    queries: int
+    answers: dict[str, int]
+    policy_calls: int
+    wall_s: float
+    policy_s: float
+    frames: list[tuple[int, dict[str, np.ndarray]]] = field(default_factory=list)
+    keyframe_images: list[dict[str, np.ndarray]] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "score": self.score,
+            "success": self.success,
+            "steps": self.steps,
+            "sim_s": round(self.sim_s, 3),
+            "keyframes": [
+                {
+                    "query": k.query,
+                    "t_s": round(k.t_ns / 1e9, 3),
+                    "detected_s": round(k.detected_ns / 1e9, 3),
+                }
+                for k in self.keyframes
+            ],
+            "queries": self.queries,
+            "answers": self.answers,
+            "policy_calls": self.policy_calls,
+        }
+
+
+def jpeg_roundtrip(img: np.ndarray, quality: int) -> np.ndarray:
+    """`img` `(H, W, 3) uint8` RGB as a decoder sees it after JPEG at `quality`."""
+    if quality <= 0:
+        return img
+    buf = np.frombuffer(encode_jpeg(img, quality), np.uint8)
+    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError("JPEG round trip failed")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+class _Frames:
+    """The policy's view of the cameras: round-tripped once per new frame."""
+
+    def __init__(self, quality: int) -> None:
+        self.quality = quality
+        self.images: dict[str, np.ndarray] = {}
+
+    def update(self, obs: Observation) -> bool:
+        new = obs.new_frames or tuple(t for t in obs.images if t not in self.images)
+        for t in new:
+            self.images[t] = jpeg_roundtrip(obs.images[t], self.quality)
+        return bool(new)
+
+
+def run_episode(
+    env: SimEnv,
+    policy: LoadedPolicy,
+    task: Task,
+    seed: int,
+    cfg: RolloutConfig,
+    detector: Detector | None,
+) -> EpisodeResult:
+    """Roll out `policy` on episode `seed` of `env`; `detector` is needed by bpp only."""
+    t_wall = time.perf_counter()
+    method = policy.config.method
+    if method == "bpp" and detector is None:
+        raise ValueError("bpp rollouts need a detector")
+    obs = env.reset(seed=seed)
+    policy.reset(seed)
+    if detector is not None:
+        detector.start_episode(seed)
+    tracker = OnlineKeyframes(cap=task.max_keyframes)
+    frames = _Frames(cfg.jpeg_quality)
+    query_images: list[dict[str, np.ndarray]] = []
+    kf_images: list[dict[str, np.ndarray]] = []
+    kept: list[tuple[int, dict[str, np.ndarray]]] = []
+    chunk: np.ndarray | None = None
+    in_chunk = 0
+    steps = calls = 0
+    policy_s = 0.0
+    limit = cfg.max_steps if cfg.max_steps is not None else 1 << 30
+    while True:
+        fresh = frames.update(obs)
+        if fresh and cfg.keep_frames:
+            kept.append((obs.t_ns, dict(obs.images)))
+        if detector is not None and next_query_due(obs.t_ns, len(tracker.query_ns), task.rate_hz):
+            prev = query_images[-1] if query_images else None
+            cur = dict(frames.images)
+            ans = detector.ask(DetectorQuery(obs.t_ns, obs.images, prev, obs.signals))
+            query_images.append(cur)
+            tracker.add(obs.t_ns, ans)
+        for kf in tracker.advance(obs.t_ns):
+            kf_images.append(query_images[kf.query])
+        if env.done or steps >= limit:
+            break
+        t_s = obs.t_ns / 1e9
+        if chunk is None or in_chunk >= min(cfg.execute_steps, len(chunk)):
+            t0 = time.perf_counter()
+            chunk = policy.act(
+                _cams(frames.images, policy),
+                obs.proprio,
+                obs.task_vector,
+                [_cams(k, policy) for k in kf_images],
+                oracle=obs.oracle if policy.config.oracle_dim else None,
+                t_s=t_s,
+            )
+            policy_s += time.perf_counter() - t0
+            calls += 1
+            in_chunk = 0
+        elif fresh and policy.config.history_len:
+            policy.observe(_cams(frames.images, policy), t_s)
+        obs = env.step(chunk[in_chunk])
+        in_chunk += 1
+        steps += 1
+    counts = {a: tracker.answers.count(a) for a in ("yes", "no", "unknown")}
+    return EpisodeResult(
+        seed=seed,
+        score=env.score,
+        success=env.success,
+        steps=steps,
+        sim_s=steps * NS_PER_STEP / 1e9,
+        keyframes=list(tracker.keyframes),
+        queries=len(tracker.query_ns),
+        answers=counts,
+        policy_calls=calls,
+        wall_s=time.perf_counter() - t_wall,
+        policy_s=policy_s,
+        frames=kept,
+        keyframe_images=kf_images if cfg.keep_frames else [],
+    )
+
+
+def _cams(images: Mapping[str, np.ndarray], policy: LoadedPolicy) -> dict[str, np.ndarray]:
+    return {c: images[c] for c in policy.config.cameras if c in images}
