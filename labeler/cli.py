@@ -19,6 +19,7 @@ from data_schemas.readers import discover
 from data_schemas.tasks import get_task
 from labeler.cache import ResponseCache, default_cache_path
 from labeler.engine import LabelConfig, Labeler, RunStopped
+from labeler.executors.gate import Gate
 from labeler.report import summary
 from labeler.vlm import BackendConfig, api_key_from_env, backend_names, make_backend
 
@@ -65,6 +66,43 @@ def build_parser() -> argparse.ArgumentParser:
         help="requests in flight at once, over all episodes (default 8)",
     )
     p.add_argument("--rpm", type=float, metavar="N", help="at most N requests per minute")
+    p.add_argument(
+        "--rpd",
+        type=int,
+        metavar="N",
+        help="at most N requests per UTC day, counted across runs in the cache file; the run "
+        "says up front when it will not fit and stops at the quota, resumable",
+    )
+    p.add_argument(
+        "--spread-days",
+        action="store_true",
+        help="with --rpd: at the quota, wait for the next UTC day and go on instead of stopping",
+    )
+    p.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local: this process (default); ray: episodes as Ray tasks over a cluster, "
+        "one global request budget (pip install 'bpp[scale]')",
+    )
+    p.add_argument(
+        "--ray-address",
+        metavar="ADDR",
+        help="Ray cluster to join (e.g. auto or ray://host:10001); default: a local one",
+    )
+    p.add_argument(
+        "--batch",
+        action="store_true",
+        help="gemini/openai: send uncached queries as batch jobs (cheaper, slower), resume "
+        "them on re-runs, then write sidecars from the cache",
+    )
+    p.add_argument(
+        "--poll-interval",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="--batch: seconds between job status checks (default 30)",
+    )
     p.add_argument(
         "--timeout",
         type=float,
@@ -216,6 +254,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         episode_window=max(4, args.concurrency // 4),
     )
+    if args.executor != "local" or args.batch or args.rpd is not None or args.spread_days:
+        from labeler.executors.dispatch import run_scaled
+
+        return run_scaled(args, cfg, cfg_b, backend, items, bool(errors))
     cache = None
     if not args.no_cache and backend.cacheable:
         cache = ResponseCache(args.cache or default_cache_path())
@@ -229,6 +271,7 @@ async def _run(
     items: list[tuple[Path, Path]],
     quiet: bool,
     had_errors: bool,
+    gate: Gate | None = None,
 ) -> int:
     from tqdm import tqdm
 
@@ -245,7 +288,7 @@ async def _run(
         bar.total = (bar.total or 0) + n
         bar.refresh()
 
-    labeler = Labeler(cfg, backend, cache, on_query=bar.update, on_planned=planned)  # type: ignore[arg-type]
+    labeler = Labeler(cfg, backend, cache, on_query=bar.update, on_planned=planned, gate=gate)  # type: ignore[arg-type]
     t0 = time.monotonic()
     stopped: str | None = None
     results = []
