@@ -287,3 +287,46 @@ def write_lerobot(root: Path, spec: LeRobotSpec = LeRobotSpec()) -> Path:
         )
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
     return root
+
+
+# ---------------------------------------------------------------- sidecars
+
+
+def write_keyframes(
+    episode: Path,
+    task_name: str,
+    keyframes_ns: tuple[int, ...],
+    out_dir: Path | None = None,
+    root: Path | None = None,
+) -> Path:
+    """A complete sidecar for `episode` (its current sha256) with the given keyframe times."""
+    from data_schemas.hashing import episode_sha256
+    from data_schemas.readers import open_episode
+    from data_schemas.sidecar import (
+        DetectorInfo,
+        EpisodeRef,
+        Keyframe,
+        Query,
+        Sidecar,
+        TaskRef,
+        save,
+        sidecar_path,
+    )
+    from data_schemas.tasks import get_task
+
+    task = get_task(task_name)
+    with open_episode(episode) as ep:
+        start, end = ep.start_ns, ep.end_ns
+        steps = [ep.step_at(t) for t in keyframes_ns]
+    side = Sidecar(
+        episode=EpisodeRef(episode.name, episode_sha256(episode), start, end),
+        task=TaskRef(task.name, task.prompt_sha256),
+        detector=DetectorInfo("openai", "fake-vl", 1.0, ("/cam_left_wrist",)),
+        queries=tuple(Query(t, "yes", "YES", 1.0) for t in keyframes_ns),
+        keyframes=tuple(Keyframe(t, s, "vlm") for t, s in zip(keyframes_ns, steps, strict=True)),
+        complete=True,
+    )
+    path = sidecar_path(episode, task.name, out_dir, root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save(path, side, None)
+    return path

@@ -1,0 +1,134 @@
+"""`bpp-label export`: keyframes from sidecars into copies other tools read.
+
+```
+bpp-label export PATH... --task T --to lerobot|mcap --dest DIR [--out SIDECAR_DIR]
+```
+
+`--to lerobot` takes LeRobot dataset folders (or their `<dataset>/episode_NNNNNN` episodes)
+and writes `DIR/<dataset name>/`, a copy with the `bpp_keyframe_<task>` column;
+`--to mcap` writes each episode as `DIR/<path relative to PATH>.mcap` with a `/bpp/keyframes`
+channel (see `labeler.export`). Sidecars are read next to the episodes, or under `--out`
+as `bpp-label --out` wrote them. A sidecar must describe the episode's current bytes
+(sha256); episodes without one are reported (LeRobot: exported with no keyframes marked).
+
+Exit status: 0 every episode exported with its keyframes; 1 some episode had no usable
+sidecar or failed (the others are still written); 2 usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from data_schemas import sidecar as sc
+from data_schemas.errors import BppError
+from data_schemas.hashing import episode_sha256
+from data_schemas.readers import discover
+from data_schemas.readers import lerobot_meta as lrmeta
+from data_schemas.tasks import get_task
+from labeler.export import LabeledEpisode, export_lerobot, export_mcap
+
+_SUFFIXES = (".mcap", ".bag", ".hdf5")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="bpp-label export",
+        description="Write keyframes from sidecars into LeRobot dataset copies (a per-frame "
+        "column) or MCAP copies (a /bpp/keyframes channel and metadata).",
+    )
+    p.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="episodes or folders")
+    p.add_argument("--task", default="", help="task name the sidecars were labeled for")
+    p.add_argument("--task-file", type=Path, default=None, help="TOML task file")
+    p.add_argument("--to", required=True, choices=("lerobot", "mcap"), help="output format")
+    p.add_argument("--dest", required=True, type=Path, metavar="DIR", help="output folder")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="SIDECAR_DIR", help="where the sidecars are"
+    )
+    return p
+
+
+def _usage(msg: str) -> int:
+    print(f"bpp-label export: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _sidecar(ep: Path, task: str, out: Path | None, root: Path) -> tuple[sc.Sidecar | None, str]:
+    """The episode's sidecar, or None and why it cannot be used."""
+    path = sc.sidecar_path(ep, task, out, root)
+    if not path.exists():
+        return None, f"{ep}: no sidecar {path}; run `bpp-label {ep} --task {task}` first"
+    side = sc.load(path)
+    if side.episode.sha256 != episode_sha256(ep):
+        return None, f"{path}: labels another version of {ep} (sha256); relabel it"
+    return side, ""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    if not args.task and not args.task_file:
+        return _usage("--task is required (or --task-file)")
+    try:
+        task = get_task(args.task, args.task_file).name
+    except BppError as e:
+        return _usage(str(e))
+    problems = 0
+    written = 0
+
+    def report(msg: str) -> None:
+        nonlocal problems
+        problems += 1
+        print(f"error: {msg}", file=sys.stderr)
+
+    # Sidecar roots as `bpp-label` used them: the PATH given when it is a folder, else its parent.
+    items: list[tuple[Path, Path]] = []
+    for p in args.paths:
+        try:
+            root = p if p.is_dir() else p.parent
+            items.extend((ep, root) for ep in discover([p]))
+        except BppError as e:
+            report(str(e))
+    if args.to == "lerobot":
+        datasets: dict[Path, list[tuple[Path, Path]]] = {}
+        for ep, root in items:
+            parsed = lrmeta.parse_episode_path(ep)
+            if parsed is None:
+                report(f"{ep}: not an episode of a LeRobot dataset; use --to mcap")
+                continue
+            datasets.setdefault(parsed[0], []).append((ep, root))
+        for ds_root, members in datasets.items():
+            labeled = []
+            try:
+                for ep, root in dict.fromkeys(members):
+                    side, why = _sidecar(ep, task, args.out, root)
+                    if side is None:
+                        report(f"{why} (exported with no keyframes marked)")
+                    labeled.append(LabeledEpisode(ep, side))
+                out, n = export_lerobot(ds_root, task, labeled, args.dest)
+            except BppError as e:
+                report(str(e))
+                continue
+            written += 1
+            print(f"{out}: {len(labeled)} episodes, {n} keyframes")
+    else:
+        for ep, root in items:
+            try:
+                side, why = _sidecar(ep, task, args.out, root)
+                if side is None:
+                    report(why)
+                    continue
+                rel = ep.relative_to(root) if ep.is_relative_to(root) else Path(ep.name)
+                stem = rel.name.removesuffix(rel.suffix) if rel.suffix in _SUFFIXES else rel.name
+                out = args.dest / rel.parent / f"{stem}.mcap"
+                export_mcap(ep, side, out)
+            except BppError as e:
+                report(str(e))
+                continue
+            written += 1
+            print(f"{out}: {len(side.keyframes)} keyframes")
+    if not written and not problems:
+        print("bpp-label export: no episodes found", file=sys.stderr)
+        return 1
+    return 1 if problems else 0
