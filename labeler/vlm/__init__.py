@@ -57,10 +57,17 @@ def _openai(cfg: BackendConfig) -> VlmBackend:
     return OpenAIBackend(cfg)
 
 
+def _detector(cfg: BackendConfig) -> VlmBackend:
+    from labeler.vlm.detector import DetectorBackend
+
+    return DetectorBackend(cfg)
+
+
 BACKENDS: dict[str, Callable[[BackendConfig], VlmBackend]] = {
     "stub": _stub,
     "gemini": _gemini,
     "openai": _openai,
+    "detector": _detector,
 }
 
 #: Environment variables holding each backend's key, in order of preference.
