@@ -1,0 +1,67 @@
+"""The `detector` backend: a distilled local classifier (bpp-distill) answering queries.
+
+`--vlm detector --model detectors/T` loads the detector folder; each request's JPEGs are
+decoded, resized to the detector's input and classified on the CPU in milliseconds. Replies
+are "YES"/"NO" like a VLM's, so the engine, cache and sidecars treat it as any backend. The
+weights' sha256 is part of `params()`, so a retrained detector never reuses cached answers.
+torch is imported only when this backend is made.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from data_schemas.errors import BppError
+from labeler.vlm import BackendConfig
+from labeler.vlm.base import RequestRejected, VlmReply, VlmRequest
+
+if TYPE_CHECKING:
+    from data_schemas.episode import Episode
+
+
+def _decode(jpeg: bytes) -> np.ndarray:
+    """JPEG/PNG bytes -> (H, W, 3) uint8 RGB. Raises RequestRejected for undecodable bytes."""
+    bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR) if jpeg else None
+    if bgr is None:
+        raise RequestRejected("an image of the request does not decode")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+class DetectorBackend:
+    name = "detector"
+    cacheable = True
+
+    def __init__(self, cfg: BackendConfig) -> None:
+        from trainer.distill import load_detector
+
+        if not cfg.model:
+            raise BppError("--vlm detector needs --model DIR, a folder written by bpp-distill")
+        self.detector = load_detector(Path(cfg.model))
+        self.model = str(cfg.model)
+
+    def params(self) -> dict[str, str]:
+        s = self.detector.spec
+        return {
+            "weights_sha256": self.detector.weights_sha256,
+            "threshold": f"{s.threshold:g}",
+            "image_size": str(s.image_size),
+        }
+
+    def prepare(self, episode: Episode, episode_key: str) -> None:
+        pass
+
+    async def ask(self, request: VlmRequest, timeout_s: float) -> VlmReply:
+        current = {p.camera: _decode(p.jpeg) for p in request.images if p.role == "current"}
+        previous = {p.camera: _decode(p.jpeg) for p in request.images if p.role == "previous"}
+        try:
+            verdict = self.detector.predict(current, previous or None)
+        except BppError as e:
+            raise RequestRejected(str(e)) from None
+        return VlmReply("YES" if verdict.yes else "NO")
+
+    async def aclose(self) -> None:
+        pass
