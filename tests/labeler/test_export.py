@@ -1,0 +1,191 @@
+"""`bpp-label export`: LeRobot copies with a keyframe column, MCAP copies with a keyframe
+channel; checked with independent readers (pyarrow; mcap + mcap_ros2)."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from data_schemas.readers import open_episode
+from labeler.cli import main as label_main
+from tests.episode_factory import EpisodeSpec, write_episode
+from tests.formats_factory import (
+    AlohaSpec,
+    LeRobotSpec,
+    write_aloha,
+    write_keyframes,
+    write_lerobot,
+)
+
+NS = 1_000_000_000
+TASK = "drawer_search"
+COL = "bpp_keyframe_drawer_search"
+
+
+def _files(root: Path) -> dict[str, tuple[bytes, int]]:
+    return {
+        str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.mark.parametrize("version", ["v2.1", "v3.0"])
+def test_lerobot_copy_gets_a_keyframe_column(
+    tmp_path: Path, version: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = write_lerobot(tmp_path / "src" / "ds", LeRobotSpec(version=version))
+    out = tmp_path / "sidecars"
+    # Episode 0: keyframes at 1.0 s and 2.05 s (between rows: the row at or before, 20);
+    # episode 1 has no sidecar: exported unmarked, reported.
+    write_keyframes(root / "episode_000000", TASK, (NS, 2_050_000_000), out, root)
+    before = _files(root)
+    dest = tmp_path / "export"
+    rc = label_main(
+        [
+            "export",
+            str(root),
+            "--task",
+            TASK,
+            "--to",
+            "lerobot",
+            "--dest",
+            str(dest),
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 1  # episode 1 had no sidecar
+    assert "episode_000001: no sidecar" in capsys.readouterr().err
+    assert _files(root) == before  # the source dataset is untouched
+    copy = dest / "ds"
+    info = json.loads((copy / "meta/info.json").read_text())
+    assert info["features"][COL] == {"dtype": "bool", "shape": [1], "names": None}
+    rows = pq.read_table(sorted((copy / "data").rglob("*.parquet"))).to_pylist()
+    assert len(rows) == 60
+    marked = sorted((r["episode_index"], r["frame_index"]) for r in rows if r[COL])
+    assert marked == [(0, 10), (0, 20)]
+    events = pq.read_table(copy / "meta/bpp_keyframes_drawer_search.parquet").to_pylist()
+    assert [(e["episode_index"], e["frame_index"], e["t_ns"]) for e in events] == [
+        (0, 10, NS),
+        (0, 20, 2_050_000_000),
+    ]
+    # The copy is still a dataset we (and so LeRobot's layout rules) read: same frames.
+    with open_episode(copy / "episode_000001") as ep, open_episode(root / "episode_000001") as src:
+        t = int(ep.step_times()[7])
+        assert (ep.frames("/cam_high", [t])[t].rgb() == src.frames("/cam_high", [t])[t].rgb()).all()
+    assert (
+        label_main(
+            [
+                "export",
+                str(root),
+                "--task",
+                TASK,
+                "--to",
+                "lerobot",
+                "--dest",
+                str(dest),
+                "--out",
+                str(out),
+            ]
+        )
+        == 1
+    )
+    assert "already exists" in capsys.readouterr().err
+
+
+def _decoded(
+    path: Path,
+) -> tuple[Counter[str], list[tuple[int, dict[str, object]]], dict[str, dict[str, str]]]:
+    counts: Counter[str] = Counter()
+    kfs = []
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, msg in reader.iter_decoded_messages():
+            counts[channel.topic] += 1
+            if channel.topic == "/bpp/keyframes":
+                kfs.append((message.log_time, json.loads(msg.data)))
+        f.seek(0)
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    return counts, kfs, meta
+
+
+def test_mcap_copy_gets_a_keyframe_channel_and_metadata(tmp_path: Path) -> None:
+    src = write_episode(tmp_path / "eps" / "ep_3.mcap", "mcap", EpisodeSpec(duration_s=3.0))
+    write_keyframes(src, TASK, (NS, 2 * NS))
+    src_counts, _, src_meta = _decoded(src)
+    dest = tmp_path / "out"
+    assert (
+        label_main(
+            ["export", str(tmp_path / "eps"), "--task", TASK, "--to", "mcap", "--dest", str(dest)]
+        )
+        == 0
+    )
+    counts, kfs, meta = _decoded(dest / "ep_3.mcap")
+    assert counts == src_counts + Counter({"/bpp/keyframes": 2})
+    assert [(t, k["t_ns"], k["task"]) for t, k in kfs] == [(NS, NS, TASK), (2 * NS, 2 * NS, TASK)]
+    assert meta["bpp.keyframes"]["n_keyframes"] == "2"
+    assert json.loads(meta["bpp.keyframes"]["keyframes_t_ns"]) == [NS, 2 * NS]
+    assert meta["bpp.episode"] == src_meta["bpp.episode"]
+    with open_episode(dest / "ep_3.mcap") as ep:
+        assert "/bpp/keyframes" in ep.topics and ep.has_ground_truth()
+
+
+def test_aloha_episode_exports_as_mcap(tmp_path: Path) -> None:
+    src = write_aloha(tmp_path / "aloha" / "episode_0.hdf5", AlohaSpec(steps=60, compress=True))
+    write_keyframes(src, TASK, (NS // 2,))
+    dest = tmp_path / "out"
+    assert (
+        label_main(["export", str(src), "--task", TASK, "--to", "mcap", "--dest", str(dest)]) == 0
+    )
+    counts, kfs, meta = _decoded(dest / "episode_0.mcap")
+    assert counts == Counter(
+        {
+            "/cam_high": 60,
+            "/cam_left_wrist": 60,
+            "/joint_states": 60,
+            "/action": 60,
+            "/bpp/keyframes": 1,
+        }
+    )
+    assert kfs[0][0] == NS // 2 and meta["aloha.episode"]["compress"] == "true"
+    with open_episode(dest / "episode_0.mcap") as ep, open_episode(src) as a:
+        t = int(a.step_times()[9])
+        assert ep.frames("/cam_high", [t])[t].data == a.frames("/cam_high", [t])[t].data
+
+
+def test_missing_or_stale_sidecar_is_reported(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = write_aloha(tmp_path / "a" / "e.hdf5", AlohaSpec(steps=10))
+    dest = tmp_path / "out"
+    assert (
+        label_main(["export", str(src), "--task", TASK, "--to", "mcap", "--dest", str(dest)]) == 1
+    )
+    assert "no sidecar" in capsys.readouterr().err
+    write_keyframes(src, TASK, (0,))
+    os.utime(src)
+    import h5py
+
+    with h5py.File(src, "a") as f:
+        f["action"][0, 0] = 7.0
+    assert (
+        label_main(["export", str(src), "--task", TASK, "--to", "mcap", "--dest", str(dest)]) == 1
+    )
+    assert "labels another version" in capsys.readouterr().err
+    assert not dest.exists() or not list(dest.rglob("*.mcap"))
+    assert (
+        label_main(["export", str(src), "--task", TASK, "--to", "lerobot", "--dest", str(dest)])
+        == 1
+    )
+    assert "not an episode of a LeRobot dataset" in capsys.readouterr().err
+    assert (
+        label_main(["export", str(src), "--task", "nope", "--to", "mcap", "--dest", str(dest)]) == 2
+    )
