@@ -24,7 +24,7 @@ from labeler.engine import EpisodeResult, LabelConfig, Labeler
 from labeler.vlm import BackendConfig
 
 #: Seconds a lease may stay out past the request timeout before the gate takes it back.
-LEASE_MARGIN_S = 30.0
+LEASE_MARGIN_S = 10.0
 #: How often Ray runs a task again after its worker died.
 TASK_RETRIES = 3
 
@@ -75,7 +75,8 @@ def label_one(
 
         backend = CacheOnlyBackend(backend)
     cache = ResponseCache(spec.cache_path) if spec.cache_path is not None else None
-    labeler = Labeler(spec.cfg, backend, cache, gate=RayGate(gate_actor))
+    node = ray.get_runtime_context().get_node_id()
+    labeler = Labeler(spec.cfg, backend, cache, gate=RayGate(gate_actor, node))
 
     async def go() -> list[EpisodeResult]:
         try:
@@ -130,6 +131,7 @@ def run_ray(
             quota_scope=quota_scope,
             rpd=rpd,
             spread_days=spread_days,
+            node_id=here,
         )
     )
     task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES, retry_exceptions=False)(label_one)

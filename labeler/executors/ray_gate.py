@@ -2,8 +2,10 @@
 
 `GateActor` holds the run's in-flight limit, requests-per-minute spacing and daily quota;
 each worker's engine gets a `RayGate` whose `slot()` borrows a lease from the actor for the
-length of one request attempt. A lease not returned within `lease_s` (its worker died with
-the request in flight) is taken back, so a killed worker cannot shrink the budget.
+length of one request attempt. A lease whose holder died with the request in flight is
+taken back: at once when the holder ran on the actor's node and its process is gone, else
+once it is `lease_s` old (the engine cuts every request before then), so a killed worker
+cannot shrink the budget.
 The actor is pinned to the driver's node: the quota counter lives in the driver's cache file.
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import os
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -33,6 +36,7 @@ class GateState:
         quota_scope: str = "",
         rpd: int | None = None,
         spread_days: bool = False,
+        node_id: str = "",
     ) -> None:
         self.concurrency = max(1, concurrency)
         self.lease_s = lease_s
@@ -44,20 +48,24 @@ class GateState:
         )
         self._sem: asyncio.Semaphore | None = None
         self._ids = itertools.count(1)
-        #: lease id -> monotonic time it was lent
-        self._leases: dict[int, float] = {}
+        self.node_id = node_id
+        #: lease id -> (monotonic time it was lent, holder node id, holder pid)
+        self._leases: dict[int, tuple[float, str, int]] = {}
         self.stopped: str | None = None
         self.lent = 0
         self.max_out = 0
 
     def _reclaim(self) -> None:
         now = time.monotonic()
-        for lease, t in list(self._leases.items()):
-            if now - t > self.lease_s:
+        for lease, (t, node, pid) in list(self._leases.items()):
+            if now - t > self.lease_s or (node == self.node_id and not _alive(pid)):
                 self.release(lease)
 
-    async def acquire(self) -> tuple[int, str | None]:
-        """(lease id, None), or (0, reason) once the run was stopped by the quota."""
+    async def acquire(self, node: str = "", pid: int = 0) -> tuple[int, str | None]:
+        """(lease id, None), or (0, reason) once the run was stopped by the quota.
+
+        `node`, `pid`: the holder (Ray node id, process id), to notice its death early.
+        """
         if self.stopped is not None:
             return 0, self.stopped
         if self._sem is None:
@@ -65,7 +73,7 @@ class GateState:
         self._reclaim()
         while True:
             try:
-                await asyncio.wait_for(self._sem.acquire(), timeout=max(1.0, self.lease_s / 4))
+                await asyncio.wait_for(self._sem.acquire(), timeout=1.0)
                 break
             except TimeoutError:
                 self._reclaim()  # a dead worker's leases come back here
@@ -80,7 +88,7 @@ class GateState:
             self.stopped = str(e)
             return 0, self.stopped
         lease = next(self._ids)
-        self._leases[lease] = time.monotonic()
+        self._leases[lease] = (time.monotonic(), node, pid)
         self.lent += 1
         self.max_out = max(self.max_out, len(self._leases))
         return lease, None
@@ -103,8 +111,8 @@ class GateActorImpl:
     def __init__(self, **kwargs: Any) -> None:
         self._state = GateState(**kwargs)
 
-    async def acquire(self) -> tuple[int, str | None]:
-        return await self._state.acquire()
+    async def acquire(self, node: str, pid: int) -> tuple[int, str | None]:
+        return await self._state.acquire(node, pid)
 
     def release(self, lease: int) -> None:
         self._state.release(lease)
@@ -130,15 +138,33 @@ def gate_actor_class() -> Any:
 class RayGate:
     """The engine's gate inside a Ray worker: borrows each slot from a `GateActor`."""
 
-    def __init__(self, actor: Any) -> None:
+    def __init__(self, actor: Any, node_id: str = "") -> None:
         self._actor = actor
+        self._node = node_id
 
     @contextlib.asynccontextmanager
     async def slot(self) -> AsyncIterator[None]:
-        lease, stopped = await self._actor.acquire.remote()
+        lease, stopped = await self._actor.acquire.remote(self._node, os.getpid())
         if stopped is not None:
             raise QuotaExhausted(stopped)
         try:
             yield
         finally:
             self._actor.release.remote(lease)
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return True  # unknown holder: only the age limit applies
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # A zombie (killed, not yet reaped) still answers signal 0.
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().split(b") ", 1)[1][:1] != b"Z"
+    except (OSError, IndexError):
+        return True
