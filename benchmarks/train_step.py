@@ -6,13 +6,17 @@ the same batch size. For each method it reports the model step time (batches col
 beforehand, so only forward/backward/optimizer/EMA are timed), the loader time per batch
 (collate from the memory-mapped frame cache), frames encoded per batch, and ratios to
 `current`. Paper (Drawer Search training hours): bpp 1.29x current, naive 2.18x current.
+Methods are timed step by step in turn (interleaved) and the fastest step is reported, so
+other jobs on a shared machine skew all methods alike and as little as possible.
 
-    .venv/bin/python benchmarks/train_step.py [--steps 12] [--episodes 16] [--precision fp32]
+    .venv/bin/python benchmarks/train_step.py [--rounds 20] [--groups 1,8] [--bf16]
+        [--precision fp32|bf16] [--threads N] [--episodes 12]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -88,7 +92,12 @@ def main() -> int:
         "--groups", default="1,8", help="episode_group values; every method is measured at each"
     )
     ap.add_argument("--methods", default="current,naive,ptp,bpp,oracle")
+    ap.add_argument(
+        "--bf16", action="store_true", help="also time current and bpp under bf16 autocast"
+    )
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch CPU threads")
     args = ap.parse_args()
+    torch.set_num_threads(args.threads)  # the test fixtures imported above pin 1 thread
     groups = [int(g) for g in args.groups.split(",")]
     methods = args.methods.split(",")
     with tempfile.TemporaryDirectory() as tmp:
@@ -105,6 +114,9 @@ def main() -> int:
             for g in groups
             for m in methods
         }
+        bf16 = [m for m in ("current", "bpp") if args.bf16 and m in methods]
+        for m in bf16:  # the same batches under bf16 autocast, for the CPU precision choice
+            runs[(-1, m)] = setup(data, root / "cache", m, args.steps, "bf16", groups[-1])
         t = time.perf_counter()
         measure(runs, args.rounds)
         print(f"measured in {time.perf_counter() - t:.1f} s")
@@ -128,6 +140,14 @@ def main() -> int:
                 f"naive / bpp = {res['naive']['step_s'] / res['bpp']['step_s']:.2f} "
                 f"(goal >= 1.7); bpp / current = {res['bpp']['step_s'] / base:.2f} "
                 "(goal <= 1.3)"
+            )
+    if bf16:
+        print(f"\nbf16 autocast vs {args.precision} (episode_group={groups[-1]})")
+        for m in bf16:
+            a, b = min(runs[(groups[-1], m)]["times"]), min(runs[(-1, m)]["times"])
+            print(
+                f"{m:<8} {args.precision} {a * 1e3:7.1f} ms  bf16 {b * 1e3:7.1f} ms  "
+                f"bf16/{args.precision} = {b / a:.2f}"
             )
     return 0
 

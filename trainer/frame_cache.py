@@ -35,6 +35,16 @@ class CachedFrames:
     frames: np.ndarray
     built: bool
 
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        # DataLoader workers get the file name and map it themselves; pickling the memmap
+        # itself would copy every frame into each worker.
+        return (_reopen, (self.path, self.times_ns, self.frames.shape, self.built))
+
+
+def _reopen(path: Path, times_ns: np.ndarray, shape: tuple[int, ...], built: bool) -> CachedFrames:
+    frames = np.memmap(path, dtype=np.uint8, mode="r", shape=shape)
+    return CachedFrames(path, times_ns, frames, built)
+
 
 def default_cache_dir(run_dir: Path) -> Path:
     return run_dir.resolve().parent / ".bpp_frame_cache"

@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import itertools
 import json
+import pickle
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.trainer.conftest import TINY, write_episode, write_sidecar
+from data_schemas.tasks import get_task
+from tests.trainer.conftest import CAMS, TINY, write_episode, write_sidecar
 from trainer.checkpoint import load_checkpoint
 from trainer.cli import main
 from trainer.config import PRESETS
+from trainer.episodes import load_episode
+from trainer.frame_cache import CachedFrames
 from trainer.loop import lr_at
 
 
@@ -132,3 +136,26 @@ def test_usage_errors_and_missing_episodes(tmp_path, capsys):
         == 1
     )
     assert "no such file" in capsys.readouterr().err
+
+
+def test_loader_workers_give_the_same_batches(dataset_dir, tmp_path):
+    a, b = tmp_path / "w0", tmp_path / "w1"
+    assert _run(dataset_dir, a, "--steps", "3", "--num-workers", "0", method="current") == 0
+    assert _run(dataset_dir, b, "--steps", "3", "--num-workers", "1", method="current") == 0
+    assert [r["loss"] for r in _metrics(a)] == [r["loss"] for r in _metrics(b)]
+
+
+def test_frame_caches_pickle_by_file_name_not_by_content(dataset_dir, tmp_path):
+    ep = load_episode(
+        next(dataset_dir.glob("*.mcap")),
+        get_task("fixed_password"),
+        "current",
+        CAMS,
+        32,
+        tmp_path / "c",
+    )
+    blob = pickle.dumps(ep.cameras[0])  # what a DataLoader worker receives
+    assert len(blob) < ep.cameras[0].frames.nbytes // 4
+    again = pickle.loads(blob)
+    assert isinstance(again, CachedFrames)
+    assert np.array_equal(again.frames, ep.cameras[0].frames)
