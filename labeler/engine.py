@@ -356,6 +356,8 @@ class Labeler:
     async def _send(self, request: VlmRequest) -> tuple[VlmReply, float]:
         """One request with retries. Returns (reply, latency ms). Raises `_QueryFailed`."""
         cfg = self.cfg
+        if self.stopped is not None:  # the quota is used up: send nothing more
+            raise QuotaExhausted(self.stopped)
         last: RetryableError | None = None
         for attempt in range(cfg.retries + 1):
             async with self._gate.slot():
