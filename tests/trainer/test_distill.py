@@ -1,0 +1,145 @@
+"""bpp-distill on a small recorded sim set, and the detector as a labeler backend."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from data_schemas import sidecar as sc
+from data_schemas.readers import open_episode
+from data_schemas.tasks import get_task
+from labeler.cli import main as label_main
+from labeler.score_cli import ground_truth_series
+from trainer.distill import CONFIG, WEIGHTS, DistillError, load_detector, split_episodes
+from trainer.distill_cli import main as distill_main
+
+TASK = "fixed_password"  # 2 Hz queries, signal button_pressed, wrist camera
+WRIST = "/cam_wrist/image/compressed"
+
+
+@pytest.fixture(scope="module")
+def sim_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Four tiny fixed_password demos (48 px) labeled by the stub from ground truth."""
+    from sim.cli import main as sim_main
+
+    d = tmp_path_factory.mktemp("distill") / "eps"
+    assert sim_main(["record", TASK, str(d), "-n", "4", "--image-size", "48"]) == 0
+    assert label_main([str(d), "--task", TASK, "-q", "--no-cache"]) == 0
+    return d
+
+
+@pytest.fixture(scope="module")
+def detector(sim_set: Path) -> Path:
+    out = sim_set.parent / "det"
+    argv = [str(sim_set), "--task", TASK, "--out", str(out), "--steps", "150"]
+    argv += ["--image-size", "48", "--width", "8", "--batch-size", "16", "--threads", "1"]
+    assert distill_main(argv) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_distilled_detector_beats_chance_on_held_out_episodes(sim_set, detector) -> None:
+    spec = json.loads((detector / CONFIG).read_text())
+    held = spec["training"]["held_out_episodes"]
+    assert len(held) == 1 and held[0] not in spec["training"]["train_episodes"]
+    assert spec["training"]["held_out_score"]["recall"] > 0  # always-NO has recall 0
+    # Balanced accuracy against the ground truth, through the online API.
+    det = load_detector(detector)
+    ep_path = sim_set / held[0]
+    gt_t, gt_v, times = ground_truth_series(ep_path, get_task(TASK))
+    truth = [gt_v[int(np.searchsorted(gt_t, t, side="right")) - 1] for t in times]
+    preds, prev = [], None
+    with open_episode(ep_path) as ep:
+        for t in times:
+            ft = ep.frame_time_at(WRIST, t)
+            assert ft is not None
+            cur = {WRIST: ep.frames(WRIST, [ft])[ft].rgb()}
+            v = det.predict(cur, prev)
+            assert 0.0 <= v.p_yes <= 1.0 and v.latency_s > 0
+            preds.append(v.yes)
+            prev = cur
+    y, p = np.array(truth), np.array(preds)
+    assert y.any() and (~y).any()
+    balanced = 0.5 * (p[y].mean() + (~p[~y]).mean())
+    assert balanced > 0.7, balanced
+
+
+@pytest.mark.slow
+def test_detector_backend_round_trips_through_cache_and_sidecars(
+    sim_set, detector, tmp_path, capsys
+) -> None:
+    ep = sorted(sim_set.glob("*.mcap"))[0]
+    cache = tmp_path / "cache.sqlite"
+    common = [str(ep), "--task", TASK, "--vlm", "detector", "--model", str(detector)]
+    common += ["--cache", str(cache)]
+    assert label_main([*common, "--out", str(tmp_path / "o1")]) == 0
+    first = sc.load(sc.sidecar_path(ep, TASK, tmp_path / "o1", sim_set))
+    assert first.detector.backend == "detector" and first.complete
+    sha = hashlib.sha256((detector / WEIGHTS).read_bytes()).hexdigest()
+    assert dict(first.detector.params)["weights_sha256"] == sha
+    assert {q.raw for q in first.queries} <= {"YES", "NO"}
+    assert not any(q.cached for q in first.queries)
+    capsys.readouterr()
+    assert label_main([*common, "--out", str(tmp_path / "o2")]) == 0
+    second = sc.load(sc.sidecar_path(ep, TASK, tmp_path / "o2", sim_set))
+    assert all(q.cached for q in second.queries)
+    assert [q.answer for q in second.queries] == [q.answer for q in first.queries]
+    assert "0 new" in capsys.readouterr().out
+    # The real sidecar (the stub's, next to the episode) is untouched.
+    assert sc.load(sc.sidecar_path(ep, TASK)).detector.backend == "stub"
+
+
+@pytest.mark.slow
+def test_changed_weights_are_refused(detector, sim_set, tmp_path, capsys) -> None:
+    bad = tmp_path / "det"
+    shutil.copytree(detector, bad)
+    data = bytearray((bad / WEIGHTS).read_bytes())
+    data[-1] ^= 0xFF
+    (bad / WEIGHTS).write_bytes(bytes(data))
+    with pytest.raises(DistillError, match="sha256 does not match"):
+        load_detector(bad)
+    ep = str(sorted(sim_set.glob("*.mcap"))[0])
+    assert label_main([ep, "--task", TASK, "--vlm", "detector", "--model", str(bad)]) == 2
+    assert "Re-run bpp-distill" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_online_api_matches_cameras_by_task_selector(detector) -> None:
+    det = load_detector(detector)
+    assert det.cameras == (WRIST,)
+    img = np.full((48, 48, 3), 90, np.uint8)
+    a = det.predict({"/robot/wrist_rgb": img}, {"/robot/wrist_rgb": img})
+    b = det.predict({WRIST: img}, {WRIST: img})
+    assert a.p_yes == pytest.approx(b.p_yes)
+    with pytest.raises(DistillError, match="needs cameras"):
+        det.predict({"/cam_top/image/compressed": img})
+
+
+def test_no_labels_is_an_error(tmp_path, make_episode, capsys) -> None:
+    make_episode("ep", "mcap", folder=tmp_path)
+    assert distill_main([str(tmp_path), "--task", TASK, "--out", str(tmp_path / "d")]) == 1
+    assert "label them first" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.text("0123456789abcdef", min_size=8, max_size=8), unique=True, max_size=12),
+    st.floats(0.05, 0.9),
+    st.integers(0, 5),
+)
+def test_split_is_by_episode_and_never_empty(shas: list[str], frac: float, seed: int) -> None:
+    held = split_episodes(shas, frac, seed)
+    assert len(held) == len(shas)
+    if len(shas) >= 2:
+        assert any(held) and not all(held)
+    else:
+        assert not any(held)
+    assert split_episodes(shas, frac, seed) == held
