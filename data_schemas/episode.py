@@ -20,6 +20,9 @@ from data_schemas.errors import EpisodeError
 from data_schemas.images import IMAGE_TYPES, ImageFrame, frame_from_msg
 
 GROUND_TRUTH_TOPIC = "/bpp/ground_truth"
+#: Longest plausible episode. Longer spans come from damaged timestamps and would make
+#: schedules (one query per second) explode.
+MAX_EPISODE_NS = 24 * 3600 * 1_000_000_000
 JOINT_STATE = "sensor_msgs/msg/JointState"
 
 
@@ -88,6 +91,12 @@ class Episode:
         self.index = reader.index()
         if not self.index.topics:
             raise EpisodeError(f"{self.path}: no messages; record the episode again")
+        span = self.index.end_ns - self.index.start_ns
+        if span > MAX_EPISODE_NS:
+            raise EpisodeError(
+                f"{self.path}: messages span {span / 3.6e12:.0f} h; the timestamps "
+                "are damaged or this is not one episode. Split or re-record it."
+            )
 
     # -- basics
     @property

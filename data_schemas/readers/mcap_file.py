@@ -99,7 +99,19 @@ class McapFileReader:
             self._chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
             for ci_idx, ci in enumerate(self._chunks):
                 for cid, off in ci.message_index_offsets.items():
+                    if cid not in topics:
+                        raise EpisodeError(
+                            f"{self.path}: message index names an unknown "
+                            "channel; the file is corrupt"
+                        )
                     for t, pos in self._read_message_index(f, off):
+                        # A time outside its chunk's range means a damaged index; trusting it
+                        # would stretch the episode (and its query schedule) arbitrarily.
+                        if not ci.message_start_time <= t <= ci.message_end_time:
+                            raise EpisodeError(
+                                f"{self.path}: message index disagrees with its "
+                                "chunk's time range; the file is corrupt"
+                            )
                         per_topic[topics[cid]].append((t, ci_idx, pos))
             f.seek(0)
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
@@ -179,7 +191,7 @@ class McapFileReader:
         for t, i in zip(times_ns, idx, strict=True):
             if i >= len(times) or times[i] != t:
                 continue
-            raw = self._message_at(int(chunks[i]), int(offsets[i]))
+            raw = self._message_at(int(chunks[i]), int(offsets[i]), int(t))
             out[int(t)] = self._typestore.deserialize_cdr(raw, msgtype)
         return out
 
@@ -195,13 +207,21 @@ class McapFileReader:
         self._cached_chunk = (ci_idx, data)
         return data
 
-    def _message_at(self, ci_idx: int, offset: int) -> bytes:
+    def _message_at(self, ci_idx: int, offset: int, t_ns: int) -> bytes:
+        """Payload of the message record at `offset` of chunk `ci_idx`, checked against the
+        index entry that pointed there (log time `t_ns`)."""
         data = self._chunk_data(ci_idx)
-        if data[offset] != _OP_MESSAGE:
+        if offset + 9 + _MSG_HEADER.size > len(data) or data[offset] != _OP_MESSAGE:
             raise EpisodeError(
                 f"{self.path}: message index points at no message; the file is corrupt"
             )
         (length,) = struct.unpack_from("<Q", data, offset + 1)
+        _, _, log_time, _ = _MSG_HEADER.unpack_from(data, offset + 9)
+        if log_time != t_ns:
+            raise EpisodeError(
+                f"{self.path}: message index and message disagree on the log "
+                "time; the file is corrupt"
+            )
         start = offset + 9 + _MSG_HEADER.size
         end = offset + 9 + length
         if end > len(data):

@@ -64,8 +64,10 @@ class RosbagReader:
                 for _ in reader.messages():
                     pass
             else:
+                self._check_sqlite_files()
                 for c, t, _raw in reader.messages():
                     times[c.topic].append(t)
+                self._check_counts(times)
         except EpisodeError:
             raise
         except Exception as e:
@@ -82,6 +84,36 @@ class RosbagReader:
         start = int(min(t[0] for t in nonempty)) if nonempty else 0
         end = int(max(t[-1] for t in nonempty)) if nonempty else 0
         return EpisodeIndex(self.path, self.format, infos, start, end, {})
+
+    def _check_sqlite_files(self) -> None:
+        """A cut SQLite file can still answer queries over the pages it kept, so compare the
+        size its header declares (page size x page count) with the size on disk."""
+        for db in sorted(self.path.glob("*.db3")):
+            with open(db, "rb") as f:
+                head = f.read(100)
+            if len(head) < 100 or not head.startswith(b"SQLite format 3\0"):
+                raise EpisodeError(f"{db}: not an SQLite database; the bag is corrupt")
+            page = int.from_bytes(head[16:18], "big")
+            page = 65536 if page == 1 else page
+            pages = int.from_bytes(head[28:32], "big")
+            valid = head[24:28] == head[92:96]  # the page count is trustworthy only then
+            if valid and db.stat().st_size < page * pages:
+                raise EpisodeError(
+                    f"{db}: truncated ({db.stat().st_size} of {page * pages} "
+                    "bytes); copy or record the bag again"
+                )
+
+    def _check_counts(self, times: dict[str, list[int]]) -> None:
+        """metadata.yaml records each topic's message count: fewer messages read means the
+        storage lost some."""
+        for topic, conns in self._conns.items():
+            expected = sum(c.msgcount for c in conns)
+            if expected and len(times.get(topic, [])) != expected:
+                raise EpisodeError(
+                    f"{self.path}: {topic} has {len(times.get(topic, []))} "
+                    f"messages, metadata.yaml says {expected}; the bag is "
+                    "incomplete, copy or record it again"
+                )
 
     @staticmethod
     def _ros1_indexes(reader: AnyReader) -> dict[int, Any] | None:
