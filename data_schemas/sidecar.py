@@ -374,21 +374,33 @@ def load_optional(path: Path) -> Sidecar | None:
     return load(path) if path.exists() else None
 
 
+LOCK_NAME = ".bpp-sidecars.lock"
+
+
 @contextlib.contextmanager
 def locked(path: Path) -> Iterator[None]:
-    """Hold an exclusive advisory lock for the sidecar at `path` (a `.lock` file beside it).
+    """Hold the exclusive advisory lock of the folder holding the sidecar at `path`.
 
-    The lock file is never deleted: deleting it would let two writers hold locks on
-    different inodes.
+    One hidden lock file per folder (not one per sidecar) keeps episode folders tidy; writes
+    are short, so the coarser lock costs nothing. The file is never deleted: deleting it
+    would let two writers hold locks on different inodes. Stale temp files of this sidecar,
+    left by a writer killed mid-write, are removed while the lock is held (no live writer
+    can own them then).
     """
-    lock_path = path.with_name(path.name + ".lock")
-    lock_path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path.parent / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
+        for stale in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+            with contextlib.suppress(FileNotFoundError):
+                stale.unlink()
         yield
     finally:
         os.close(fd)
+
+
+def glob_escape(name: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
 
 def atomic_write(path: Path, data: bytes) -> None:

@@ -65,6 +65,8 @@ class LabelConfig:
     force: bool = False
     dry_run: bool = False
     max_image_side: int | None = None
+    #: How long a query keeps retrying 429 (rate limited) replies before giving up, s.
+    patience_s: float = 300.0
     #: Re-asks with a stricter instruction after an unparseable reply.
     reasks: int = 2
     #: Episodes prepared or in flight at once (bounds memory).
@@ -359,7 +361,11 @@ class Labeler:
         if self.stopped is not None:  # the quota is used up: send nothing more
             raise QuotaExhausted(self.stopped)
         last: RetryableError | None = None
-        for attempt in range(cfg.retries + 1):
+        failures = 0  # failures that count against --retries
+        tries = 0
+        throttled_since: float | None = None
+        while True:
+            tries += 1
             async with self._gate.slot():
                 t0 = time.monotonic()
                 self.stats.requests += 1
@@ -379,7 +385,17 @@ class Labeler:
                     last = e
                 except RequestRejected as e:
                     raise _QueryFailed(f"rejected: {e}") from None
-            if attempt < cfg.retries:
-                self.stats.retries += 1
-                await asyncio.sleep(backoff_s(attempt, self._rng, retry_after_s=last.retry_after))
-        raise _QueryFailed(f"gave up after {cfg.retries + 1} attempts: {last}")
+            assert last is not None
+            if last.status == 429:
+                # "Slow down", not "fail": keep backing off for up to `patience_s`, so a
+                # rate-limit storm delays the run instead of failing its episodes.
+                now = time.monotonic()
+                throttled_since = throttled_since if throttled_since is not None else now
+                if now - throttled_since > cfg.patience_s:
+                    raise _QueryFailed(f"still rate limited after {cfg.patience_s:g} s: {last}")
+            else:
+                failures += 1
+                if failures > cfg.retries:
+                    raise _QueryFailed(f"gave up after {tries} attempts: {last}")
+            self.stats.retries += 1
+            await asyncio.sleep(backoff_s(tries - 1, self._rng, retry_after_s=last.retry_after))
