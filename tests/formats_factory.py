@@ -15,9 +15,11 @@ so a decoded frame's mean tells which row it is, through lossy H.264 too.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import av
 import cv2
@@ -37,8 +39,20 @@ def frame_level(episode: int, row: int, cam: int) -> int:
 def frame_image(level: int, h: int, w: int) -> np.ndarray:
     """(h, w, 3) uint8: flat `level` with a faint horizontal ramp (0..3)."""
     img = np.full((h, w, 3), level, np.uint8)
-    img += (np.arange(w, dtype=np.uint8) * 4 // w)[None, :, None]
+    img += (np.arange(w) * 4 // w).astype(np.uint8)[None, :, None]
     return img
+
+
+_NOISE: dict[tuple[int, int], np.ndarray] = {}
+
+
+def textured_image(level: int, row: int, h: int, w: int) -> np.ndarray:
+    """(h, w, 3) uint8: `level` plus a fixed noise texture that moves 2 px per row, so that
+    video frames cost what camera frames cost to decode (flat frames cost almost nothing)."""
+    if (h, w) not in _NOISE:
+        _NOISE[(h, w)] = np.random.default_rng(0).integers(-24, 25, (h, w * 2, 3))
+    tex = np.roll(_NOISE[(h, w)], 2 * row, axis=1)[:, :w]
+    return np.clip(tex + level, 0, 255).astype(np.uint8)
 
 
 def level_of(rgb: np.ndarray) -> float:
@@ -126,6 +140,9 @@ class LeRobotSpec:
     gop: int = 10
     codec: str = "libx264"
     task: str = "open the drawer"
+    textured: bool = False  # benchmark content (see `textured_image`) instead of flat frames
+    #: cameras stored as PNG bytes in the rows (`image` features) instead of MP4 (`video`)
+    image_cams: tuple[str, ...] = ()
 
 
 def video_key(cam: str) -> str:
@@ -136,11 +153,12 @@ def state_at(episode: int, row: int, dims: int) -> list[float]:
     return [episode + 0.01 * row + 0.1 * d for d in range(dims)]
 
 
-def _encode(path: Path, images: list[np.ndarray], fps: int, gop: int, codec: str) -> None:
+def _encode(path: Path, images: Iterable[np.ndarray], spec: LeRobotSpec) -> None:
+    fps, gop, codec = spec.fps, spec.gop, spec.codec
     path.parent.mkdir(parents=True, exist_ok=True)
     with av.open(str(path), "w") as out:
-        s = out.add_stream(codec, rate=fps)
-        h, w = images[0].shape[:2]
+        s: Any = out.add_stream(codec, rate=fps)
+        h, w = spec.size
         s.width, s.height, s.pix_fmt = w, h, "yuv420p"
         s.codec_context.gop_size = gop
         s.time_base = Fraction(1, fps)
@@ -156,8 +174,25 @@ def _encode(path: Path, images: list[np.ndarray], fps: int, gop: int, codec: str
 def _rows(spec: LeRobotSpec, episode: int, first_index: int) -> pa.Table:
     n = round(spec.duration_s * spec.fps)
     vec = pa.list_(pa.float32())
+    h, w = spec.size
+    images = {
+        video_key(cam): pa.array(
+            [
+                {
+                    "bytes": cv2.imencode(
+                        ".png", frame_image(frame_level(episode, i, len(spec.cams) + c), h, w)
+                    )[1].tobytes(),
+                    "path": None,
+                }
+                for i in range(n)
+            ],
+            pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
+        )
+        for c, cam in enumerate(spec.image_cams)
+    }
     return pa.table(
         {
+            **images,
             "observation.state": pa.array([state_at(episode, i, spec.dims) for i in range(n)], vec),
             "action": pa.array(
                 [[v + 0.5 for v in state_at(episode, i, spec.dims)] for i in range(n)], vec
@@ -192,6 +227,12 @@ def _features(spec: LeRobotSpec) -> dict[str, object]:
                 "has_audio": False,
             },
         }
+    for cam in spec.image_cams:
+        feats[video_key(cam)] = {
+            "dtype": "image",
+            "shape": [h, w, 3],
+            "names": ["height", "width", "channel"],
+        }
     for name, dtype in (
         ("timestamp", "float32"),
         ("frame_index", "int64"),
@@ -209,13 +250,12 @@ def write_lerobot(root: Path, spec: LeRobotSpec = LeRobotSpec()) -> Path:
     n = round(spec.duration_s * spec.fps)
     (root / "meta").mkdir(parents=True, exist_ok=True)
     tables = [_rows(spec, e, e * n) for e in range(spec.episodes)]
-    images = {
-        cam: [
-            [frame_image(frame_level(e, i, c), h, w) for i in range(n)]
-            for e in range(spec.episodes)
-        ]
-        for c, cam in enumerate(spec.cams)
-    }
+
+    def frames(e: int, c: int) -> Iterator[np.ndarray]:
+        for i in range(n):
+            level = frame_level(e, i, c)
+            yield textured_image(level, i, h, w) if spec.textured else frame_image(level, h, w)
+
     info: dict[str, object] = {
         "codebase_version": spec.version,
         "robot_type": "aloha",
@@ -240,7 +280,7 @@ def write_lerobot(root: Path, spec: LeRobotSpec = LeRobotSpec()) -> Path:
             pq.write_table(table, p)
             for cam in spec.cams:
                 vp = root / "videos" / "chunk-000" / video_key(cam) / f"episode_{e:06d}.mp4"
-                _encode(vp, images[cam][e], spec.fps, spec.gop, spec.codec)
+                _encode(vp, frames(e, spec.cams.index(cam)), spec)
         lines = [
             json.dumps({"episode_index": e, "tasks": [spec.task], "length": n})
             for e in range(spec.episodes)
@@ -261,7 +301,8 @@ def write_lerobot(root: Path, spec: LeRobotSpec = LeRobotSpec()) -> Path:
         pq.write_table(pa.concat_tables(tables), p)
         for cam in spec.cams:
             vp = root / "videos" / video_key(cam) / "chunk-000" / "file-000.mp4"
-            _encode(vp, [im for ep in images[cam] for im in ep], spec.fps, spec.gop, spec.codec)
+            c = spec.cams.index(cam)
+            _encode(vp, (im for e in range(spec.episodes) for im in frames(e, c)), spec)
         cols: dict[str, list[object]] = {
             "episode_index": list(range(spec.episodes)),
             "tasks": [[spec.task]] * spec.episodes,

@@ -55,7 +55,8 @@ class VideoFile:
                 raise EpisodeError(
                     f"{self.path}: not a readable video ({type(e).__name__}); copy it again"
                 ) from None
-            self._stream.thread_type = "AUTO"
+            # Slice threads only (the default): frame threads would decode packets ahead that
+            # every seek throws away, which costs more than it gains at 1 Hz sampling.
         return self._container
 
     def close(self) -> None:

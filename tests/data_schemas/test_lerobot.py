@@ -133,6 +133,18 @@ def test_clear_errors(tmp_path: Path) -> None:
         open_episode(root / "episode_000000")
 
 
+def test_image_features_in_the_rows(tmp_path: Path) -> None:
+    spec = LeRobotSpec(version="v2.1", episodes=1, cams=("cam_high",), image_cams=("cam_wrist",))
+    root = write_lerobot(tmp_path / "ds", spec)
+    with open_episode(root / "episode_000000") as ep:
+        assert ep.topics["/cam_wrist"].msgtype == "sensor_msgs/msg/CompressedImage"
+        t = int(ep.step_times()[6])
+        f = ep.frames("/cam_wrist", [t])[t]
+        assert f.codec == "png" and level_of(f.rgb()) == pytest.approx(
+            frame_level(0, 6, 1), abs=0.5
+        )
+
+
 def _bright(threshold: float):  # type: ignore[no-untyped-def]
     from tests.fakes.vlm_servers import ReceivedRequest
 
