@@ -1,0 +1,92 @@
+"""Where a run's batch jobs are remembered: a small JSON file next to the response cache.
+
+A job is filed under the digest of the sorted request keys it answers, so a re-run that
+needs the same requests finds the job and polls it instead of submitting it again, while a
+re-run after a partial result needs other keys and gets a new job. The file is replaced
+atomically (write to a temporary file, then rename) after every change.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from data_schemas.errors import BppError
+
+
+class BatchStateError(BppError):
+    """The state file cannot be read."""
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    """A submitted job: provider ("gemini" | "openai"), its id, model, size, unix time."""
+
+    provider: str
+    job_id: str
+    model: str
+    n_requests: int
+    submitted: float
+
+
+def state_path(cache_path: Path) -> Path:
+    """`<cache>.batches.json` beside the cache file."""
+    return cache_path.with_name(cache_path.name + ".batches.json")
+
+
+def keys_digest(keys: Iterable[str]) -> str:
+    """Digest of a set of request keys (order does not matter)."""
+    h = hashlib.sha256()
+    for key in sorted(set(keys)):
+        h.update(key.encode() + b"\n")
+    return h.hexdigest()
+
+
+class BatchState:
+    """digest of request keys -> `JobRecord`, persisted at `path`."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._jobs: dict[str, JobRecord] = {}
+        if path.exists():
+            try:
+                raw = json.loads(path.read_text())
+                self._jobs = {d: JobRecord(**r) for d, r in raw["jobs"].items()}
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise BatchStateError(
+                    f"{path}: unreadable batch job state ({type(e).__name__}); delete it to "
+                    "submit the jobs again (jobs already submitted are then paid twice)"
+                ) from None
+
+    def get(self, digest: str) -> JobRecord | None:
+        return self._jobs.get(digest)
+
+    def put(self, digest: str, record: JobRecord) -> None:
+        self._jobs[digest] = record
+        self._save()
+
+    def drop(self, digest: str) -> None:
+        if self._jobs.pop(digest, None) is not None:
+            self._save()
+
+    def __len__(self) -> int:
+        return len(self._jobs)
+
+    def _save(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        body = json.dumps({"jobs": {d: asdict(r) for d, r in self._jobs.items()}}, indent=1)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=self.path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(body)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise

@@ -1,0 +1,179 @@
+"""`--batch` against fake Gemini Batch and OpenAI `/v1/batches` servers on 127.0.0.1:
+jobs that succeed, fail partway (a re-run submits only the rest), fail whole, and resume
+after the labeler was killed while polling."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from data_schemas import sidecar as sc
+from data_schemas.readers import open_episode
+from labeler.batch.state import BatchState, state_path
+from labeler.cli import main
+from tests.episode_factory import NS
+from tests.fakes.batch_servers import FakeGeminiBatchServer, FakeOpenAIBatchServer
+
+WRIST = "/cam_wrist/image/compressed"
+TASK = ["--task", "drawer_search"]
+EVENTS = ((1.5, 3.0),)
+
+
+def truth(episode: Path):  # type: ignore[no-untyped-def]
+    """Answer YES when the current wrist frame (the last image) lies inside an event."""
+    with open_episode(episode) as ep:
+        times = [int(t) for t in ep.topics[WRIST].times_ns]
+        frames = ep.frames(WRIST, times)
+    by_bytes = {f.data: t for t, f in frames.items()}
+
+    def answer(texts: list[str], images: list[bytes]) -> str:
+        t = by_bytes.get(images[-1], -1) / NS
+        return "YES" if any(a <= t < b for a, b in EVENTS) else "NO"
+
+    return answer
+
+
+def gemini_args(srv: FakeGeminiBatchServer, cache: Path, *extra: str) -> list[str]:
+    return [
+        *TASK,
+        "--vlm",
+        "gemini",
+        "--model",
+        "gemini-test",
+        "--base-url",
+        srv.url,
+        "--batch",
+        "--poll-interval",
+        "0.01",
+        "--cache",
+        str(cache),
+        "-q",
+        *extra,
+    ]
+
+
+def test_gemini_job_failing_partway_resubmits_only_the_rest(
+    make_episode, tmp_path, monkeypatch
+) -> None:
+    monkeypatch.setenv("GEMINI_API_KEY", "gk-test")
+    ep = make_episode("ep", "mcap", events=EVENTS)
+    cache = tmp_path / "c.sqlite"
+    fates = {2: "error", 4: "missing"}
+    with FakeGeminiBatchServer(
+        answer=truth(ep), outcome=lambda i: fates.get(i, "ok"), polls_to_end=2
+    ) as srv:
+        assert main([str(ep), *gemini_args(srv, cache)]) == 1
+        first = sc.load(sc.sidecar_path(ep, "drawer_search"))
+        assert not first.complete and sum(q.answer == "unknown" for q in first.queries) == 2
+        assert srv.requests_received == len(first.queries) == 7
+        assert len(BatchState(state_path(cache))) == 0  # ended jobs are forgotten
+        assert main([str(ep), *gemini_args(srv, cache)]) == 0
+        assert [len(j.requests) for j in srv.jobs.values()] == [7, 2]
+        assert main([str(ep), *gemini_args(srv, cache)]) == 0  # up to date: no job
+        assert len(srv.jobs) == 2
+    s = sc.load(sc.sidecar_path(ep, "drawer_search"))
+    assert s.complete and [k.t_ns for k in s.keyframes] == [2 * NS]
+    assert s.detector.backend == "gemini" and s.detector.model == "gemini-test"
+
+
+def test_gemini_resumes_polling_after_the_labeler_was_killed(make_episode, tmp_path) -> None:
+    ep = make_episode("ep", "mcap", events=EVENTS)
+    cache = tmp_path / "c.sqlite"
+    with FakeGeminiBatchServer(answer=truth(ep)) as srv:
+        srv.hold.set()  # the job stays running while the first labeler polls
+        env = {**os.environ, "GEMINI_API_KEY": "gk-test"}
+        cmd = [sys.executable, "-m", "labeler.cli", str(ep), *gemini_args(srv, cache)]
+        proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 60
+            while srv.status_reads < 2 and time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.05)
+            assert srv.status_reads >= 2, "the labeler never polled its job"
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+        assert len(BatchState(state_path(cache))) == 1
+        assert not sc.sidecar_path(ep, "drawer_search").exists()
+        srv.hold.clear()
+        os.environ["GEMINI_API_KEY"] = "gk-test"
+        try:
+            assert main([str(ep), *gemini_args(srv, cache)]) == 0
+        finally:
+            del os.environ["GEMINI_API_KEY"]
+        assert len(srv.jobs) == 1 and srv.requests_received == 7  # polled, not resubmitted
+    assert sc.load(sc.sidecar_path(ep, "drawer_search")).complete
+
+
+def openai_args(srv: FakeOpenAIBatchServer, cache: Path, *extra: str) -> list[str]:
+    return [
+        *TASK,
+        "--vlm",
+        "openai",
+        "--model",
+        "fake-vl",
+        "--base-url",
+        srv.url,
+        "--batch",
+        "--poll-interval",
+        "0.01",
+        "--cache",
+        str(cache),
+        "-q",
+        *extra,
+    ]
+
+
+def test_openai_batches_partial_then_complete_and_failed_jobs(make_episode, tmp_path) -> None:
+    folder = tmp_path / "eps"
+    folder.mkdir()
+    eps = [
+        make_episode(f"ep{i}", "mcap", folder=folder, events=EVENTS, camera_offset_s=0.01 * i)
+        for i in range(2)
+    ]
+    answers = [truth(ep) for ep in eps]
+
+    def answer(texts: list[str], images: list[bytes]) -> str:
+        said = {a(texts, images) for a in answers}
+        return "YES" if "YES" in said else "NO"
+
+    cache = tmp_path / "c.sqlite"
+    fates: dict[int, str] = {}
+    with FakeOpenAIBatchServer(answer=answer, outcome=lambda i: fates.get(i, "ok")) as srv:
+        srv.fail_jobs = True
+        assert main([str(folder), *openai_args(srv, cache)]) == 1
+        assert all(
+            q.answer == "unknown" for q in sc.load(sc.sidecar_path(eps[0], "drawer_search")).queries
+        )
+        srv.fail_jobs = False
+        n = srv.requests_received  # the failed job's requests (shared frames asked once)
+        fates.update({n + 1: "error", n + 3: "missing"})
+        assert main([str(folder), *openai_args(srv, cache)]) == 1  # job 2: two answers lost
+        assert main([str(folder), *openai_args(srv, cache)]) == 0
+        sizes = [len(j.requests) for j in srv.jobs.values()]
+    assert sizes == [n, n, 2]
+    for ep in eps:
+        s = sc.load(sc.sidecar_path(ep, "drawer_search", None, folder))
+        # query times start at the first frame (ep1's cameras start 10 ms late)
+        assert s.complete and [k.t_ns // (NS // 10) for k in s.keyframes] == [20]
+
+
+def test_batch_needs_a_remote_backend(make_episode, tmp_path, capsys) -> None:
+    ep = make_episode("ep", "mcap")
+    assert main([str(ep), *TASK, "--batch", "-q"]) == 2
+    assert "--batch needs --vlm gemini or --vlm openai" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [["--rpd", "0"], ["--vlm", "openai", "--model", "m", "--batch", "--poll-interval", "0"]],
+)
+def test_scale_flags_must_be_positive(make_episode, flags, capsys) -> None:
+    ep = make_episode("ep", "mcap")
+    assert main([str(ep), *TASK, *flags, "-q"]) == 2
+    assert "must be positive" in capsys.readouterr().err
