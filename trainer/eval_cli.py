@@ -58,7 +58,7 @@ def parser() -> argparse.ArgumentParser:
         type=int,
         default=DEFAULT_EXECUTE_STEPS,
         help=f"actions of each chunk run open-loop before re-planning "
-        f"(default {DEFAULT_EXECUTE_STEPS} = 0.2 s at 50 Hz)",
+        f"(default {DEFAULT_EXECUTE_STEPS} = 0.4 s at 50 Hz)",
     )
     p.add_argument("--image-size", type=int, help="render size, px (default: the demos')")
     p.add_argument("--videos", type=int, default=0, help="save MP4 + filmstrip of K episodes")

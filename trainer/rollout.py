@@ -36,9 +36,10 @@ from trainer.detector import (
 )
 from trainer.policy import LoadedPolicy
 
-#: Default open-loop steps per chunk at 50 Hz (0.2 s): long enough to keep inference cost
-#: low on a CPU, short enough to react to a missed press; the chunk is 50.
-DEFAULT_EXECUTE_STEPS = 10
+#: Default open-loop steps per chunk at 50 Hz (0.4 s, 2.5 re-plans per second): 40% of the
+#: 50-step chunk, so the policy re-plans well before the chunk's far, least certain end,
+#: while a CPU rollout stays cheap (one DDIM sample per 20 steps).
+DEFAULT_EXECUTE_STEPS = 20
 
 
 @dataclass(frozen=True)
