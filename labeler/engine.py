@@ -358,8 +358,6 @@ class Labeler:
     async def _send(self, request: VlmRequest) -> tuple[VlmReply, float]:
         """One request with retries. Returns (reply, latency ms). Raises `_QueryFailed`."""
         cfg = self.cfg
-        if self.stopped is not None:  # the quota is used up: send nothing more
-            raise QuotaExhausted(self.stopped)
         last: RetryableError | None = None
         failures = 0  # failures that count against --retries
         tries = 0
@@ -367,6 +365,8 @@ class Labeler:
         while True:
             tries += 1
             async with self._gate.slot():
+                if self.stopped is not None:  # the quota ran out: send nothing more
+                    raise QuotaExhausted(self.stopped)
                 t0 = time.monotonic()
                 self.stats.requests += 1
                 try:
