@@ -321,6 +321,8 @@ async def _run(
             labeler.stats.retries,
         )
     )
+    if labeler.stopped is not None:  # the daily quota: the rest waits for a later run
+        print(f"error: stopped early: {labeler.stopped}", file=sys.stderr)
     bad = had_errors or any(r.status in ("failed", "conflict", "incomplete") for r in results)
     return 1 if bad else 0
 
