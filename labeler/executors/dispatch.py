@@ -139,8 +139,6 @@ def _run(
         gate = LocalGate(cfg.concurrency, cfg.rpm, quota)
         cache = ResponseCache(cache_path) if cache_path is not None else None
         rc = asyncio.run(cli._run(cfg, backend, cache, items, args.quiet, had_errors, gate=gate))
-    if quota is not None and rc != 0 and not cfg.dry_run and quota.remaining() == 0:
-        print(f"error: stopped: {quota.exhausted_message()}", file=sys.stderr)
     return rc
 
 
@@ -184,5 +182,7 @@ def _run_ray(
             kind = "warning" if r.status == "incomplete" else "error"
             print(f"{kind}: {r.message}", file=sys.stderr)
     print(summary(out.results, wall, [root for _, root in items], False, out.requests, out.retries))
+    if out.stopped is not None:
+        print(f"error: stopped early: {out.stopped}", file=sys.stderr)
     bad = had_errors or any(r.status in ("failed", "conflict", "incomplete") for r in out.results)
     return 1 if bad else 0
