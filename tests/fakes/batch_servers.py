@@ -89,6 +89,8 @@ class _BatchServer:
         self.max_lifetime_s = max_lifetime_s
         self.jobs: dict[str, Job] = {}
         self.status_reads = 0
+        #: Every HTTP request answered (uploads, creates, polls, downloads).
+        self.http_calls = 0
         self._lock = threading.Lock()
         self._ids = itertools.count(1)
         self._received = 0
@@ -150,6 +152,7 @@ class _BatchServer:
                     break
                 path = req.path.split("?", 1)[0]
                 with self._lock:
+                    self.http_calls += 1
                     status, body = self.route(req.method, path, req.headers, req.body)
                 await write_response(writer, status, body, {})
                 if wants_close(req):

@@ -131,3 +131,29 @@ def test_killed_worker_episode_is_retried_without_paying_twice(
     queries = sum(len(s.queries) for s in sidecars)
     # Only what the dead worker had in flight is asked again.
     assert queries <= sent <= queries + concurrency
+
+
+def test_gate_state_takes_back_leases_of_dead_holders() -> None:
+    """The budget logic without Ray: a dead holder's slot is lent again at once."""
+    import asyncio
+    import subprocess
+    import sys
+
+    from labeler.executors.ray_gate import GateState
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+
+    async def scenario() -> tuple[int, int, int]:
+        gate = GateState(concurrency=1, rpm=None, lease_s=3600.0, node_id="n1")
+        first, _ = await gate.acquire("n1", dead.pid)  # its holder is gone
+        second, _ = await asyncio.wait_for(gate.acquire("n1", os.getpid()), 10.0)
+        waiting = asyncio.create_task(gate.acquire("n1", os.getpid()))
+        await asyncio.sleep(0.05)
+        blocked = int(not waiting.done())  # a live holder keeps its slot
+        gate.release(second)
+        third, _ = await asyncio.wait_for(waiting, 10.0)
+        return first, blocked, third
+
+    first, blocked, third = asyncio.run(scenario())
+    assert first > 0 and blocked == 1 and third > 0
