@@ -90,6 +90,21 @@ def test_only_the_frames_a_query_needs_are_decoded(tmp_path: Path) -> None:
         assert abs(level_of(got[int(times[22])].rgb()) - frame_level(0, 22, 0)) < 3.0
 
 
+def test_random_time_sets_give_the_right_frames(tmp_path: Path) -> None:
+    # Keyframes every 7 frames: times land before, on and after keyframes, in any order,
+    # across calls that reuse (or must abandon) the decoder's forward pass.
+    spec = LeRobotSpec(version="v3.0", episodes=2, cams=("cam_high",), duration_s=4.0, gop=7)
+    root = write_lerobot(tmp_path / "ds", spec)
+    rng = np.random.default_rng(3)
+    with open_episode(root / "episode_000001") as ep:
+        times = ep.step_times()
+        for _ in range(12):
+            rows = rng.choice(40, size=int(rng.integers(1, 6)), replace=False)
+            got = ep.frames("/cam_high", [int(times[i]) for i in rows])
+            for i in rows:
+                assert abs(level_of(got[int(times[i])].rgb()) - frame_level(1, int(i), 0)) < 1.4
+
+
 def test_video_times_past_the_end_are_left_out(tmp_path: Path) -> None:
     root = write_lerobot(tmp_path / "ds", LeRobotSpec(version="v2.1", episodes=1))
     v = VideoFile(root / "videos/chunk-000/observation.images.cam_high/episode_000000.mp4")
