@@ -20,10 +20,10 @@ from tests.formats_factory import (
     level_of,
     qpos_at,
     write_aloha,
-    write_keyframes,
 )
 
 MS = 1_000_000
+NS = 1_000_000_000
 
 
 @pytest.mark.parametrize("compress", [False, True])
@@ -102,21 +102,48 @@ def test_discovery_hashing_and_errors(tmp_path: Path) -> None:
         open_episode(b)
 
 
-def test_trainer_dataset_from_aloha_folder_with_sidecars(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_label_review_train_on_an_aloha_folder(tmp_path: Path) -> None:
+    """The holdout-style flow: bpp-label (an OpenAI-compatible VLM on 127.0.0.1), a person's
+    edit saved as the viewer saves it (compare-and-swap), then a bpp training set."""
+    import dataclasses
+
+    import cv2
+
+    from data_schemas import sidecar as sc
     from data_schemas.tasks import get_task
+    from labeler.cli import main as label
+    from tests.fakes.vlm_servers import FakeOpenAIServer, ReceivedRequest
     from trainer.config import make_config
     from trainer.loop import build_dataset
 
+    def bright(req: ReceivedRequest) -> str:
+        img = cv2.imdecode(np.frombuffer(req.images[-1], np.uint8), cv2.IMREAD_COLOR)
+        return "YES" if float(img.mean()) > 90 else "NO"
+
     task = get_task("drawer_search")
     folder = tmp_path / "aloha"
-    for e in range(2):
-        p = write_aloha(folder / f"episode_{e}.hdf5", AlohaSpec(steps=100, episode=e))
-        write_keyframes(p, task.name, (1_000_000_000,))
+    eps = [
+        write_aloha(folder / f"episode_{e}.hdf5", AlohaSpec(steps=200, episode=e)) for e in (0, 1)
+    ]
+    args = ["--task", task.name, "--vlm", "openai", "--model", "fake-vl", "--no-cache", "-q"]
+    with FakeOpenAIServer(answer=bright) as srv:
+        assert label([str(folder), *args, "--base-url", srv.url]) == 0
+        assert srv.request_count == 8  # 2 episodes x 4 s at 1 Hz
+    s0, s1 = (sc.load(sc.sidecar_path(p, task.name)) for p in eps)
+    # Wrist levels at 0..3 s: episode 0 43, 73, 103, 133; episode 1 93, 123, 153, 183.
+    assert [k.t_ns for k in s0.keyframes] == [2 * NS]
+    assert [k.t_ns for k in s1.keyframes] == [0]
+    assert s0.detector.cameras == ("/cam_left_wrist",)
+    edited = dataclasses.replace(
+        s0,
+        keyframes=(sc.Keyframe(3 * NS, 150, "human"),),
+        review=dataclasses.replace(s0.review, status="edited"),
+    )
+    sc.save(sc.sidecar_path(eps[0], task.name), edited, s0.review.revision)
     cfg = make_config("small", task=task.name, method="bpp", image_size=32, chunk=8, latency_s=0.5)
     ds, cams = build_dataset([folder], cfg, task, tmp_path / "cache")
     assert list(cams) == ["/cam_high", "/cam_left_wrist"]
-    assert len(ds) > 0
+    assert [e.keyframes_ns.tolist() for e in ds.eps] == [[3 * NS], [0]]
     r = ds[len(ds) - 1]
-    assert r["actions"].shape == (8, 14)
-    assert r["kf"].shape[0] == ds.stats.max_keyframes
-    assert [e.keyframes_ns.tolist() for e in ds.eps] == [[1_000_000_000]] * 2
+    assert r["actions"].shape == (8, 14) and r["kf"].shape[0] == ds.stats.max_keyframes

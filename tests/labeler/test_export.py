@@ -15,7 +15,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from data_schemas.readers import open_episode
 from labeler.cli import main as label_main
-from tests.episode_factory import EpisodeSpec, write_episode
+from tests.episode_factory import EpisodeSpec, Format, write_episode
 from tests.formats_factory import (
     AlohaSpec,
     LeRobotSpec,
@@ -136,6 +136,25 @@ def test_mcap_copy_gets_a_keyframe_channel_and_metadata(tmp_path: Path) -> None:
     assert meta["bpp.episode"] == src_meta["bpp.episode"]
     with open_episode(dest / "ep_3.mcap") as ep:
         assert "/bpp/keyframes" in ep.topics and ep.has_ground_truth()
+
+
+@pytest.mark.parametrize("fmt", ["bag1", "bag2_sqlite"])
+def test_bags_convert_to_mcap(tmp_path: Path, fmt: Format) -> None:
+    name = "ep.bag" if fmt == "bag1" else "ep"
+    src = write_episode(tmp_path / "eps" / name, fmt, EpisodeSpec(duration_s=2.0))
+    write_keyframes(src, TASK, (NS,))
+    dest = tmp_path / "out"
+    args = ["export", str(tmp_path / "eps"), "--task", TASK, "--to", "mcap", "--dest", str(dest)]
+    assert label_main(args) == 0
+    counts, kfs, _ = _decoded(dest / "ep.mcap")
+    with open_episode(src) as a, open_episode(dest / "ep.mcap") as b:
+        assert counts == Counter({t: i.count for t, i in a.topics.items()}) + Counter(
+            {"/bpp/keyframes": 1}
+        )
+        cam = a.image_topics()[0]
+        t = int(a.topics[cam].times_ns[5])
+        assert b.frames(cam, [t])[t].data == a.frames(cam, [t])[t].data
+    assert [t for t, _ in kfs] == [NS]
 
 
 def test_aloha_episode_exports_as_mcap(tmp_path: Path) -> None:
