@@ -7,15 +7,15 @@ Layout read (every dataset indexed by control step i = 0..T-1):
   row's length (cameras in recording order; each row is also checked to end in a JPEG EOI
   marker, and cut at the last one when the lengths do not fit).
 - `/observations/qpos` (T, J) and optionally `/observations/qvel`, `/observations/effort`.
-- `/action` (T, A).
+- `/action` (T, A); Mobile ALOHA's `/base_action` (T, 2) when present.
 - Attributes: `sim`, `compress`, and optionally the control rate in Hz under one of
   `CONTROL_RATE_ATTRS` (50 Hz otherwise).
 
 Topics, so that the episode looks like a bag: `/<cam>` (CompressedImage for JPEG rows, Image
 rgb8 for raw arrays; `cam_left_wrist` keeps "wrist" in its name, `cam_high` is the top
 camera), `/joint_states` (JointState: position = qpos, velocity = qvel, effort) and `/action`
-(JointState, position = action). Step i is logged at round(i * 1e9 / rate) ns. Images are read
-row by row on demand; vectors are read once.
+(JointState, position = action), `/base_action` (Float64MultiArray). Step i is logged at
+round(i * 1e9 / rate) ns. Images are read row by row on demand; vectors are read once.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ DEFAULT_RATE_HZ = 50.0
 CONTROL_RATE_ATTRS = ("control_rate_hz", "control_freq", "fps", "rate_hz")
 JOINT_TOPIC = "/joint_states"
 ACTION_TOPIC = "/action"
+BASE_ACTION_TOPIC = "/base_action"  # Mobile ALOHA's (T, 2) base velocity commands
 METADATA_NAME = "aloha.episode"
 _EOI = b"\xff\xd9"
 _BLOCK = 64  # image rows read per h5py call in iter_topic
@@ -131,6 +132,10 @@ class AlohaHdf5Reader:
                     "the file is truncated, record it again"
                 )
             topics[ACTION_TOPIC] = TopicInfo(ACTION_TOPIC, M.JOINT_STATE, self._times.copy())
+        if "base_action" in f and int(f["base_action"].shape[0]) == n:
+            topics[BASE_ACTION_TOPIC] = TopicInfo(
+                BASE_ACTION_TOPIC, M.FLOAT64_ARRAY, self._times.copy()
+            )
         images = f["observations"].get("images")
         cam_names = list(images.keys()) if images is not None else []
         for cam in cam_names:
@@ -214,6 +219,9 @@ class AlohaHdf5Reader:
         if topic == ACTION_TOPIC and "action" in f:
             act = np.asarray(f["action"][index], dtype=np.float64)
             return lambda t, k: M.joint_state(t, [], act[k].tolist())
+        if topic == BASE_ACTION_TOPIC and "base_action" in f:
+            base = np.asarray(f["base_action"][index], dtype=np.float64)
+            return lambda t, k: M.float64_array(base[k].tolist())
         if topic != JOINT_TOPIC:
             return None
         obs = f["observations"]

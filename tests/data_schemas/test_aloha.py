@@ -63,7 +63,12 @@ def test_aloha_episode_looks_like_a_bag(tmp_path: Path, compress: bool) -> None:
 
 def test_control_rate_attribute_sets_the_clock(tmp_path: Path) -> None:
     p = write_aloha(tmp_path / "e.hdf5", AlohaSpec(steps=10, rate_hz=25.0))
+    with h5py.File(p, "a") as f:  # Mobile ALOHA: base velocity commands
+        f.create_dataset("base_action", data=np.arange(20, dtype=np.float64).reshape(10, 2))
     with open_episode(p) as ep:
+        assert ep.step_topic() == "/action"
+        base = dict(ep.reader.iter_topic("/base_action"))
+        assert vector_from_msg(base[40 * MS]).tolist() == [2.0, 3.0]
         assert ep.step_times()[:2].tolist() == [0, 40 * MS]
         assert ep.metadata("aloha.episode")["control_rate_hz"] == "25.0"
 
