@@ -99,7 +99,7 @@ class LeRobotReader:
     def video(self, key: str) -> VideoFile:
         span = self.layout().videos[key]
         if span.path not in self._videos:
-            self._videos[span.path] = VideoFile(span.path)
+            self._videos[span.path] = VideoFile(span.path, span.from_s, span.to_s)
         return self._videos[span.path]
 
     def close(self) -> None:
@@ -251,9 +251,8 @@ class LeRobotReader:
                 w.write_table(table)
             h.update(sink.getvalue().to_pybytes())
             for key in sorted(lay.videos):
-                span = lay.videos[key]
                 h.update(f"\0{key}\0".encode())
-                reader.video(key).digest(h, span.from_s, span.to_s, 0.5 / lay.fps)
+                reader.video(key).digest(h, 0.5 / lay.fps)
             return h.hexdigest()
         finally:
             reader.close()

@@ -1,10 +1,10 @@
 """Frames from an MP4 by time, decoding only what the requested times need (PyAV).
 
-The first use of a file demuxes (reads, does not decode) the packets of the span asked for to
-learn where its keyframes are. A request for several times is served in time order: for
-each time the decoder either keeps going forward (when no keyframe lies between the last
-decoded frame and the time) or seeks to the newest keyframe at or before it. `frames_decoded`
-and `seeks` count the work for benchmarks.
+The first use of a file demuxes (reads, does not decode) the packets of the span asked for
+(one episode's, in a v3 file holding many) to learn where its keyframes are. A request for
+several times is served in time order: for each time the decoder either keeps going forward
+(when no keyframe lies between the last decoded frame and the time) or seeks to the newest
+keyframe at or before it. `frames_decoded` and `seeks` count the work for benchmarks.
 """
 
 from __future__ import annotations
@@ -32,8 +32,12 @@ def _av() -> Any:
 class VideoFile:
     """One MP4 file's first video stream. Times are seconds on the file's clock."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, from_s: float = 0.0, to_s: float | None = None) -> None:
+        """`from_s`/`to_s`: the span of the file the caller reads (one episode of a shared v3
+        file), s; the keyframe index and the digest cover only it."""
         self.path = path
+        self.from_s = from_s
+        self.to_s = to_s
         self._container: Any = None
         self._stream: Any = None
         self._keyframes: np.ndarray | None = None  # (K,) float64, s, sorted
@@ -71,10 +75,17 @@ class VideoFile:
         return Fraction(self._stream.time_base)
 
     def _packets(self) -> Iterator[Any]:
+        """Packets from the keyframe at or before `from_s` until decode time reaches `to_s`
+        (a packet's presentation time is never before its decode time, so none in the span
+        is missed)."""
         c = self._open()
-        c.seek(0, stream=self._stream, backward=True, any_frame=False)
+        tb = float(self._tb)
+        c.seek(int(self.from_s / self._tb), stream=self._stream, backward=True, any_frame=False)
         self._frames = None
+        self._last = None
         for p in c.demux(self._stream):
+            if self.to_s is not None and p.dts is not None and float(p.dts) * tb >= self.to_s:
+                break
             if p.size and p.pts is not None:
                 yield p
 
@@ -87,13 +98,13 @@ class VideoFile:
             self._keyframes = np.asarray(sorted(ks), dtype=np.float64)
         return self._keyframes
 
-    def digest(self, h: Any, from_s: float, to_s: float | None, tol_s: float) -> None:
-        """Feed the packets with presentation time in [from_s, to_s) to `h` (no decoding)."""
+    def digest(self, h: Any, tol_s: float) -> None:
+        """Feed the packets with presentation time in the span to `h` (no decoding)."""
         self._open()
         tb = float(self._tb)
         for p in self._packets():
             t = float(p.pts) * tb
-            if t >= from_s - tol_s and (to_s is None or t < to_s - tol_s):
+            if t >= self.from_s - tol_s and (self.to_s is None or t < self.to_s - tol_s):
                 h.update(int(p.pts).to_bytes(8, "little", signed=True))
                 h.update(bytes(p))
 

@@ -80,6 +80,8 @@ def test_only_the_frames_a_query_needs_are_decoded(tmp_path: Path) -> None:
         ep.frames("/cam_high", want)
         video = ep.reader.video("observation.images.cam_high")  # type: ignore[attr-defined]
         assert video.frames_decoded <= len(want) * 2 and video.seeks == len(want)
+        # Only episode 1's span of the shared file is indexed: keyframes at 5..9 s.
+        np.testing.assert_allclose(video.keyframes(), [5.0, 6.0, 7.0, 8.0, 9.0])
     # One GOP per episode: one forward pass serves every time in order.
     root = write_lerobot(tmp_path / "ds2", LeRobotSpec(version="v2.1", duration_s=5.0, gop=50))
     with open_episode(root / "episode_000000") as ep:
