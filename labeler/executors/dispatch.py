@@ -133,6 +133,7 @@ def _run(
             cache.close()
         print(report.line(), file=sys.stderr)
         backend = CacheOnlyBackend(backend)
+        quota = None  # the cache-only pass sends nothing; batch jobs have their own limits
     if args.executor == "ray":
         rc = _run_ray(args, cfg, backend_cfg, backend, items, had_errors, cache_path, quota)
     else:

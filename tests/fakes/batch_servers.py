@@ -315,17 +315,17 @@ class FakeOpenAIBatchServer(_BatchServer):
             return 200, _json(self._file(content, "batch", filename))
         if method == "POST" and path == "/v1/batches":
             spec = json.loads(body)
-            content = self.files.get(spec.get("input_file_id", ""))
-            if content is None or spec.get("endpoint") != "/v1/chat/completions":
+            lines = self.files.get(spec.get("input_file_id", ""))
+            if lines is None or spec.get("endpoint") != "/v1/chat/completions":
                 return 400, self._error("unknown input_file_id or endpoint")
-            requests = [self._parse(json.loads(line)) for line in content.splitlines() if line]
-            job = self._new_job("", requests)
-            self._job_meta[job.id] = {
+            requests = [self._parse(json.loads(line)) for line in lines.splitlines() if line]
+            new = self._new_job("", requests)
+            self._job_meta[new.id] = {
                 "metadata": spec.get("metadata"),
                 "window": spec.get("completion_window"),
                 "input": spec["input_file_id"],
             }
-            return 200, _json(self._batch(job, ended=False))
+            return 200, _json(self._batch(new, ended=False))
         if method == "GET" and (m := re.match(r"^/v1/batches/([^/]+)$", path)):
             job = self.jobs.get(m.group(1))
             if job is None:
