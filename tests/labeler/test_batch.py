@@ -82,6 +82,7 @@ def test_gemini_job_failing_partway_resubmits_only_the_rest(
     assert s.detector.backend == "gemini" and s.detector.model == "gemini-test"
 
 
+@pytest.mark.slow
 def test_gemini_resumes_polling_after_the_labeler_was_killed(make_episode, tmp_path) -> None:
     ep = make_episode("ep", "mcap", events=EVENTS)
     cache = tmp_path / "c.sqlite"
