@@ -40,12 +40,14 @@ class EpisodeSpec:
     #: (start_s, end_s) intervals when the signal is true
     events: tuple[tuple[float, float], ...] = ((1.5, 3.0),)
     camera_offset_s: float = 0.0
+    #: varies the pixels, so episodes written with different seeds share no frame
+    seed: int = 0
 
 
-def frame_pixels(t_ns: int, cam_index: int, size: int) -> np.ndarray:
-    """(size, size, 3) uint8 RGB whose content depends on time and camera."""
+def frame_pixels(t_ns: int, cam_index: int, size: int, seed: int = 0) -> np.ndarray:
+    """(size, size, 3) uint8 RGB whose content depends on time, camera and seed."""
     yy, xx = np.mgrid[0:size, 0:size]
-    phase = (t_ns / NS) * 3.0 + cam_index
+    phase = (t_ns / NS) * 3.0 + cam_index + seed * 0.37
     img = np.stack(
         [
             (xx * 7 + phase * 40) % 256,
@@ -127,7 +129,7 @@ def episode_messages(
             if t > end * NS:
                 break
             msgtype, msg = _image_msg(
-                store, t, frame_pixels(t, ci, spec.size), spec.image_format, ros1
+                store, t, frame_pixels(t, ci, spec.size, spec.seed), spec.image_format, ros1
             )
             out.append((cam, msgtype, t, msg))
     for i in range(int(end * spec.state_hz) + 1):
