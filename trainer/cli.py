@@ -72,6 +72,12 @@ def parser() -> argparse.ArgumentParser:
         "machine shared with other jobs)",
     )
     p.add_argument("--cache-dir", help="frame cache folder (default RUN_DIR/../.bpp_frame_cache)")
+    p.add_argument(
+        "--sidecars",
+        dest="sidecar_dir",
+        metavar="DIR",
+        help="read sidecars from DIR, as written by `bpp-label --out DIR` (read-only datasets)",
+    )
     p.add_argument("--history-horizon", type=float, dest="history_horizon_s")
     p.add_argument("--history-stride", type=float, dest="history_stride_s")
     # Model size overrides (tests and experiments).
@@ -113,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             "num_workers",
             "episode_group",
             "cache_dir",
+            "sidecar_dir",
             "history_horizon_s",
             "history_stride_s",
             "backbone",

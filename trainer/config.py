@@ -95,6 +95,9 @@ class TrainConfig:
     num_workers: int = 0
     #: Frame cache folder; None uses RUN_DIR/../.bpp_frame_cache.
     cache_dir: str | None = None
+    #: Folder the sidecars were written to with `bpp-label --out` (mirroring paths relative
+    #: to each PATH); None reads them beside the episodes.
+    sidecar_dir: str | None = None
 
     def replace(self, **kw: Any) -> TrainConfig:
         return dataclasses.replace(self, **kw)

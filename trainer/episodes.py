@@ -104,8 +104,10 @@ def _task_vector(ep: Episode) -> np.ndarray:
     return arr
 
 
-def _keyframes(path: Path, sha256: str, task: Task) -> np.ndarray:
-    sc_path = sidecar_path(path, task.name)
+def _keyframes(
+    path: Path, sha256: str, task: Task, sidecar_dir: Path | None = None, root: Path | None = None
+) -> np.ndarray:
+    sc_path = sidecar_path(path, task.name, sidecar_dir, root)
     if not sc_path.exists():
         raise DatasetError(
             f"{path}: no sidecar {sc_path.name}; run `bpp-label {path} --task {task.name}` first"
@@ -151,9 +153,20 @@ def choose_cameras(first: Episode, override: tuple[str, ...]) -> tuple[str, ...]
 
 
 def load_episode(
-    path: Path, task: Task, method: str, cameras: tuple[str, ...], size: int, cache_dir: Path
+    path: Path,
+    task: Task,
+    method: str,
+    cameras: tuple[str, ...],
+    size: int,
+    cache_dir: Path,
+    sidecar_dir: Path | None = None,
+    root: Path | None = None,
 ) -> EpisodeArrays:
-    """Read one episode (and its sidecar for bpp). Raises `BppError` naming the file."""
+    """Read one episode (and its sidecar for bpp). Raises `BppError` naming the file.
+
+    Sidecars are read beside the episode, or under `sidecar_dir` mirroring the episode's path
+    relative to `root` (as `bpp-label --out` writes them).
+    """
     sha = episode_sha256(path)
     with open_episode(path) as ep:
         missing = [c for c in cameras if c not in ep.image_topics()]
@@ -166,7 +179,11 @@ def load_episode(
         a_t, a = _vectors(ep, a_topic)
         p_t, p = _vectors(ep, _proprio_topic(ep, a_topic))
         cams = tuple(cached_frames(ep, sha, c, size, cache_dir) for c in cameras)
-        kf = _keyframes(path, sha, task) if method == "bpp" else np.zeros(0, np.int64)
+        kf = (
+            _keyframes(path, sha, task, sidecar_dir, root)
+            if method == "bpp"
+            else np.zeros(0, np.int64)
+        )
         if method == "oracle":
             o_t, o = _oracle(ep)
         else:

@@ -98,10 +98,12 @@ def build_dataset(
     cameras: tuple[str, ...] | None = None,
 ) -> tuple[TrainingDataset, tuple[str, ...]]:
     """Episodes under `paths` as a dataset (frames cached under `cache_dir`)."""
-    eps_paths = discover(paths)
+    # each episode with the PATH it was found under: sidecars under --sidecars mirror it
+    roots = {e: (p if p.is_dir() else p.parent) for p in paths for e in discover([p])}
+    eps_paths = list(roots)
     if not eps_paths:
         raise DatasetError(
-            f"{', '.join(map(str, paths))}: no episodes found (*.mcap, *.bag or ROS 2 bag folders)"
+            f"{', '.join(map(str, paths))}: no episodes found (MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot)"
         )
     eps: list[EpisodeArrays] = []
     errors: list[str] = []
@@ -111,7 +113,12 @@ def build_dataset(
             if cameras is None:  # the cameras of the first readable episode
                 with open_episode(p) as first:
                     cameras = choose_cameras(first, cfg.cameras)
-            eps.append(load_episode(p, task, cfg.method, cameras, cfg.image_size, cache_dir))
+            sidecar_dir = Path(cfg.sidecar_dir) if cfg.sidecar_dir else None
+            eps.append(
+                load_episode(
+                    p, task, cfg.method, cameras, cfg.image_size, cache_dir, sidecar_dir, roots[p]
+                )
+            )
         except BppError as e:
             errors.append(str(e))
             print(f"skipping: {e}", file=sys.stderr)

@@ -23,7 +23,6 @@ from tests.formats_factory import (
     frame_level,
     level_of,
     state_at,
-    write_keyframes,
     write_lerobot,
 )
 
@@ -173,7 +172,7 @@ def _bright(threshold: float):  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.slow
-def test_label_with_out_then_train_from_sidecars_beside(tmp_path: Path) -> None:
+def test_label_with_out_then_train_from_those_sidecars(tmp_path: Path) -> None:
     from data_schemas.tasks import get_task
     from labeler.cli import main as label
     from tests.fakes.vlm_servers import FakeOpenAIServer
@@ -197,9 +196,22 @@ def test_label_with_out_then_train_from_sidecars_beside(tmp_path: Path) -> None:
         edges = [k * NS for k in range(5) if yes[k] and (k == 0 or not yes[k - 1])]
         assert [k.t_ns for k in s.keyframes] == edges
     task = get_task("drawer_search")
-    for e in range(2):
-        write_keyframes(root / f"episode_{e:06d}", task.name, (2 * NS,))
-    cfg = make_config("small", task=task.name, method="bpp", image_size=32, chunk=8, latency_s=0.5)
+    cfg = make_config(
+        "small",
+        task=task.name,
+        method="bpp",
+        image_size=32,
+        chunk=8,
+        latency_s=0.5,
+        sidecar_dir=str(out),
+    )
     ds, cams = build_dataset([root], cfg, task, tmp_path / "cache")
+    got = sorted(int(t) for e in ds.eps for t in e.keyframes_ns)
+    want = sorted(
+        k.t_ns
+        for e in range(2)
+        for k in sc.load(sc.sidecar_path(root / f"episode_{e:06d}", task.name, out, root)).keyframes
+    )
+    assert got == want  # the keyframes came from the --out sidecars
     assert cams == ("/cam_high", "/cam_left_wrist") and len(ds) == 100
     assert ds[99]["actions"].shape == (8, 6)
