@@ -37,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         type=Path,
         metavar="PATH",
-        help="episodes (*.mcap, *.bag, ROS 2 bag folders, ALOHA *.hdf5, LeRobot datasets) or folders to search",
+        help="episodes (*.mcap, *.bag, ROS 2 bag folders, ALOHA *.hdf5, LeRobot datasets) "
+        "or folders to search",
     )
     p.add_argument("--task", default="", help="built-in task name (or the name in --task-file)")
     p.add_argument("--task-file", type=Path, help="custom task as TOML ([task] table)")

@@ -103,7 +103,8 @@ def build_dataset(
     eps_paths = list(roots)
     if not eps_paths:
         raise DatasetError(
-            f"{', '.join(map(str, paths))}: no episodes found (MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot)"
+            f"{', '.join(map(str, paths))}: no episodes found "
+            "(MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot)"
         )
     eps: list[EpisodeArrays] = []
     errors: list[str] = []
