@@ -19,8 +19,9 @@ Saved detector folder (written atomically, config last): `model.safetensors` and
 weights sha256, training summary).
 
 Public API for online use (bpp-eval): `load_detector(folder) -> DistilledDetector`, then
-`det.predict(current, previous) -> Verdict(yes, p_yes, latency_s)` with camera topic ->
-`(H, W, 3) uint8` RGB frames; `det.cameras` lists the topics it needs.
+`det.predict(current, previous, jpeg_quality=90) -> Verdict(yes, p_yes, latency_s)` with
+camera topic -> `(H, W, 3) uint8` RGB frames (sim `Observation.images`); `det.cameras` lists
+the topics it needs, `det.spec.task` the task it was trained for.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from torch import Tensor, nn
 from data_schemas import sidecar as sc
 from data_schemas.errors import BppError
 from data_schemas.hashing import episode_sha256
+from data_schemas.images import ImageFrame, encode_jpeg
 from data_schemas.readers import open_episode
 from data_schemas.tasks import Task
 from trainer.checkpoint import atomic_bytes
@@ -234,17 +236,30 @@ class DistilledDetector:
         return torch.sigmoid(self.model(p, c)).cpu().numpy().astype(np.float64)
 
     def predict(
-        self, current: Mapping[str, np.ndarray], previous: Mapping[str, np.ndarray] | None = None
+        self,
+        current: Mapping[str, np.ndarray],
+        previous: Mapping[str, np.ndarray] | None = None,
+        jpeg_quality: int | None = None,
     ) -> Verdict:
         """Answer one query. `current`/`previous`: camera topic -> (H, W, 3) uint8 RGB;
-        `previous` None (first query, or a task without a previous frame) uses `current`."""
+        `previous` None (first query, or a task without a previous frame) uses `current`.
+
+        `jpeg_quality`: pass rendered frames through JPEG first, as recorded training
+        frames were (sim.record writes quality 90); None uses the pixels as given.
+        """
         t0 = time.perf_counter()
         size = self.spec.image_size
-        cur = np.stack([prepare_frame(f, size) for f in self.pick(current)])
+
+        def prep(f: np.ndarray) -> np.ndarray:
+            if jpeg_quality is not None:
+                f = ImageFrame(0, "jpeg", encode_jpeg(f, jpeg_quality)).rgb()
+            return prepare_frame(f, size)
+
+        cur = np.stack([prep(f) for f in self.pick(current)])
         if previous is None or not self.spec.use_previous:
             prev = cur
         else:
-            prev = np.stack([prepare_frame(f, size) for f in self.pick(previous)])
+            prev = np.stack([prep(f) for f in self.pick(previous)])
         p = float(self.probabilities(prev[None], cur[None])[0])
         return Verdict(p >= self.spec.threshold, p, time.perf_counter() - t0)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import shutil
@@ -24,24 +25,41 @@ TASK = "fixed_password"  # 2 Hz queries, signal button_pressed, wrist camera
 WRIST = "/cam_wrist/image/compressed"
 
 
-@pytest.fixture(scope="module")
-def sim_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Four tiny fixed_password demos (48 px) labeled by the stub from ground truth."""
+@pytest.fixture(scope="session")
+def built(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> Path:
+    """Four tiny fixed_password demos (48 px) labeled by the stub from ground truth, and a
+    detector distilled from them (via the CLI). Built once per test session: pytest-xdist
+    workers share the folder under a file lock instead of each building their own."""
+    base = tmp_path_factory.getbasetemp()
+    root = (base if worker_id == "master" else base.parent) / "distill_sim_set"
+    root.mkdir(exist_ok=True)
+    with open(root / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / "done").exists():
+            _build(root)
+            (root / "done").write_text("ok")
+    return root
+
+
+def _build(root: Path) -> None:
     from sim.cli import main as sim_main
 
-    d = tmp_path_factory.mktemp("distill") / "eps"
+    d = root / "eps"
     assert sim_main(["record", TASK, str(d), "-n", "4", "--image-size", "48"]) == 0
     assert label_main([str(d), "--task", TASK, "-q", "--no-cache"]) == 0
-    return d
-
-
-@pytest.fixture(scope="module")
-def detector(sim_set: Path) -> Path:
-    out = sim_set.parent / "det"
-    argv = [str(sim_set), "--task", TASK, "--out", str(out), "--steps", "150"]
+    argv = [str(d), "--task", TASK, "--out", str(root / "det"), "--steps", "150"]
     argv += ["--image-size", "48", "--width", "8", "--batch-size", "16", "--threads", "1"]
     assert distill_main(argv) == 0
-    return out
+
+
+@pytest.fixture
+def sim_set(built: Path) -> Path:
+    return built / "eps"
+
+
+@pytest.fixture
+def detector(built: Path) -> Path:
+    return built / "det"
 
 
 @pytest.mark.slow
@@ -118,6 +136,8 @@ def test_online_api_matches_cameras_by_task_selector(detector) -> None:
     a = det.predict({"/robot/wrist_rgb": img}, {"/robot/wrist_rgb": img})
     b = det.predict({WRIST: img}, {WRIST: img})
     assert a.p_yes == pytest.approx(b.p_yes)
+    c = det.predict({WRIST: img}, None, jpeg_quality=90)  # rendered frames, JPEG as recorded
+    assert 0.0 <= c.p_yes <= 1.0 and c.yes == (c.p_yes >= det.spec.threshold)
     with pytest.raises(DistillError, match="needs cameras"):
         det.predict({"/cam_top/image/compressed": img})
 
