@@ -391,6 +391,22 @@ def _augment(prev: Tensor, cur: Tensor, shift: int, gen: torch.Generator) -> tup
     ).to(torch.uint8)
 
 
+def draw_probabilities(labels: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """How likely each sample is drawn into a batch: (N,) labels in {0, 1} and (N,) weights
+    -> (N,) probabilities summing to 1.
+
+    YES and NO are drawn equally often (keyframe signals are rare, so every batch sees
+    positives and the loss needs no class weight); within a class, proportionally to the
+    weight (reviewed episodes count more). With one class only, by weight alone.
+    """
+    y, w = labels > 0, weights.astype(np.float64)
+    if y.any() and (~y).any():
+        p = w * np.where(y, 0.5 / w[y].sum(), 0.5 / w[~y].sum())
+    else:
+        p = w / w.sum()
+    return p / p.sum()
+
+
 def train_classifier(
     train: Sequence[EpisodeSamples],
     n_cams: int,
@@ -413,15 +429,7 @@ def train_classifier(
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=max(1, cfg.steps))
     prev_t, cur_t = torch.from_numpy(prev), torch.from_numpy(cur)
     y_t = torch.from_numpy(y)
-    # Sample YES and NO queries equally often (keyframe signals are rare): every batch
-    # sees positives, and the loss needs no class weight. Reviewed episodes weigh more
-    # within their class.
-    n_yes, n_no = int((y > 0).sum()), int((y == 0).sum())
-    if n_yes and n_no:
-        p = w * np.where(y > 0, 0.5 / float(w[y > 0].sum()), 0.5 / float(w[y == 0].sum()))
-    else:
-        p = w / w.sum()
-    p_t = torch.from_numpy(p / p.sum())
+    p_t = torch.from_numpy(draw_probabilities(y, w))
     model.train()
     for step in range(cfg.steps):
         idx = torch.multinomial(p_t, cfg.batch_size, replacement=True, generator=gen)

@@ -18,7 +18,14 @@ from data_schemas.readers import open_episode
 from data_schemas.tasks import get_task
 from labeler.cli import main as label_main
 from labeler.score_cli import ground_truth_series
-from trainer.distill import CONFIG, WEIGHTS, DistillError, load_detector, split_episodes
+from trainer.distill import (
+    CONFIG,
+    WEIGHTS,
+    DistillError,
+    draw_probabilities,
+    load_detector,
+    split_episodes,
+)
 from trainer.distill_cli import main as distill_main
 
 TASK = "fixed_password"  # 2 Hz queries, signal button_pressed, wrist camera
@@ -163,3 +170,14 @@ def test_split_is_by_episode_and_never_empty(shas: list[str], frac: float, seed:
     else:
         assert not any(held)
     assert split_episodes(shas, frac, seed) == held
+
+
+def test_batches_balance_classes_and_favour_reviewed_episodes() -> None:
+    labels = np.array([1, 0, 0, 0, 0, 1], np.float32)
+    weights = np.array([1, 1, 1, 3, 3, 3], np.float32)  # the last three are reviewed
+    p = draw_probabilities(labels, weights)
+    assert p.sum() == pytest.approx(1.0)
+    assert p[labels > 0].sum() == pytest.approx(0.5)  # YES as likely as NO
+    assert p[5] == pytest.approx(3 * p[0]) and p[3] == pytest.approx(3 * p[1])
+    only_no = draw_probabilities(np.zeros(3, np.float32), np.array([1, 1, 2], np.float32))
+    assert only_no == pytest.approx([0.25, 0.25, 0.5])
