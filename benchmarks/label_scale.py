@@ -11,7 +11,7 @@ Part 2, requests sent vs queries: the same episodes through a fake OpenAI-compat
 live (local, concurrency 8), live on Ray (2 workers, one global budget of 8), and as a
 `/v1/batches` job (HTTP calls = upload + create + polls + downloads).
 
-    python benchmarks/label_scale.py [--episodes 8] [--seconds 20] [--rate 3]
+    python benchmarks/label_scale.py [--episodes 6] [--seconds 60] [--rate 3]
 """
 
 from __future__ import annotations
@@ -152,8 +152,8 @@ def run(episodes: int, seconds: float, rate: float) -> None:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=8)
-    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=3.0)
     a = ap.parse_args()
     run(a.episodes, a.seconds, a.rate)
