@@ -343,6 +343,36 @@ features) on a task's labeled queries, and the result answers queries as a label
 (`bpp-label ... --vlm detector --model DIR`) or online (`trainer.distill.load_detector`).
 `bpp-label score` measures any detector against reviewed labels or sim ground truth.
 
+## Usage
+
+```
+# score the VLM's keyframes against a person's review, or against sim ground truth
+bpp-label score episodes/ --task T [--against reviewed|ground-truth] [--tau 1] [--json s.json]
+# compare prompts, models and detectors on the same episodes (cached, real sidecars untouched)
+bpp-label score episodes/ --task T --compare prompts/v2.toml --compare gemini:gemini-2.5-flash \\
+    --compare detector:detectors/T --compare "label=low-rate,rate=0.5"
+# distill, then label with the detector like with any backend
+bpp-distill episodes/ --task T --out detectors/T [--steps 400] [--image-size 64]
+bpp-label episodes/ --task T --vlm detector --model detectors/T
+# closed loop, through the labeler backend (latency = measured + --detector-latency)
+bpp-eval RUN --detector vlm --vlm detector --model detectors/T
+```
+
+Matching is one-to-one within ±tau: a greedy scan in time order, which is a maximum
+matching here because every keyframe has the same window (checked against brute force in
+tests/labeler/test_scoring.py). Precision is 1 with no detections, recall 1 with no
+reference edges; overall scores are micro-averaged. Against `reviewed`, the detector is the
+rising edges of the sidecar's query answers (the VLM before review) and the reference the
+reviewed keyframes; per-query agreement needs a reference phi, so it is reported for
+ground truth and, in `--compare` runs, for `accepted` sidecars (whose answers the person
+kept), not for `edited` ones. The detector ignores the prompt text; the response cache keys
+on it, and on the detector's weights sha256.
+
+In Python (online use): `from trainer.distill import load_detector`;
+`det = load_detector(Path("detectors/T"))`; `v = det.predict(current, previous,
+jpeg_quality=90)` with camera topic -> (H, W, 3) uint8 RGB frames; `v.yes`, `v.p_yes`,
+`v.latency_s` (wall time of the call).
+
 ## Sim tasks: distilled detector vs ground truth
 
 {episodes} expert demos per task at {size} px, labeled by the stub (the ground-truth signal
