@@ -196,7 +196,7 @@ def _wait(
                 say(f"batch: {job.job_id} ended {status.state}; its queries stay unanswered")
                 state.drop(job.digest)
                 continue
-            _collect(provider.results(job.job_id), job, cache, report)
+            _collect(provider.results(job.job_id, job.keys), job, cache, report)
             say(f"batch: {job.job_id} {status.state}")
             state.drop(job.digest)
         pending = still

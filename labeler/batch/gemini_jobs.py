@@ -2,7 +2,8 @@
 
 Each request is an `InlinedRequest` with the live backend's contents and generation
 settings and `metadata={"key": cache key}`; results come back in
-`job.dest.inlined_responses` (the same order, each with its metadata, or an error).
+`job.dest.inlined_responses` (the same order, each with its metadata, or an error); a
+response without the metadata is placed by its position when none is missing.
 Inline jobs are limited to ~20 MB of requests by the API, which `labeler.batch.flow`
 respects by cutting jobs; an uploaded JSONL file (the API's other source) is not used.
 Job states: QUEUED/PENDING/RUNNING/UPDATING/PAUSED -> running; SUCCEEDED and
@@ -116,17 +117,20 @@ class GeminiBatch:
             return JobStatus("failed", state, detail)
         return JobStatus("running", state)
 
-    def results(self, job_id: str) -> dict[str, VlmReply | str]:
+    def results(self, job_id: str, keys: Sequence[str]) -> dict[str, VlmReply | str]:
         job = self._jobs.get(job_id)
         if job is None:
             self.poll(job_id)
             job = self._jobs[job_id]
         out: dict[str, VlmReply | str] = {}
         responses = (job.dest.inlined_responses if job.dest is not None else None) or []
-        for item in responses:
-            key = (item.metadata or {}).get("key")
+        # Responses come in request order; the key in each one's metadata is preferred, and
+        # the order is trusted only when every request has a response.
+        by_order = len(responses) == len(keys)
+        for i, item in enumerate(responses):
+            key = (item.metadata or {}).get("key") or (keys[i] if by_order else None)
             if not key:
-                continue  # without its key an answer cannot be placed; it is asked again
+                continue  # an answer that cannot be placed is asked again next run
             if item.error is not None or item.response is None:
                 message = item.error.message if item.error is not None else "no response"
                 out[key] = f"gemini batch: {one_line(str(message), self._key)}"

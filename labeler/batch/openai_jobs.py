@@ -121,7 +121,7 @@ class OpenAIBatch:
                     continue  # a damaged line: that request is asked again next run
         return out
 
-    def results(self, job_id: str) -> dict[str, VlmReply | str]:
+    def results(self, job_id: str, keys: Sequence[str]) -> dict[str, VlmReply | str]:
         job = self._jobs.get(job_id)
         if job is None:
             self.poll(job_id)

@@ -43,8 +43,11 @@ class BatchProvider(Protocol):
 
     def poll(self, job_id: str) -> JobStatus: ...
 
-    def results(self, job_id: str) -> dict[str, VlmReply | str]:
-        """Answers by key: a reply, or an error text for a request the job failed."""
+    def results(self, job_id: str, keys: Sequence[str]) -> dict[str, VlmReply | str]:
+        """Answers by key: a reply, or an error text for a request the job failed.
+
+        `keys`: the job's request keys in submission order (for answers without their key).
+        """
         ...
 
     def close(self) -> None: ...

@@ -197,9 +197,16 @@ _LIST = re.compile(r"^/(v1beta|v1|v1alpha)/batches$")
 
 
 class FakeGeminiBatchServer(_BatchServer):
-    """The Gemini API's batch mode with inline requests."""
+    """The Gemini API's batch mode with inline requests.
+
+    `echo_metadata=False` leaves each request's metadata out of its response.
+    """
 
     name = "fake-gemini-batch"
+
+    def __init__(self, *, echo_metadata: bool = True, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.echo_metadata = echo_metadata
 
     def route(
         self, method: str, path: str, headers: dict[str, str], body: bytes
@@ -267,7 +274,10 @@ class FakeGeminiBatchServer(_BatchServer):
                     ],
                     "usageMetadata": usage,
                 }
-                out.append({"response": response, "metadata": {"key": key}})
+                entry: dict[str, Any] = {"response": response}
+                if self.echo_metadata:
+                    entry["metadata"] = {"key": key}
+                out.append(entry)
             meta["output"] = {"inlinedResponses": {"inlinedResponses": out}}
         meta["state"] = state
         return {"name": f"batches/{job.id}", "metadata": meta, "done": ended}

@@ -82,6 +82,22 @@ def test_gemini_job_failing_partway_resubmits_only_the_rest(
     assert s.detector.backend == "gemini" and s.detector.model == "gemini-test"
 
 
+@pytest.mark.parametrize("lost", [(), (3,)])
+def test_gemini_responses_without_metadata_are_placed_by_order(
+    lost, make_episode, tmp_path, monkeypatch
+) -> None:
+    monkeypatch.setenv("GEMINI_API_KEY", "gk-test")
+    ep = make_episode("ep", "mcap", events=EVENTS)
+    outcome = lambda i: "missing" if i in lost else "ok"  # noqa: E731
+    with FakeGeminiBatchServer(answer=truth(ep), echo_metadata=False, outcome=outcome) as srv:
+        rc = main([str(ep), *gemini_args(srv, tmp_path / "c.sqlite")])
+    s = sc.load(sc.sidecar_path(ep, "drawer_search"))
+    if lost:  # with one missing the order cannot be trusted: nothing is placed
+        assert rc == 1 and all(q.answer == "unknown" for q in s.queries)
+    else:
+        assert rc == 0 and s.complete and [k.t_ns for k in s.keyframes] == [2 * NS]
+
+
 @pytest.mark.slow
 def test_gemini_resumes_polling_after_the_labeler_was_killed(make_episode, tmp_path) -> None:
     ep = make_episode("ep", "mcap", events=EVENTS)
