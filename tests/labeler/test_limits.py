@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import itertools
 import random
 import time
 
@@ -27,21 +26,23 @@ def test_retry_after_is_a_floor_with_jitter_on_top() -> None:
 
 
 def test_rate_limiter_spaces_request_starts() -> None:
-    async def main() -> list[float]:
+    async def main() -> tuple[float, list[float]]:
         lim = RateLimiter(rpm=1200)  # one every 50 ms
-        starts = []
+        starts: list[float] = []
 
         async def one() -> None:
             await lim.acquire()
             starts.append(time.monotonic())
 
+        t0 = time.monotonic()
         await asyncio.gather(*(one() for _ in range(6)))
-        return starts
+        return t0, starts
 
-    starts = sorted(asyncio.run(main()))
-    gaps = [b - a for a, b in itertools.pairwise(starts)]
-    assert min(gaps) >= 0.045
-    assert starts[-1] - starts[0] >= 0.24
+    t0, starts = asyncio.run(main())
+    # The k-th start never comes before its slot, k x 50 ms after the first call (a late
+    # wake-up may shrink one gap, but never lets a request start early).
+    for k, t in enumerate(sorted(starts)):
+        assert t - t0 >= k * 0.05 - 0.002
 
 
 def test_no_limit_never_sleeps(monkeypatch) -> None:
