@@ -16,7 +16,8 @@ Budgets (demos, preset, steps, eval episodes):
 - full: 200 demos, small preset, its 2000 steps, 50 episodes.
 
 Work files (demos, runs, logs) go under --work/BUDGET (default runs/sim_table); finished
-(train + eval) runs are reused when their eval.json matches the settings.
+(train + eval) runs are reused when their eval.json matches the settings; a run trained to
+the budget's step but without a matching eval.json is only re-evaluated.
 """
 
 from __future__ import annotations
@@ -119,6 +120,14 @@ def _reusable(run: Path, b: Budget) -> dict[str, Any] | None:
     return doc if ok else None
 
 
+def _trained_step(run: Path) -> int | None:
+    try:
+        step = json.loads((run / "checkpoint.json").read_text()).get("step")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return step if isinstance(step, int) else None
+
+
 def train_and_eval(task: str, method: str, demos: Path, b: Budget, work: Path) -> MethodResult:
     run = work / task / method
     res = MethodResult(method, str(run.relative_to(ROOT) if run.is_relative_to(ROOT) else run))
@@ -126,13 +135,18 @@ def train_and_eval(task: str, method: str, demos: Path, b: Budget, work: Path) -
     try:
         doc = _reusable(run, b)
         if doc is None:
-            if run.exists():
-                shutil.rmtree(run)
-            t0 = time.perf_counter()
-            train = ["--task", task, "--method", method, "--out", str(run)]
-            train += ["--preset", b.preset, "--steps", str(b.steps), "--threads", "1"]
-            _run(_py("trainer.cli", str(demos), *train, *b.train_flags), log)
-            res.train_s = time.perf_counter() - t0
+            times_path = run / "bench_times.json"
+            if _trained_step(run) == b.steps and times_path.exists():
+                res.train_s = json.loads(times_path.read_text())["train_s"]  # re-evaluate only
+            else:
+                if run.exists():
+                    shutil.rmtree(run)
+                t0 = time.perf_counter()
+                train = ["--task", task, "--method", method, "--out", str(run)]
+                train += ["--preset", b.preset, "--steps", str(b.steps), "--threads", "1"]
+                _run(_py("trainer.cli", str(demos), *train, *b.train_flags), log)
+                res.train_s = time.perf_counter() - t0
+                times_path.write_text(json.dumps({"train_s": res.train_s, "eval_s": 0.0}))
             t0 = time.perf_counter()
             ev = [str(run), "--episodes", str(b.episodes), "--threads", "1", "--videos", "1"]
             _run(_py("trainer.eval_cli", *ev, *b.eval_flags), log)
@@ -147,7 +161,9 @@ def train_and_eval(task: str, method: str, demos: Path, b: Budget, work: Path) -
         res.score, res.score_ci95 = doc["score"], doc["score_ci95"]
         res.success_rate, res.success_ci95 = doc["success_rate"], doc["success_ci95"]
         lines = (run / "metrics.jsonl").read_text().splitlines()
-        res.final_loss = json.loads(lines[-1])["loss"] if lines else None
+        if lines:  # the trainer's own clock: the same measure for every method
+            last = json.loads(lines[-1])
+            res.final_loss, res.train_s = last["loss"], float(last["time_s"])
     except Exception as e:  # one method failing must not lose the others' results
         res.error = str(e)
     print(

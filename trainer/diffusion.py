@@ -23,6 +23,14 @@ def cosine_alpha_bars(steps: int, max_beta: float = 0.999) -> Tensor:
     return torch.cumprod(1 - torch.tensor(betas, dtype=torch.float64), 0)
 
 
+#: Bound of the sampler's x_0 estimates, in normalized (z-scored) action units. The
+#: squared-cosine schedule ends at alpha_bar ~2.4e-7 (100 steps), so the first DDIM step
+#: divides by sqrt(alpha_bar) ~5e-4 and amplifies any eps error ~2000x: unclamped, an
+#: undertrained policy's chunks came out tens of metres off. Demo actions lie within a few
+#: standard deviations of their mean.
+X0_CLIP = 5.0
+
+
 class Diffusion:
     """Noise schedule and the two uses of it: training targets and sampling."""
 
@@ -49,8 +57,13 @@ class Diffusion:
         n: int,
         generator: torch.Generator | None = None,
         device: torch.device | str = "cpu",
+        clip_x0: float | None = X0_CLIP,
     ) -> Tensor:
-        """DDIM (eta = 0) with `n` steps. `eps_fn(x_k, k (B,)) -> eps`. Returns x_0 (shape)."""
+        """DDIM (eta = 0) with `n` steps. `eps_fn(x_k, k (B,)) -> eps`. Returns x_0 (shape).
+
+        Each step's x_0 estimate is clamped to +-`clip_x0` (None: no clamp) and eps is
+        re-derived from it, as DDIM samplers usually clip samples.
+        """
         x = torch.randn(shape, generator=generator, device="cpu").to(device)
         ab = self.alpha_bars.to(device)
         ks = torch.linspace(self.steps - 1, 0, max(1, n)).round().long().tolist()
@@ -59,6 +72,9 @@ class Diffusion:
             eps = eps_fn(x, kk).float()
             a = ab[k]
             x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
+            if clip_x0 is not None:
+                x0 = x0.clamp(-clip_x0, clip_x0)
+                eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp(min=1e-8)
             a_prev = ab[ks[i + 1]] if i + 1 < len(ks) else torch.tensor(1.0, device=device)
             x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
         return x

@@ -1,0 +1,32 @@
+"""The DDIM sampler used in closed-loop evaluation stays bounded when eps is imperfect."""
+
+from __future__ import annotations
+
+import torch
+
+from trainer.diffusion import X0_CLIP, Diffusion
+
+
+def test_exact_eps_recovers_the_data_point():
+    d = Diffusion(100)
+    ab = d.alpha_bars
+    c = torch.tensor([0.7, -1.2, 0.0])
+
+    def eps_fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        a = ab[k].view(-1, 1, 1)
+        return (x - a.sqrt() * c) / (1 - a).sqrt()
+
+    x = d.sample(eps_fn, (2, 5, 3), 10, torch.Generator().manual_seed(0))
+    assert torch.allclose(x, c.expand(2, 5, 3), atol=1e-3)
+
+
+def test_a_slightly_wrong_eps_no_longer_explodes():
+    d = Diffusion(100)
+
+    def eps_fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        return torch.full_like(x, 0.05)  # a small, constant error
+
+    raw = d.sample(eps_fn, (1, 8, 4), 10, torch.Generator().manual_seed(0), clip_x0=None)
+    clipped = d.sample(eps_fn, (1, 8, 4), 10, torch.Generator().manual_seed(0))
+    assert raw.abs().max() > 50  # the first step divides by sqrt(alpha_bar) ~ 5e-4
+    assert clipped.abs().max() <= X0_CLIP + 1e-4
