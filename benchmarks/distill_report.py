@@ -206,7 +206,7 @@ def closed_loop(
     configs = [
         ("stub, latency 3 s", ["--detector", "stub", "--detector-latency", "3"]),
         (
-            f"stub, latency {lat_s * 1000:.0f} ms (the detector's)",
+            f"stub, latency {lat_s * 1000:.0f} ms (the detector's model time)",
             ["--detector", "stub", "--detector-latency", f"{lat_s:.4f}"],
         ),
         (
@@ -320,10 +320,25 @@ def render(
                 f"[{lo:.2f}, {hi:.2f}] | {e['success_rate']:.2f} | "
                 f"{e['keyframes_per_episode']:.1f} |"
             )
+        cl += [
+            "",
+            "Same episode seeds in every row, so the rows differ only by the detector. With this "
+            "few episodes the intervals overlap: read it as a check that the distilled detector "
+            "runs in the loop at its real latency, not as a ranking. The detector was trained "
+            "on expert demos; states the policy reaches and the expert does not (a button half "
+            "pressed) are outside what it has seen. It found fewer keyframes per episode than "
+            "the stub, consistent with missed presses there, but eval.json keeps no per-query "
+            "ground truth, so that is not measured here. Both latencies are below one 50 Hz "
+            "control step, so answers are used at the next step either way.",
+        ]
         closed = "\n".join(cl)
     else:
         closed = CLOSED_LEFT
+    repro = f"--tasks {' '.join(args.tasks)} --episodes {args.episodes} --steps {args.steps}"
+    if args.eval_run is not None:
+        repro += f" --eval-run {args.eval_run} --eval-episodes {args.eval_episodes}"
     return DOC.format(
+        repro=repro,
         closed=closed,
         findings=findings(rows),
         table="\n".join(lines),
@@ -331,7 +346,6 @@ def render(
         episodes=args.episodes,
         size=args.image_size,
         steps=args.steps,
-        tasks=" ".join(args.tasks),
     )
 
 
@@ -406,8 +420,8 @@ makes it usable online at near-zero latency.
 
 {closed}
 
-Reproduce: `MUJOCO_GL=egl .venv/bin/python benchmarks/distill_report.py --tasks {tasks}
---episodes {episodes} --steps {steps}` (episodes and detectors go to out/distill_report/).
+Reproduce: `MUJOCO_GL=egl .venv/bin/python benchmarks/distill_report.py {repro}` (episodes
+and detectors go to out/distill_report/; `--reuse` keeps detectors trained before).
 """
 
 
