@@ -115,29 +115,22 @@ BUILTIN_TASKS: dict[str, Task] = {
             history_horizon_s=40.0,
             history_stride_s=8.0,
         ),
-        Task(
-            name="fixed_password",
-            prompt=(
-                f"{_PREV} Is the robot pressing one of the numbered buttons right now, with "
-                "the button pushed down? Say YES if so, otherwise NO."
-            ),
-            rate_hz=2.0,
-            signal="button_pressed",
-            history_horizon_s=4.0,
-            history_stride_s=1.0,
-            sim=True,
-        ),
-        Task(
-            name="variable_password",
-            prompt=(
-                f"{_PREV} Is the robot pressing one of the numbered buttons right now, with "
-                "the button pushed down? Say YES if so, otherwise NO."
-            ),
-            rate_hz=2.0,
-            signal="button_pressed",
-            history_horizon_s=4.0,
-            history_stride_s=1.0,
-            sim=True,
+        *(
+            # Both password tasks detect button presses; presses last about a second, so
+            # they are queried at 2 Hz to see every one (sim/tasks/buttons.py).
+            Task(
+                name=name,
+                prompt=(
+                    f"{_PREV} Is the robot pressing one of the numbered buttons right now, "
+                    "with the button pushed down? Say YES if so, otherwise NO."
+                ),
+                rate_hz=2.0,
+                signal="button_pressed",
+                history_horizon_s=4.0,
+                history_stride_s=1.0,
+                sim=True,
+            )
+            for name in ("fixed_password", "variable_password")
         ),
         Task(
             name="ingredient_insertion",

@@ -135,6 +135,7 @@ class Labeler:
         self.stopped: str | None = None
         self._window = asyncio.Semaphore(max(1, cfg.episode_window))
         self._rng = random.Random(cfg.seed)
+        self._inflight: dict[str, asyncio.Future[tuple[VlmReply, float]]] = {}
         self._on_query = on_query or (lambda n: None)
         self._on_planned = on_planned or (lambda n: None)
 
@@ -330,13 +331,13 @@ class Labeler:
                     text, latency = hit.text, hit.latency_ms
                     tokens += hit.tokens_in + hit.tokens_out
                 else:
-                    cached = False
-                    reply, latency = await self._send(req)
+                    (reply, latency), shared = await self._send_once(req, key)
+                    cached = cached and shared
                     text = reply.text
                     tokens += reply.tokens_in + reply.tokens_out
                 verdict = parse_answer(text)
                 if verdict is not None:
-                    if hit is None and key is not None and self.cache is not None:
+                    if hit is None and not shared and key is not None and self.cache is not None:
                         self.cache.put(
                             key, CachedReply(text, reply.tokens_in, reply.tokens_out, latency)
                         )
@@ -354,6 +355,37 @@ class Labeler:
         finally:
             self._on_query(1)
         return sc.Query(request.t_ns, "unknown", text[:2000], round(latency, 1), cached, tokens)
+
+    async def _send_once(
+        self, request: VlmRequest, key: str | None
+    ) -> tuple[tuple[VlmReply, float], bool]:
+        """`_send`, but identical requests in flight at once share one HTTP request.
+
+        Sim episodes repeat frames (a still scene, the previous frame of one query being the
+        current one of the next), so byte-identical requests are common. Returns the reply
+        and whether it was shared (paid for by another query).
+        """
+        if key is None:
+            return await self._send(request), False
+        pending = self._inflight.get(key)
+        if pending is not None:
+            return await asyncio.shield(pending), True
+        fut: asyncio.Future[tuple[VlmReply, float]] = asyncio.get_running_loop().create_future()
+        self._inflight[key] = fut
+        try:
+            result = await self._send(request)
+        except BaseException as e:
+            if isinstance(e, asyncio.CancelledError):
+                fut.cancel()
+            else:
+                fut.set_exception(e)
+                fut.exception()  # retrieved here, so an unshared failure logs no warning
+            raise
+        else:
+            fut.set_result(result)
+            return result, False
+        finally:
+            del self._inflight[key]
 
     async def _send(self, request: VlmRequest) -> tuple[VlmReply, float]:
         """One request with retries. Returns (reply, latency ms). Raises `_QueryFailed`."""

@@ -223,7 +223,7 @@ def test_rpm_limit_spaces_requests(make_episode, tmp_path) -> None:
 
 def test_concurrency_limit_is_global_across_episodes(make_episode, tmp_path) -> None:
     for i in range(4):
-        make_episode(f"ep{i}", "mcap", folder=tmp_path / "eps")
+        make_episode(f"ep{i}", "mcap", folder=tmp_path / "eps", seed=i)
     with FakeOpenAIServer(latency_s=0.05) as srv:
         assert (
             main(
@@ -235,6 +235,20 @@ def test_concurrency_limit_is_global_across_episodes(make_episode, tmp_path) -> 
             == 0
         )
         assert srv.request_count == 28 and srv.max_in_flight == 3
+
+
+def test_identical_requests_in_flight_share_one_http_request(make_episode, tmp_path) -> None:
+    for i in range(3):  # byte-identical episodes: every query has two twins
+        make_episode(f"ep{i}", "mcap", folder=tmp_path / "eps")
+    with FakeOpenAIServer(latency_s=0.2) as srv:
+        rc = main(
+            [str(tmp_path / "eps"), *openai_args(srv, tmp_path / "c.sqlite", "--concurrency", "32")]
+        )
+        assert rc == 0
+        assert srv.request_count == 7  # 21 queries, 7 distinct requests
+    sidecars = [sc.load(p) for p in sorted((tmp_path / "eps").glob("*.keyframes.json"))]
+    assert all(s.complete for s in sidecars)
+    assert sum(not q.cached for s in sidecars for q in s.queries) == 7
 
 
 def test_api_key_never_leaks_into_outputs(make_episode, tmp_path, monkeypatch) -> None:

@@ -357,64 +357,38 @@ def test_row10_api_key_canary_never_appears(tmp_path, backend, record_figure) ->
     server_cls = FakeOpenAIServer if backend == "openai" else FakeGeminiServer
     var = "OPENAI_API_KEY" if backend == "openai" else "GEMINI_API_KEY"
     env = {**os.environ, var: canary, "PYTHONPATH": str(Path.cwd())}
-    cache = tmp_path / "c.sqlite"
-    outputs = []
+    outputs: list[str] = []
+
+    def run(url: str, cache: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+        cmd = [
+            sys.executable,
+            "-m",
+            "labeler.cli",
+            str(ep),
+            "--task",
+            "drawer_search",
+            "--vlm",
+            backend,
+            "--model",
+            "m",
+            "--base-url",
+            url,
+            "--cache",
+            str(cache),
+            "-v",
+            *extra,
+        ]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+        outputs.extend([proc.stdout, proc.stderr])
+        return proc
+
     faults = [Fault.http(429), Fault.http(500), Fault.reset(), Fault.http(400)]
     with server_cls(api_key=canary, faults=faults) as srv:
-        for extra in ([], ["--force"]):
-            proc = subprocess.run(
-                [
-                    sys.executable,
-                    "-m",
-                    "labeler.cli",
-                    str(ep),
-                    "--task",
-                    "drawer_search",
-                    "--vlm",
-                    backend,
-                    "--model",
-                    "m",
-                    "--base-url",
-                    srv.url,
-                    "--cache",
-                    str(cache),
-                    "-v",
-                    *extra,
-                ],
-                env=env,
-                capture_output=True,
-                text=True,
-                timeout=120,
-            )
-            outputs += [proc.stdout, proc.stderr]
-            assert "DEBUG" in proc.stderr
+        assert "DEBUG" in run(srv.url, tmp_path / "c.sqlite").stderr
+        assert "DEBUG" in run(srv.url, tmp_path / "c.sqlite", "--force").stderr
     with server_cls(api_key="other-key") as srv:  # a 401: the error path and its message
-        proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "labeler.cli",
-                str(ep),
-                "--task",
-                "drawer_search",
-                "--vlm",
-                backend,
-                "--model",
-                "m",
-                "--base-url",
-                srv.url,
-                "--cache",
-                str(tmp_path / "fresh.sqlite"),
-                "-v",
-                "--force",
-            ],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+        proc = run(srv.url, tmp_path / "fresh.sqlite", "--force")
         assert proc.returncode == 1 and var in proc.stderr
-        outputs += [proc.stdout, proc.stderr]
     files = [p for p in tmp_path.rglob("*") if p.is_file()]
     blobs = outputs + [p.read_bytes().decode("latin-1") for p in files]
     hits = sum(b.count(canary) for b in blobs)
