@@ -89,7 +89,22 @@ def test_row11_sigkill_during_checkpoint_saves_then_resume(
     verified = resumed = mid_save = 0
     failures: list[str] = []
     last_step = 0
+    startup_kills = 0
     for i in range(kills):
+        if i and rng.random() < 0.3:
+            # Also kill a resume while it starts (imports, frame cache, metrics trim).
+            early = subprocess.Popen(
+                [*cmd, "--resume"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            )
+            time.sleep(rng.uniform(0.5, 4.0))
+            early.send_signal(signal.SIGKILL)
+            early.wait()
+            startup_kills += 1
+            try:
+                load_checkpoint(run)
+            except CheckpointError as e:
+                failures.append(f"after a startup kill: {e}")
+                break
         proc = subprocess.Popen(
             cmd + (["--resume"] if i else []),
             env=env,
@@ -138,19 +153,32 @@ def test_row11_sigkill_during_checkpoint_saves_then_resume(
     )
     final_ok = final.returncode == 0 and load_checkpoint(run).step == last_step + 3
     temps = [p.name for p in run.iterdir() if p.name.endswith(".tmp")]
-    ok = not failures and verified == kills and resumed == kills - 1 and final_ok and not temps
+    # The run's log survives too: one metrics row per step, none lost or repeated.
+    logged = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    log_ok = logged == list(range(last_step + 3))
+    ok = (
+        not failures
+        and verified == kills
+        and resumed == kills - 1
+        and final_ok
+        and not temps
+        and log_ok
+    )
     record_figure(
         11,
         f"SIGKILL bpp-train x{kills}",
         f"latest checkpoint loaded and verified after {verified}/{kills} kills ({mid_save} "
-        f"landed mid-save); {resumed + final_ok}/{kills} resumes succeeded (the last ran "
-        f"to the end, step {last_step + 3}); {len(temps)} temp files left",
+        f"landed mid-save), and after {startup_kills} more while a resume started; "
+        f"{resumed + final_ok}/{kills} resumes succeeded (the last ran to the end, step "
+        f"{last_step + 3}); metrics.jsonl {'one row per step' if log_ok else 'DAMAGED'}; "
+        f"{len(temps)} temp files left",
         ok,
     )
     assert not failures, failures
     assert verified == kills
     assert final_ok, final.stderr[-1000:]
     assert not temps
+    assert log_ok, logged
     assert mid_save > 0, "no kill landed during a save"
 
 
