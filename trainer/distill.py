@@ -173,9 +173,10 @@ class Verdict:
 class DistilledDetector:
     """A trained detector folder, ready for queries (CPU by default).
 
-    `threads`: torch CPU threads to use (process-wide); one is fastest for this small
-    model at batch size one, and keeps a busy machine from stalling on thread handoffs.
-    None leaves torch's setting alone.
+    `threads`: torch CPU threads for its forward passes; one is fastest for this small
+    model at batch size one and keeps a busy machine from stalling on thread handoffs.
+    The setting is applied around each call and restored after, so a policy in the same
+    process keeps its own. None uses torch's setting.
     """
 
     def __init__(self, folder: Path, device: str = "cpu", threads: int | None = 1) -> None:
@@ -205,8 +206,7 @@ class DistilledDetector:
             self.model.load_state_dict(load(data))
         except (SafetensorError, RuntimeError, ValueError) as e:
             raise DistillError(f"{w_path}: weights do not fit {CONFIG} ({e})") from None
-        if threads is not None:
-            torch.set_num_threads(threads)
+        self.threads = threads
         self.device = torch.device(device)
         self.model.to(self.device).eval()
         self.folder = folder
@@ -233,7 +233,13 @@ class DistilledDetector:
         """P(YES) for a batch: `prev`, `cur` (B, C, S, S, 3) uint8 -> (B,) float."""
         p = torch.from_numpy(np.ascontiguousarray(prev)).to(self.device)
         c = torch.from_numpy(np.ascontiguousarray(cur)).to(self.device)
-        return torch.sigmoid(self.model(p, c)).cpu().numpy().astype(np.float64)
+        before = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        try:
+            return torch.sigmoid(self.model(p, c)).cpu().numpy().astype(np.float64)
+        finally:
+            torch.set_num_threads(before)
 
     def predict(
         self,

@@ -137,6 +137,10 @@ def test_changed_weights_are_refused(detector, sim_set, tmp_path, capsys) -> Non
 
 @pytest.mark.slow
 def test_online_api_matches_cameras_by_task_selector(detector) -> None:
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)  # as a policy in the same process might have it
     det = load_detector(detector)
     assert det.cameras == (WRIST,)
     img = np.full((48, 48, 3), 90, np.uint8)
@@ -145,6 +149,9 @@ def test_online_api_matches_cameras_by_task_selector(detector) -> None:
     assert a.p_yes == pytest.approx(b.p_yes)
     c = det.predict({WRIST: img}, None, jpeg_quality=90)  # rendered frames, JPEG as recorded
     assert 0.0 <= c.p_yes <= 1.0 and c.yes == (c.p_yes >= det.spec.threshold)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(before)
+    assert threads == 2  # the detector runs on one thread and gives the setting back
     with pytest.raises(DistillError, match="needs cameras"):
         det.predict({"/cam_top/image/compressed": img})
 
