@@ -162,14 +162,13 @@ def _race(tmp_path: Path, rounds: int, force: bool) -> RaceStats:
                 sc.overwrite(path, dataclasses.replace(on_disk, review=review))
                 st.successes += 1
             window = sorted(durations)[len(durations) // 2]
-            delay = rng.uniform(-0.3, 1.3) * window
-            if delay < 0:  # the viewer loads first, the labeler a little later
+            if rng.random() < 0.5:  # the viewer loads first and saves while the labeler works
                 session.reload()
-                time.sleep(-delay)
                 worker.send(r + 2, force)
-            else:  # the labeler loads first
+                time.sleep(rng.uniform(0, 1.2) * window)
+            else:  # the labeler loads first; the viewer loads and saves while it works
                 worker.send(r + 2, force)
-                time.sleep(delay)
+                time.sleep(rng.uniform(0, 1.2) * window)
                 session.reload()
             v_loaded = session.loaded_revision
             session.seek(rng.randrange(session.start_ns, session.end_ns))
