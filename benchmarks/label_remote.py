@@ -70,17 +70,23 @@ def main() -> None:
     try:
         per_ep = int(EPISODE_S * RATE_HZ) + 1
         need = max(1, round(max(args.concurrency) * args.target_s / args.latency / per_ep))
-        spec = EpisodeSpec(
-            duration_s=EPISODE_S, camera_hz=RATE_HZ, state_hz=10.0, signal=None, size=64
-        )
-        paths = [write_episode(tmp / f"ep{i}.mcap", "mcap", spec) for i in range(need)]
+        # distinct pixels per episode (seed): no two queries are the same request
+        specs = [
+            EpisodeSpec(
+                duration_s=EPISODE_S, camera_hz=RATE_HZ, state_hz=10.0, signal=None, size=64, seed=i
+            )
+            for i in range(need)
+        ]
+        paths = [write_episode(tmp / f"ep{i}.mcap", "mcap", sp) for i, sp in enumerate(specs)]
         print(
             f"{args.backend} backend, server latency L = {args.latency} s, "
             f"{per_ep} queries per episode"
         )
         print()
-        print("| C | Q | ideal Q*L/C s | wall s | efficiency | queries/s | max in flight |")
-        print("|---|---|---|---|---|---|---|")
+        print(
+            "| C | Q | requests | ideal Q*L/C s | wall s | efficiency | queries/s | max in flight |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
         with server_cls(latency_s=args.latency, record_images=False) as srv:
             for c in args.concurrency:
                 n_eps = max(1, round(c * args.target_s / args.latency / per_ep))
@@ -88,7 +94,8 @@ def main() -> None:
                 wall, q = run_once(paths[:n_eps], args.backend, srv.url, c, tmp)
                 ideal = q * args.latency / c
                 print(
-                    f"| {c} | {q} | {ideal:.2f} | {wall:.2f} | {ideal / wall:.3f} | "
+                    f"| {c} | {q} | {srv.request_count} | {ideal:.2f} | {wall:.2f} | "
+                    f"{ideal / wall:.3f} | "
                     f"{q / wall:.1f} | {srv.max_in_flight} |"
                 )
     finally:

@@ -16,7 +16,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast
@@ -466,5 +466,23 @@ def overwrite(path: Path, sc: Sidecar) -> Sidecar:
             prev = None
         new_rev = 0 if prev is None else prev + 1
         out = dataclasses.replace(sc, review=dataclasses.replace(sc.review, revision=new_rev))
+        atomic_write(path, dumps(out).encode())
+        return out
+
+
+def overwrite_with(path: Path, build: Callable[[Sidecar | None], Sidecar]) -> Sidecar:
+    """`overwrite`, but built from what is on disk under the lock (labeler `--force`).
+
+    `build` gets the sidecar on disk now (None when missing or corrupt), so a save made
+    since the caller last read the file is seen, not silently replaced.
+    """
+    with locked(path):
+        try:
+            current = load(path) if path.exists() else None
+        except SidecarError:
+            current = None
+        out = build(current)
+        new_rev = 0 if current is None else current.review.revision + 1
+        out = dataclasses.replace(out, review=dataclasses.replace(out.review, revision=new_rev))
         atomic_write(path, dumps(out).encode())
         return out

@@ -260,13 +260,6 @@ class Labeler:
         edges = rising_edges([q.answer for q in queries], task.max_keyframes)
         keyframes = tuple(sc.Keyframe(plan.times_ns[k], plan.steps[k], "vlm") for k in edges)
         complete = all(q.answer != "unknown" for q in queries)
-        history: tuple[sc.Edit, ...] = ()
-        if existing is not None and existing.human_reviewed:  # only with --force
-            stamp = datetime.now(UTC).isoformat(timespec="seconds")
-            history = (
-                *existing.review.history,
-                sc.Edit("relabel", -1, 0, stamp, existing.review.revision + 1),
-            )
         new = sc.Sidecar(
             episode=ep_ref,
             task=sc.TaskRef(task.name, task.prompt_sha256),
@@ -274,7 +267,7 @@ class Labeler:
             queries=tuple(queries),
             keyframes=keyframes,
             complete=complete,
-            review=sc.Review("unreviewed", 0, history),
+            review=sc.Review(),
         )
         result = EpisodeResult(
             path,
@@ -291,7 +284,7 @@ class Labeler:
         )
         try:
             if self.cfg.force:
-                sc.overwrite(out_path, new)
+                sc.overwrite_with(out_path, lambda cur: _relabeled(new, cur))
             else:
                 sc.save(out_path, new, None if existing is None else existing.review.revision)
         except SidecarConflict as e:
@@ -431,3 +424,15 @@ class Labeler:
                     raise _QueryFailed(f"gave up after {tries} attempts: {last}")
             self.stats.retries += 1
             await asyncio.sleep(backoff_s(tries - 1, self._rng, retry_after_s=last.retry_after))
+
+
+def _relabeled(new: sc.Sidecar, current: sc.Sidecar | None) -> sc.Sidecar:
+    """`new` with the review history of the sidecar on disk kept (a forced relabel)."""
+    if current is None or not current.human_reviewed:
+        return new
+    stamp = datetime.now(UTC).isoformat(timespec="seconds")
+    history = (
+        *current.review.history,
+        sc.Edit("relabel", -1, 0, stamp, current.review.revision + 1),
+    )
+    return dataclasses.replace(new, review=sc.Review("unreviewed", 0, history))

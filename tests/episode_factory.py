@@ -55,8 +55,16 @@ def frame_pixels(t_ns: int, cam_index: int, size: int, seed: int = 0) -> np.ndar
             np.full_like(xx, (cam_index * 80 + int(phase * 10)) % 256),
         ],
         axis=-1,
+    ).astype(np.uint8)
+    # Stamp time, seed and camera into the first row so no two frames share bytes (the
+    # pattern above repeats every few seconds; caches and request sharing must not see
+    # repeats where a real camera would have none).
+    stamp = np.frombuffer(
+        t_ns.to_bytes(8, "little") + seed.to_bytes(2, "little") + bytes([cam_index]), np.uint8
     )
-    return img.astype(np.uint8)
+    n = min(size, stamp.size)
+    img[0, :n, 0] = stamp[:n]
+    return img
 
 
 def signal_at(spec: EpisodeSpec, t_s: float) -> bool:

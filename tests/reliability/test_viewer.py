@@ -243,11 +243,6 @@ def test_row7_viewer_save_races_labeler_write(tmp_path: Path, record_figure) -> 
     assert st.winners.get("viewer lost, labeler won", 0) > 0, st.winners
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="labeler/engine.py --force overwrites from the sidecar it loaded before its "
-    "queries, so a viewer save made meanwhile vanishes from review.history",
-)
 def test_row7_forced_relabel_keeps_a_concurrent_human_save_in_history(
     tmp_path: Path, record_figure
 ) -> None:
