@@ -35,6 +35,7 @@ from data_schemas.tasks import Task
 from trainer import ddp
 from trainer.checkpoint import (
     NonFiniteError,
+    atomic_bytes,
     flatten_optimizer,
     load_checkpoint,
     read_index,
@@ -328,7 +329,7 @@ def _trim_metrics(path: Path, before_step: int) -> None:
         for line in path.read_text().splitlines()
         if line and json.loads(line)["step"] < before_step
     ]
-    path.write_text("".join(line + "\n" for line in keep))
+    atomic_bytes(path, "".join(line + "\n" for line in keep).encode())
 
 
 @dataclass(frozen=True)
@@ -413,18 +414,21 @@ def _train(
     stop = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
     metrics_path = run_dir / "metrics.jsonl"
     if info.is_main:
-        (run_dir / "config.json").write_text(
-            json.dumps(
-                {
-                    "config": cfg.to_json(),
-                    "stats": stats.to_json(),
-                    "cameras": list(cameras),
-                    "task": task.name,
-                    "episodes": [str(e.path) for e in ds.eps],
-                },
-                indent=1,
-            )
-            + "\n"
+        atomic_bytes(
+            run_dir / "config.json",
+            (
+                json.dumps(
+                    {
+                        "config": cfg.to_json(),
+                        "stats": stats.to_json(),
+                        "cameras": list(cameras),
+                        "task": task.name,
+                        "episodes": [str(e.path) for e in ds.eps],
+                    },
+                    indent=1,
+                )
+                + "\n"
+            ).encode(),
         )
         if resume:
             _trim_metrics(metrics_path, start)
