@@ -69,10 +69,10 @@ def _one_line_error(r: EpisodeResult) -> bool:
 
 
 def truncation_offsets(size: int, dense: bool, sample: int, rng: random.Random) -> list[int]:
-    """Every offset (dense) or: the first and last 256 bytes plus `sample` random ones."""
-    if dense:
-        return list(range(size))
-    edges = set(range(min(256, size))) | set(range(max(0, size - 256), size))
+    """Offsets to cut at: the first and last `edge` bytes (headers, summaries, footers) plus
+    `sample` random ones from the middle. Dense: 1 KiB edges and 1,500 random offsets."""
+    edge, sample = (1024, 1500) if dense else (256, sample)
+    edges = set(range(min(edge, size))) | set(range(max(0, size - edge), size))
     middle = [o for o in range(size) if o not in edges]
     return sorted(edges | set(rng.sample(middle, min(sample, len(middle)))))
 

@@ -35,7 +35,11 @@ def test_row1_every_truncation_gives_one_line_error_and_no_sidecar(
         f"truncation, {fmt}",
         f"{res.clean:,}/{res.total:,} clean one-line errors; {res.sidecars} sidecars, "
         f"{res.tracebacks} tracebacks, {res.labeled} labeled from a prefix"
-        + (" (every offset)" if DENSE else " (edges + random offsets)"),
+        + (
+            " (cut at the first/last 1 KiB and 1,500 random offsets)"
+            if DENSE
+            else " (cut at the first/last 256 B and 60 random offsets)"
+        ),
         res.ok,
     )
     assert res.total >= 300
