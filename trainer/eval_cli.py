@@ -48,6 +48,11 @@ def parser() -> argparse.ArgumentParser:
         help="seconds from a query to its answer (vlm: added to the measured latency)",
     )
     p.add_argument("--detector-seed", type=int, default=0, help="seed of the stub's noise")
+    p.add_argument(
+        "--detector-rate",
+        type=float,
+        help="detector queries per second (default: the task's rate, as in labeling)",
+    )
     p.add_argument("--vlm", default="openai", help="vlm detector backend (gemini, openai)")
     p.add_argument("--model", default="", help="vlm model name")
     p.add_argument("--base-url", help="vlm server URL (OpenAI-compatible or Gemini)")
@@ -80,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, name) < 1:
             print(f"bpp-eval: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
             return 2
+    if args.detector_rate is not None and args.detector_rate <= 0:
+        print("bpp-eval: --detector-rate must be positive", file=sys.stderr)
+        return 2
     if args.max_steps is not None and args.max_steps < 1:
         print("bpp-eval: --max-steps must be at least 1", file=sys.stderr)
         return 2
@@ -106,7 +114,11 @@ def main(argv: list[str] | None = None) -> int:
             base_url=args.base_url,
             timeout_s=args.timeout,
         ),
-        rollout=RolloutConfig(execute_steps=args.execute_steps, max_steps=args.max_steps),
+        rollout=RolloutConfig(
+            execute_steps=args.execute_steps,
+            max_steps=args.max_steps,
+            query_rate_hz=args.detector_rate,
+        ),
         image_size=args.image_size,
         videos=args.videos,
         out=args.out,

@@ -165,6 +165,7 @@ def evaluate(
                 max_steps=settings.rollout.max_steps,
                 jpeg_quality=settings.rollout.jpeg_quality,
                 keep_frames=keep,
+                query_rate_hz=settings.rollout.query_rate_hz,
             )
             res = run_episode(env, policy, task, settings.seed + i, cfg, detector)
             if keep:
@@ -198,7 +199,7 @@ def evaluate(
             "jpeg_quality": settings.rollout.jpeg_quality,
             "image_size": size,
             "control_hz": env.control_hz,
-            "query_rate_hz": task.rate_hz,
+            "query_rate_hz": settings.rollout.query_rate_hz or task.rate_hz,
         },
         "results": [r.to_json() for r in results],
         "media": media,

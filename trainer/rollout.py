@@ -52,6 +52,8 @@ class RolloutConfig:
     jpeg_quality: int = 90
     #: Keep every camera frame for videos/filmstrips.
     keep_frames: bool = False
+    #: Detector query rate, Hz; None: the task's rate (what offline labeling used).
+    query_rate_hz: float | None = None
 
 
 @dataclass
@@ -139,6 +141,7 @@ def run_episode(
     if detector is not None:
         detector.start_episode(seed)
     tracker = OnlineKeyframes(cap=task.max_keyframes)
+    rate = cfg.query_rate_hz or task.rate_hz
     frames = _Frames(cfg.jpeg_quality)
     query_images: list[dict[str, np.ndarray]] = []
     kf_images: list[dict[str, np.ndarray]] = []
@@ -152,7 +155,7 @@ def run_episode(
         fresh = frames.update(obs)
         if fresh and cfg.keep_frames:
             kept.append((obs.t_ns, dict(obs.images)))
-        if detector is not None and next_query_due(obs.t_ns, len(tracker.query_ns), task.rate_hz):
+        if detector is not None and next_query_due(obs.t_ns, len(tracker.query_ns), rate):
             prev = query_images[-1] if query_images else None
             cur = dict(frames.images)
             ans = detector.ask(DetectorQuery(obs.t_ns, obs.images, prev, obs.signals))

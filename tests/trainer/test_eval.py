@@ -212,3 +212,14 @@ def test_bpp_eval_refuses_non_sim_tasks_and_bad_flags(tmp_path, capsys):
     assert main([str(run), "--episodes", "0"]) == 2
     with pytest.raises(SystemExit):
         main([str(run), "--detector", "magic"])
+
+
+def test_detector_rate_override_sets_the_query_times(env):
+    from trainer.rollout import RolloutConfig, run_episode
+
+    pol = FakePolicy(("/cam_top/image/compressed",))
+    det = StubDetector(DetectorSettings(), VP)
+    cfg = RolloutConfig(max_steps=40, query_rate_hz=10.0)
+    res = run_episode(env, pol, VP, 2, cfg, det)  # type: ignore[arg-type]
+    assert res.queries == 9  # t = 0, 0.1, ..., 0.8 s (the final observation is asked too)
+    assert res.answers == {"yes": 0, "no": 9, "unknown": 0}  # the arm held still
