@@ -9,10 +9,9 @@ docs/sim_table.png. Ratios are each method's score over `current` measured in th
 
 Budgets (demos, preset, steps, eval episodes):
 - tiny: 3 demos at 48 px, a tiny model, 5 steps, 2 short episodes (a smoke test, ~2 min);
-- cpu:  60 demos, small preset, 300 steps, 20 episodes (variable_password in ~35-60 min
-        of two cores shared with other work: on one unloaded thread a train step costs
-        ~0.3 s (current/bpp/oracle) and ~1 s (naive/ptp), an episode ~5-9 s; under a load
-        of 10 on 2 cores, 3-5x that);
+- cpu:  60 demos, small preset, 300 steps, 20 episodes (variable_password took ~25 min
+        on two cores shared with other work, load 5-10: naive/ptp train steps ~2.3 s,
+        current/bpp/oracle ~0.3-0.6 s, an episode 2-7 s, one torch thread each);
 - full: 200 demos, small preset, its 2000 steps, 50 episodes.
 
 Work files (demos, runs, logs) go under --work/BUDGET (default runs/sim_table); finished
