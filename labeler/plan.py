@@ -7,7 +7,7 @@ one). JPEG bytes go to the VLM untouched unless a size limit asks for a resize.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from data_schemas.episode import Episode
@@ -34,6 +34,30 @@ class EpisodePlan:
     @property
     def n_images(self) -> int:
         return sum(len(r.images) for r in self.requests)
+
+
+def build_request(
+    task: Task,
+    cameras: Sequence[str],
+    t_ns: int,
+    current: Mapping[str, tuple[bytes, int]],
+    previous: Mapping[str, tuple[bytes, int]] | None,
+    episode_key: str,
+) -> VlmRequest:
+    """The request for one query: per camera, the previous query's frame (when the task shows
+    it and there is one) then the current frame, each captioned, plus the task's prompt.
+
+    `current`/`previous`: camera -> (JPEG bytes, frame log time ns). Offline labeling and
+    online detection in `bpp-eval` both build their requests here.
+    """
+    parts: list[ImagePart] = []
+    for c in cameras:
+        if task.use_previous and previous is not None:
+            jpg, ft = previous[c]
+            parts.append(ImagePart(c, "previous", jpg, ft))
+        jpg, ft = current[c]
+        parts.append(ImagePart(c, "current", jpg, ft))
+    return VlmRequest(task.full_prompt, tuple(parts), episode_key, t_ns)
 
 
 def schedule_for(episode: Episode, cameras: Sequence[str], rate_hz: float) -> list[int]:
@@ -75,17 +99,22 @@ def plan_episode(
         else:
             jpegs[c] = dict.fromkeys(needed, b"")
         fetched += len(needed)
-    requests = []
-    for k, t in enumerate(times):
-        parts: list[ImagePart] = []
-        for c in cameras:
-            ft = frame_t[c][k]
-            if ft is None:
-                raise EpisodeError(f"{episode.path}: {c} has no frame at query time {t}")
-            if task.use_previous and k > 0:
-                pt = frame_t[c][k - 1]
-                assert pt is not None
-                parts.append(ImagePart(c, "previous", jpegs[c][pt], pt))
-            parts.append(ImagePart(c, "current", jpegs[c][ft], ft))
-        requests.append(VlmRequest(task.full_prompt, tuple(parts), episode_key, t))
+
+    def frame(c: str, k: int) -> tuple[bytes, int]:
+        ft = frame_t[c][k]
+        if ft is None:
+            raise EpisodeError(f"{episode.path}: {c} has no frame at query time {times[k]}")
+        return jpegs[c][ft], ft
+
+    requests = [
+        build_request(
+            task,
+            cameras,
+            t,
+            {c: frame(c, k) for c in cameras},
+            {c: frame(c, k - 1) for c in cameras} if k > 0 else None,
+            episode_key,
+        )
+        for k, t in enumerate(times)
+    ]
     return EpisodePlan(cameras, tuple(times), steps, tuple(requests), fetched)

@@ -34,6 +34,7 @@ from data_schemas.errors import BppError
 from data_schemas.images import encode_jpeg
 from data_schemas.sidecar import Answer
 from data_schemas.tasks import Task
+from labeler.plan import build_request
 from labeler.schedule import NS_PER_S, rising_edges
 
 DetectorName = Literal["stub", "vlm"]
@@ -167,31 +168,6 @@ def select_topics(topics: Sequence[str], selectors: Sequence[str]) -> list[str]:
             f"{', '.join(topics)}"
         )
     return chosen
-
-
-def build_request(
-    task: Task,
-    cameras: Sequence[str],
-    t_ns: int,
-    current: Mapping[str, tuple[bytes, int]],
-    previous: Mapping[str, tuple[bytes, int]] | None,
-    episode_key: str,
-) -> Any:
-    """The `VlmRequest` offline labeling sends (labeler/plan.py): per camera, the previous
-    query's frame (when the task shows it and there is one) then the current frame.
-
-    `current`/`previous`: camera -> (JPEG bytes, frame time ns).
-    """
-    from labeler.vlm.base import ImagePart, VlmRequest
-
-    parts = []
-    for c in cameras:
-        if task.use_previous and previous is not None:
-            jpg, ft = previous[c]
-            parts.append(ImagePart(c, "previous", jpg, ft))
-        jpg, ft = current[c]
-        parts.append(ImagePart(c, "current", jpg, ft))
-    return VlmRequest(task.full_prompt, tuple(parts), episode_key, t_ns)
 
 
 class VlmDetector:
