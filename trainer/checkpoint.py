@@ -38,7 +38,10 @@ INDEX = "checkpoint.json"
 KINDS = ("model", "ema", "optimizer")
 _NAME = re.compile(r"^(model|ema|optimizer)-\d{8}\.safetensors$")
 #: Temp files a killed save leaves behind; the next save removes them.
-_TMP = re.compile(r"^\.((model|ema|optimizer)-\d{8}\.safetensors|checkpoint\.json)\.\d+\.tmp$")
+_TMP = re.compile(
+    r"^\.((model|ema|optimizer)-\d{8}\.safetensors|checkpoint\.json|config\.json|metrics\.jsonl)"
+    r"\.\d+\.tmp$"
+)
 _MAX_HEADER = 100 << 20
 
 
