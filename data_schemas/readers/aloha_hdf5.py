@@ -30,7 +30,7 @@ import numpy as np
 from data_schemas import messages as M
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import unreadable
+from data_schemas.readers.common import translated_errors
 
 DEFAULT_RATE_HZ = 50.0
 #: File attributes that may carry the control rate, Hz (first one present wins).
@@ -98,12 +98,8 @@ class AlohaHdf5Reader:
 
     # -- index
     def index(self) -> EpisodeIndex:
-        try:
+        with translated_errors(self.path):
             return self._index()
-        except EpisodeError:
-            raise
-        except Exception as e:
-            raise unreadable(self.path, e) from None
 
     def _index(self) -> EpisodeIndex:
         f = self._file()
@@ -168,12 +164,8 @@ class AlohaHdf5Reader:
 
     # -- fetch
     def fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:
-        try:
+        with translated_errors(self.path):
             return self._fetch(topic, times_ns)
-        except EpisodeError:
-            raise
-        except Exception as e:
-            raise unreadable(self.path, e) from None
 
     def _rows(self, times_ns: Sequence[int]) -> list[tuple[int, int]]:
         """(t_ns, row) for the requested times that are steps, sorted by row."""

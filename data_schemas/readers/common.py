@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 
 from data_schemas.errors import EpisodeError
@@ -23,3 +25,18 @@ def unreadable(path: Path, err: BaseException) -> EpisodeError:
         f"{path}: unreadable ({kind}{': ' + detail if detail else ''}); the file "
         "is truncated or corrupt, copy or record it again"
     )
+
+
+@contextlib.contextmanager
+def translated_errors(path: Path) -> Iterator[None]:
+    """Turn whatever a container library raises into the one-line `EpisodeError`.
+
+    The mcap reader raises struct.error, ValueError (CRC) or UnicodeDecodeError on damaged
+    files, rosbags raw sqlite errors, h5py OSError: callers see `EpisodeError` only.
+    """
+    try:
+        yield
+    except EpisodeError:
+        raise
+    except Exception as e:
+        raise unreadable(path, e) from None

@@ -34,7 +34,7 @@ from data_schemas import messages as M
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
 from data_schemas.readers import lerobot_meta as meta
-from data_schemas.readers.common import unreadable
+from data_schemas.readers.common import translated_errors
 from data_schemas.readers.lerobot_video import VideoFile
 
 JOINT_TOPIC = "/joint_states"
@@ -110,12 +110,8 @@ class LeRobotReader:
 
     # -- index
     def index(self) -> EpisodeIndex:
-        try:
+        with translated_errors(self.path):
             return self._index_episode()
-        except EpisodeError:
-            raise
-        except Exception as e:
-            raise unreadable(self.path, e) from None
 
     def _rows(self) -> Any:
         if self._table is None:
@@ -168,12 +164,8 @@ class LeRobotReader:
 
     # -- fetch
     def fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:
-        try:
+        with translated_errors(self.path):
             return self._fetch(topic, times_ns)
-        except EpisodeError:
-            raise
-        except Exception as e:
-            raise unreadable(self.path, e) from None
 
     def _row_of(self, times_ns: Sequence[int]) -> list[tuple[int, int]]:
         want = np.asarray(sorted({int(t) for t in times_ns}), dtype=np.int64)

@@ -24,7 +24,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import normalize_msgtype, unreadable
+from data_schemas.readers.common import normalize_msgtype, translated_errors
 
 MAGIC = b"\x89MCAP0\r\n"
 _MSG_HEADER = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
@@ -63,12 +63,8 @@ class McapFileReader:
 
     # -- index
     def index(self) -> EpisodeIndex:
-        try:
+        with translated_errors(self.path):
             return self._index()
-        except EpisodeError:
-            raise
-        except Exception as e:  # the mcap reader raises struct.error, ValueError, ... too
-            raise unreadable(self.path, e) from None
 
     def _index(self) -> EpisodeIndex:
         f = self._file()
@@ -168,12 +164,8 @@ class McapFileReader:
 
     # -- fetch
     def fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:
-        try:
+        with translated_errors(self.path):
             return self._fetch(topic, times_ns)
-        except EpisodeError:
-            raise
-        except Exception as e:
-            raise unreadable(self.path, e) from None
 
     def _fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:
         if topic not in self._locs or not times_ns:
