@@ -64,6 +64,25 @@ def label_args(srv: FakeOpenAIServer, cache: Path, out: Path, *extra: str) -> li
     ]
 
 
+def one_query_args(ep: Path, backend: str, url: str, cache: Path, *extra: str) -> list[str]:
+    """bpp-label arguments for a one-query episode against a fake server."""
+    return [
+        str(ep),
+        "--task",
+        "drawer_search",
+        "--vlm",
+        backend,
+        "--model",
+        "m",
+        "--base-url",
+        url,
+        "--cache",
+        str(cache),
+        "-q",
+        *extra,
+    ]
+
+
 def normalized(path: Path) -> str:
     """Sidecar text without the two per-run measurements (latency, cache hit)."""
     obj = json.loads(path.read_text())
@@ -168,24 +187,9 @@ def test_row4_fault_matrix_through_the_engine(
     with server_cls(faults=[fault]) as srv:
         t0 = time.monotonic()
         rc = main(
-            [
-                str(ep),
-                "--task",
-                "drawer_search",
-                "--vlm",
-                backend,
-                "--model",
-                "m",
-                "--base-url",
-                srv.url,
-                "--cache",
-                str(tmp_path / "c.sqlite"),
-                "-q",
-                "--retries",
-                "3",
-                "--timeout",
-                "2",
-            ]
+            one_query_args(
+                ep, backend, srv.url, tmp_path / "c.sqlite", "--retries", "3", "--timeout", "2"
+            )
         )
         elapsed = time.monotonic() - t0
         arrivals = srv.arrivals
@@ -212,24 +216,7 @@ def test_row4_hang_is_cut_at_the_timeout_and_retried(tmp_path, record_figure) ->
     ep = write_episode(tmp_path / "ep.mcap", "mcap", EpisodeSpec(duration_s=0.2, camera_hz=5))
     with FakeOpenAIServer(faults=[Fault.hang()]) as srv:
         t0 = time.monotonic()
-        rc = main(
-            [
-                str(ep),
-                "--task",
-                "drawer_search",
-                "--vlm",
-                "openai",
-                "--model",
-                "m",
-                "--base-url",
-                srv.url,
-                "--cache",
-                str(tmp_path / "c.sqlite"),
-                "-q",
-                "--timeout",
-                "1",
-            ]
-        )
+        rc = main(one_query_args(ep, "openai", srv.url, tmp_path / "c.sqlite", "--timeout", "1"))
         elapsed = time.monotonic() - t0
         count = srv.request_count
     record_figure(
@@ -317,22 +304,7 @@ def test_row6_unparseable_is_reasked_then_unknown(tmp_path, record_figure) -> No
         return "It could be either."
 
     with FakeOpenAIServer(answer=answer) as srv:
-        rc = main(
-            [
-                str(ep),
-                "--task",
-                "drawer_search",
-                "--vlm",
-                "openai",
-                "--model",
-                "m",
-                "--base-url",
-                srv.url,
-                "--cache",
-                str(tmp_path / "c.sqlite"),
-                "-q",
-            ]
-        )
+        rc = main(one_query_args(ep, "openai", srv.url, tmp_path / "c.sqlite"))
     assert rc == 1
     assert len(prompts) == 3 and STRICT_SUFFIX not in prompts[0]
     assert all(STRICT_SUFFIX in p for p in prompts[1:])
