@@ -15,13 +15,13 @@ import fcntl
 import json
 import math
 import os
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast
 
 from data_schemas.errors import SidecarConflict, SidecarError
+from data_schemas.files import atomic_write
 
 SCHEMA = "bpp.keyframes/1"
 Answer = Literal["yes", "no", "unknown"]
@@ -401,30 +401,6 @@ def locked(path: Path) -> Iterator[None]:
 
 def glob_escape(name: str) -> str:
     return "".join(f"[{c}]" if c in "*?[" else c for c in name)
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write `data` to `path` so a reader sees the old or the new file, never a part.
-
-    Temp file in the same folder, fsync, `os.replace`, fsync of the folder.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
 
 
 def save(path: Path, sc: Sidecar, expected_revision: int | None) -> Sidecar:

@@ -32,6 +32,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from data_schemas.errors import BppError
+from data_schemas.files import atomic_write
 
 FORMAT = "bpp.checkpoint/1"
 INDEX = "checkpoint.json"
@@ -40,7 +41,7 @@ _NAME = re.compile(r"^(model|ema|optimizer)-\d{8}\.safetensors$")
 #: Temp files a killed save leaves behind; the next save removes them.
 _TMP = re.compile(
     r"^\.((model|ema|optimizer)-\d{8}\.safetensors|checkpoint\.json|config\.json|metrics\.jsonl)"
-    r"\.\d+\.tmp$"
+    r"\.\w+\.tmp$"
 )
 _MAX_HEADER = 100 << 20
 
@@ -81,19 +82,8 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def atomic_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` atomically (temp in the same folder, fsync, replace)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
+    """Write `data` to `path` atomically (data_schemas.files.atomic_write)."""
+    atomic_write(path, data)
 
 
 def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> str:

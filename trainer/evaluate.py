@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from data_schemas.errors import BppError
+from data_schemas.files import atomic_write
 from data_schemas.tasks import Task, get_task
 from trainer.detector import DetectorSettings, make_detector
 from trainer.rollout import EpisodeResult, RolloutConfig, run_episode
@@ -76,19 +75,8 @@ def bootstrap_mean(
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
-    """Write JSON to `path` through a temp file in the same folder, fsync, os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write `obj` as JSON to `path` atomically."""
+    atomic_write(path, (json.dumps(obj, indent=1) + "\n").encode())
 
 
 def _recorded_image_size(run_dir: Path) -> int | None:

@@ -10,9 +10,7 @@ atomically (temp + fsync + rename), the JSON last, so a killed build leaves no v
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +20,7 @@ import numpy as np
 
 from data_schemas.episode import Episode
 from data_schemas.errors import EpisodeError
+from data_schemas.files import atomic_write
 
 FORMAT = "bpp.frames/1"
 
@@ -60,21 +59,10 @@ def entry_paths(cache_dir: Path, sha256: str, topic: str, size: int) -> tuple[Pa
 
 
 def _atomic_write(path: Path, data: bytes | np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            if isinstance(data, np.ndarray):
-                data.tofile(f)
-            else:
-                f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    if isinstance(data, np.ndarray):  # written from the array's memory, no copy
+        atomic_write(path, np.ascontiguousarray(data).data.cast("B"))
+    else:
+        atomic_write(path, data)
 
 
 def _open(
