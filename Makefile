@@ -5,17 +5,22 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
+TORCH_VERSION ?= 2.13.0
+TORCH_CPU_INDEX ?= https://download.pytorch.org/whl/cpu
 
 .PHONY: test lint typecheck pytest demo bench clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	@# The CPU build of torch unless a GPU is present: an unpinned torch pulls a multi-GB CUDA build.
+	@# torch first, pinned to the tested release, so that the project's `torch>=2.4,<3` is met.
+	@# With an NVIDIA GPU: the default index's wheel (it bundles CUDA). Without one: the CPU
+	@# build from TORCH_CPU_INDEX, a tenth of the download (wheels already on the machine,
+	@# pip's --find-links, are taken as well).
 	if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi >/dev/null 2>&1; then \
-	  $(PY) -m pip install -q torch==2.13.0; \
+	  $(PY) -m pip install -q torch==$(TORCH_VERSION); \
 	else \
-	  $(PY) -m pip install -q torch==2.13.0; \
+	  $(PY) -m pip install -q --retries 1 --index-url $(TORCH_CPU_INDEX) torch==$(TORCH_VERSION); \
 	fi
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
