@@ -14,8 +14,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from data_schemas.errors import BppError, EpisodeError
-from data_schemas.readers import discover
+from data_schemas.errors import BppError
+from data_schemas.readers import find_episodes
 from data_schemas.tasks import get_task
 from labeler.cache import ResponseCache, default_cache_path
 from labeler.engine import LabelConfig, Labeler, RunStopped
@@ -227,14 +227,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         backend = make_backend(args.vlm, cfg_b)
     except (KeyError, ValueError, BppError) as e:
         return _usage_error(str(e).strip("'\""))
-    items: list[tuple[Path, Path]] = []
-    errors: list[str] = []
-    for p in args.paths:
-        try:
-            root = p if p.is_dir() else p.parent
-            items.extend((ep, root) for ep in discover([p]))
-        except EpisodeError as err:
-            errors.append(str(err))
+    found = find_episodes(args.paths)  # a folder that cannot be searched is one line
+    items: list[tuple[Path, Path]] = list(found.episodes)
+    errors: list[str] = list(found.problems)
     for msg in errors:
         print(f"error: {msg}", file=sys.stderr)
     if not items:

@@ -25,7 +25,7 @@ from pathlib import Path
 from data_schemas import sidecar as sc
 from data_schemas.errors import BppError
 from data_schemas.hashing import episode_sha256
-from data_schemas.readers import discover
+from data_schemas.readers import find_episodes
 from data_schemas.readers import lerobot_meta as lrmeta
 from data_schemas.tasks import get_task
 from labeler.export import LabeledEpisode, export_lerobot, export_mcap
@@ -82,14 +82,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         problems += 1
         print(f"error: {msg}", file=sys.stderr)
 
-    # Sidecar roots as `bpp-label` used them: the PATH given when it is a folder, else its parent.
-    items: list[tuple[Path, Path]] = []
-    for p in args.paths:
-        try:
-            root = p if p.is_dir() else p.parent
-            items.extend((ep, root) for ep in discover([p]))
-        except BppError as e:
-            report(str(e))
+    # Roots as `bpp-label` used them: the folder PATH an episode was found under.
+    found = find_episodes(args.paths)
+    items: list[tuple[Path, Path]] = list(found.episodes)
+    for msg in found.problems:
+        report(msg)
     if args.to == "lerobot":
         datasets: dict[Path, list[tuple[Path, Path]]] = {}
         for ep, root in items:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Literal
 
 from data_schemas.errors import BppError, SidecarError
-from data_schemas.readers import discover
+from data_schemas.readers import find_episodes
 from data_schemas.sidecar import Sidecar, load, sidecar_path
 
 log = logging.getLogger(__name__)
@@ -77,7 +77,8 @@ class Catalog:
             self._add_root(root)
         if not self.entries:
             raise CatalogError(
-                f"{', '.join(map(str, roots))}: no episodes found (expected *.mcap, *.bag or "
+                "; ".join(self.skipped)
+                or f"{', '.join(map(str, roots))}: no episodes found (expected *.mcap, *.bag or "
                 "ROS 2 bag folders); pass the folder that holds them"
             )
 
@@ -89,11 +90,11 @@ class Catalog:
             else real_root.parent
         )
         self.bases.append(base)
-        try:
-            found = discover([real_root])
-        except BppError as e:
-            raise CatalogError(str(e)) from None
-        for ep in found:
+        found = find_episodes([real_root])
+        for msg in found.problems:  # one line per folder that is not a dataset; go on
+            self.skipped.append(msg)
+            log.warning("%s", msg)
+        for ep, _ in found.episodes:
             self._add_episode(ep, base, real_root)
 
     def _add_episode(self, ep: Path, base: Path, root: Path) -> None:

@@ -7,7 +7,11 @@ named FORMAT resolving to a class with `detect(path) -> bool` (a staticmethod) a
 
 from __future__ import annotations
 
+import functools
+import logging
+import os
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -23,13 +27,20 @@ from data_schemas.readers.lerobot import (
 from data_schemas.readers.mcap_file import McapFileReader
 from data_schemas.readers.rosbag import RosbagReader
 
+log = logging.getLogger(__name__)
+
+NOT_AN_EPISODE = (
+    "not an episode (expected *.mcap, *.bag, *.hdf5, a ROS 2 bag folder with metadata.yaml "
+    "or a LeRobot dataset with meta/info.json)"
+)
+
 
 def _is_mcap(p: Path) -> bool:
-    return p.is_file() and p.suffix == ".mcap"
+    return p.suffix == ".mcap" and p.is_file()
 
 
 def _is_bag1(p: Path) -> bool:
-    return p.is_file() and p.suffix == ".bag"
+    return p.suffix == ".bag" and p.is_file()
 
 
 def _is_bag2(p: Path) -> bool:
@@ -52,13 +63,6 @@ COLLECTIONS: dict[str, tuple[Callable[[Path], bool], Callable[[Path], list[Path]
 }
 
 
-def _collection(p: Path) -> list[Path] | None:
-    for detect, members in COLLECTIONS.values():
-        if detect(p):
-            return members(p)
-    return None
-
-
 def content_sha256(path: Path) -> str | None:
     """The content hash a reader defines for its episodes (`content_sha256(path)` on the
     reader class, for episodes that are not plain files or folders), else None."""
@@ -68,6 +72,7 @@ def content_sha256(path: Path) -> str | None:
     return hook(path) if hook is not None else None
 
 
+@functools.cache
 def _plugins() -> dict[str, tuple[Callable[[Path], bool], Callable[[Path], EpisodeReader]]]:
     found = {}
     for ep in entry_points(group="bpp.readers"):
@@ -77,6 +82,7 @@ def _plugins() -> dict[str, tuple[Callable[[Path], bool], Callable[[Path], Episo
 
 
 def all_readers() -> dict[str, tuple[Callable[[Path], bool], Callable[[Path], EpisodeReader]]]:
+    """Built-in readers and the `bpp.readers` entry points (read once per process)."""
     return {**READERS, **_plugins()}
 
 
@@ -88,50 +94,112 @@ def format_of(path: Path) -> str | None:
     return None
 
 
-def discover(paths: Iterable[Path]) -> list[Path]:
+@dataclass(frozen=True)
+class Found:
+    """What discovery found under the paths it was given.
+
+    `episodes`: (episode path, root) pairs in discovery order, each episode once; `root` is
+    the folder PATH it was found under, or the folder holding an episode named directly.
+    `problems`: one line per path or folder that could not be searched (naming it, the
+    reason and the fix); discovery went on past each.
+    """
+
+    episodes: tuple[tuple[Path, Path], ...]
+    problems: tuple[str, ...]
+
+    @property
+    def paths(self) -> list[Path]:
+        return [ep for ep, _ in self.episodes]
+
+
+def find_episodes(paths: Iterable[Path]) -> Found:
     """Episodes named by `paths`: each is an episode or a folder searched recursively.
 
-    Files inside a ROS 2 bag folder belong to that bag and are not listed on their own.
-    Raises `EpisodeError` for a path that does not exist.
+    Files inside a ROS 2 bag folder belong to that bag and are not listed on their own. A
+    path that does not exist, or a folder that claims to be a dataset and is not one, is a
+    problem line; the other paths and folders are still searched.
     """
-    found: list[Path] = []
+    episodes: list[tuple[Path, Path]] = []
+    problems: list[str] = []
+    seen: set[str] = set()
     for p in paths:
-        if format_of(p) is not None:  # before exists(): virtual episode paths exist in no folder
-            found.append(p)
+        found: list[Path] = []
+        try:
+            root = _search(p, found, problems)
+        except EpisodeError as e:
+            problems.append(str(e))
             continue
-        if not p.exists():
-            raise EpisodeError(f"{p}: no such file or folder")
-        members = _collection(p)
-        if members is not None:
-            found.extend(members)
-            continue
-        if not p.is_dir():
-            raise EpisodeError(
-                f"{p}: not an episode (expected *.mcap, *.bag, *.hdf5, a ROS 2 bag "
-                "folder with metadata.yaml or a LeRobot dataset with meta/info.json)"
-            )
-        found.extend(_walk(p))
-    seen: set[Path] = set()
-    out = []
-    for p in found:
-        if p not in seen:
-            seen.add(p)
-            out.append(p)
-    return out
+        for ep in found:
+            key = os.path.realpath(ep)
+            if key not in seen:
+                seen.add(key)
+                episodes.append((ep, root))
+    return Found(tuple(episodes), tuple(problems))
 
 
-def _walk(folder: Path) -> list[Path]:
+def discover(paths: Iterable[Path], on_problem: Callable[[str], None] | None = None) -> list[Path]:
+    """Episode paths named by `paths` (see `find_episodes`).
+
+    Raises `EpisodeError` for a path given that cannot be searched (it does not exist, or
+    is neither an episode nor a folder). A folder found inside one that cannot be searched
+    is reported to `on_problem` (logged as a warning when None) and skipped.
+    """
     out: list[Path] = []
-    for child in sorted(folder.iterdir()):
-        if child.name.startswith("."):
-            continue
-        if format_of(child) is not None:
-            out.append(child)
-        elif (members := _collection(child)) is not None:
-            out.extend(members)
-        elif child.is_dir() and not child.is_symlink():
-            out.extend(_walk(child))
+    seen: set[str] = set()
+    for p in paths:
+        found: list[Path] = []
+        nested: list[str] = []
+        _search(p, found, nested)
+        for msg in nested:
+            (on_problem or log.warning)(msg)
+        for ep in found:
+            key = os.path.realpath(ep)
+            if key not in seen:
+                seen.add(key)
+                out.append(ep)
     return out
+
+
+def _search(p: Path, found: list[Path], problems: list[str]) -> Path:
+    """Append the episodes under `p` to `found` and problems met inside it to `problems`.
+    Returns the root `p` stands for. Raises `EpisodeError` when `p` itself is unusable."""
+    if format_of(p) is not None:  # before exists(): virtual episode paths exist in no folder
+        found.append(p)
+        return p.parent
+    if not p.exists():
+        raise EpisodeError(f"{p}: no such file or folder")
+    if not p.is_dir():
+        raise EpisodeError(f"{p}: {NOT_AN_EPISODE}")
+    _walk(p, found, problems)
+    return p
+
+
+def _walk(folder: Path, found: list[Path], problems: list[str]) -> None:
+    for detect, members in COLLECTIONS.values():
+        if detect(folder):
+            try:
+                found.extend(members(folder))
+                return
+            except EpisodeError as e:
+                # Not (or not yet) a dataset we read: one line, then search it as a folder
+                # (episodes may sit beside a foreign meta/info.json).
+                problems.append(f"{e} (searched {folder} as a plain folder)")
+    try:
+        entries = sorted(os.scandir(folder), key=lambda d: d.name)
+    except OSError as e:
+        problems.append(f"{folder}: cannot list ({e.strerror}); check its permissions")
+        return
+    readers = all_readers()
+    for entry in entries:
+        if entry.name.startswith("."):
+            continue
+        child = Path(entry.path)
+        if any(detect(child) for detect, _ in readers.values()):
+            found.append(child)
+        elif entry.is_dir(follow_symlinks=False) or (
+            entry.is_symlink() and any(detect(child) for detect, _ in COLLECTIONS.values())
+        ):  # linked folders are not searched, linked datasets are listed
+            _walk(child, found, problems)
 
 
 def open_episode(path: Path) -> Episode:
