@@ -1,17 +1,26 @@
 """Keyframes written back into the formats other tools read: LeRobot dataset copies and MCAP.
 
-- LeRobot (`export_lerobot`): a copy of the dataset (videos and untouched files hard-linked
-  when the filesystem allows, else copied; nothing in the source is ever written) where each
-  data parquet file gains a per-frame boolean column `bpp_keyframe_<task>` (True on the row
-  of each keyframe: the newest row at or before its time, i.e. the sidecar's step), declared
-  in `meta/info.json` features, plus an events table `meta/bpp_keyframes_<task>.parquet`
-  (one row per keyframe: episode_index, frame_index, timestamp s, t_ns, source, review
-  status). LeRobot readers load the column like any other feature.
+- LeRobot (`export_lerobot`): a copy of the dataset where every file is a new file (a
+  copy-on-write clone where the filesystem has them, else a byte copy; never a hard link, so
+  editing the copy leaves the source as it was). Each data parquet file gains a per-frame
+  boolean column `bpp_keyframe_<task>` (True on the row of each keyframe: the newest row at
+  or before its time, i.e. the sidecar's step), declared in `meta/info.json` features, plus
+  an events table `meta/bpp_keyframes_<task>.parquet` (one row per keyframe: episode_index,
+  frame_index, timestamp s, t_ns, source, review status). LeRobot readers load the column
+  like any other feature. When the dataset has `meta/stats.json`, the column gets its entry
+  there (the statistics the other features have: min, max, mean, std, count, quantiles).
+  None of the codebase versions read here (v2.0, v2.1, v3.0) defines language or event
+  annotation columns, so there is nothing else to fill.
 - MCAP (`export_mcap`): a copy of the episode as ROS 2 MCAP with a `/bpp/keyframes` channel
-  (std_msgs/msg/String, one JSON message per keyframe at its time: task, t_ns, step, source)
-  and a metadata record `bpp.keyframes` (the sidecar summary). `.mcap` sources are copied
-  record by record (schemas, channels, messages, metadata, attachments as they are); other
-  formats (bags, ALOHA, LeRobot episodes) are re-serialized from their readers' messages.
+  (std_msgs/msg/String, one JSON message per keyframe at its time: task, t_ns, step, source),
+  a `/bpp/keyframes/events` channel of `foxglove.Event` (JSON; start = end = the keyframe's
+  time; metadata task, source, review_status, revision, index, step, t_ns) that Foxglove
+  shows on its timeline, and a metadata record `bpp.keyframes` (the sidecar summary).
+  `.mcap` sources are copied record by record (schemas, channels, messages, metadata,
+  attachments as they are); other formats (bags, ALOHA, LeRobot episodes) are re-serialized
+  from their readers' messages. LeRobot video cameras stay compressed: their MP4 packets
+  become `foxglove.CompressedVideo` messages (see `labeler.video_packets`), or JPEG
+  CompressedImage where Foxglove cannot play the codec.
 
 Outputs appear only when complete (temp name, then rename).
 """
@@ -35,9 +44,11 @@ from data_schemas.errors import BppError
 from data_schemas.readers import lerobot_meta as lrmeta
 from data_schemas.readers import open_episode
 from data_schemas.sidecar import Sidecar
-from data_schemas.writer import McapEpisodeWriter
+from labeler import foxglove as fg
 
 KEYFRAME_TOPIC = "/bpp/keyframes"
+#: `foxglove.Event` per keyframe (start = end = its time), shown on Foxglove's timeline.
+EVENT_TOPIC = "/bpp/keyframes/events"
 KEYFRAME_METADATA = "bpp.keyframes"
 
 
@@ -86,16 +97,26 @@ def keyframe_message(sc: Sidecar, i: int) -> str:
 # ---------------------------------------------------------------- files
 
 
-def _link_or_copy(src: str, dst: str) -> object:
+#: Linux FICLONE ioctl: share the source's blocks copy-on-write (btrfs, XFS, bcachefs).
+_FICLONE = 0x40049409
+
+
+def _clone_or_copy(src: str, dst: str) -> object:
+    """Copy `src` to `dst` as a new file: a copy-on-write clone where the filesystem has one,
+    else a byte copy. Never a hard link, so writing the copy cannot change the source."""
     try:
-        os.link(src, dst)
-    except OSError:
+        import fcntl
+
+        with open(src, "rb") as fi, open(dst, "wb") as fo:
+            fcntl.ioctl(fo.fileno(), _FICLONE, fi.fileno())
+        shutil.copystat(src, dst)
+    except (OSError, ImportError):
         shutil.copy2(src, dst)
     return dst
 
 
 def _replace(path: Path, data: bytes) -> None:
-    """Write `data` at `path` through a new inode (the old one may be a link to the source)."""
+    """Write `data` at `path` through a new inode (temp file, then rename)."""
     tmp = path.with_name(f".{path.name}.part")
     tmp.write_bytes(data)
     os.replace(tmp, path)
@@ -153,7 +174,7 @@ def export_lerobot(
     tmp = out.with_name(f".{out.name}.part")
     if tmp.exists():
         shutil.rmtree(tmp)
-    shutil.copytree(root, tmp, copy_function=_link_or_copy)
+    shutil.copytree(root, tmp, copy_function=_clone_or_copy)
     try:
         for f in sorted((tmp / "data").rglob("*.parquet")):
             table = pq.read_table(f)
@@ -173,6 +194,12 @@ def export_lerobot(
             _replace(f, sink.getvalue().to_pybytes())
         info["features"][col] = {"dtype": "bool", "shape": [1], "names": None}
         _replace(tmp / lrmeta.INFO, json.dumps(info, indent=4).encode())
+        stats_path = tmp / "meta" / "stats.json"
+        if stats_path.is_file():
+            stats = json.loads(stats_path.read_text())
+            n_rows = sum(pq.read_metadata(f).num_rows for f in (tmp / "data").rglob("*.parquet"))
+            stats[col] = column_stats(n_rows, len(marked), _stat_keys(stats))
+            _replace(stats_path, json.dumps(stats, indent=4).encode())
         ev = pa.Table.from_pylist(
             events,
             schema=pa.schema(
@@ -199,6 +226,37 @@ def export_lerobot(
     return out, len(events)
 
 
+def _stat_keys(stats: dict[str, Any]) -> list[str]:
+    """The statistic names the dataset's other features carry (LeRobot's: min, max, mean,
+    std, count; v3 adds q01 ... q99)."""
+    keys: dict[str, None] = {}
+    for entry in stats.values():
+        if isinstance(entry, dict):
+            keys.update(dict.fromkeys(entry))
+    return list(keys) or ["min", "max", "mean", "std", "count"]
+
+
+def column_stats(n_rows: int, n_true: int, keys: Sequence[str]) -> dict[str, list[float | int]]:
+    """Statistics of a boolean column with `n_true` of `n_rows` rows set, as LeRobot stores
+    them (each a list over the feature's one dimension; quantile `qNN` of a 0/1 variable)."""
+    p = n_true / n_rows if n_rows else 0.0
+    out: dict[str, list[float | int]] = {}
+    for k in keys:
+        if k == "min":
+            out[k] = [float(n_true == n_rows and n_rows > 0)]
+        elif k == "max":
+            out[k] = [float(n_true > 0)]
+        elif k == "mean":
+            out[k] = [p]
+        elif k == "std":
+            out[k] = [float(np.sqrt(p * (1 - p)))]
+        elif k == "count":
+            out[k] = [n_rows]
+        elif re.fullmatch(r"q\d\d", k):
+            out[k] = [float(int(k[1:]) / 100 > 1 - p)]
+    return out
+
+
 def _hf_metadata(meta: dict[bytes, bytes] | None, col: str) -> dict[bytes, bytes] | None:
     """The parquet schema metadata with the new column declared in the `huggingface` features
     (the `datasets` library checks columns against it), other keys kept."""
@@ -220,70 +278,92 @@ def _hf_metadata(meta: dict[bytes, bytes] | None, col: str) -> dict[bytes, bytes
 # ---------------------------------------------------------------- MCAP
 
 
+def event_metadata(sc: Sidecar, i: int) -> dict[str, str]:
+    """The key/value metadata of keyframe `i`'s `foxglove.Event`."""
+    k = sc.keyframes[i]
+    return {
+        "task": sc.task.name,
+        "source": k.source,
+        "review_status": sc.review.status,
+        "revision": str(sc.review.revision),
+        "index": str(i),
+        "step": str(k.step),
+        "t_ns": str(k.t_ns),
+    }
+
+
+class _McapOut:
+    """An MCAP writer that dedupes schemas and channels by content (a thin layer on mcap's)."""
+
+    def __init__(self, f: Any, profile: str, library: str) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.w = Writer(f, chunk_size=1 << 20, compression=CompressionType.NONE)
+        self.w.start(profile=profile, library=library)
+        self._schemas: dict[tuple[str, str, bytes], int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+
+    def schema(self, name: str, encoding: str, data: bytes) -> int:
+        key = (name, encoding, data)
+        if key not in self._schemas:
+            self._schemas[key] = self.w.register_schema(name, encoding, data)
+        return self._schemas[key]
+
+    def channel(
+        self, topic: str, encoding: str, schema_id: int, metadata: dict[str, str] | None = None
+    ) -> int:
+        if topic not in self._channels:
+            self._channels[topic] = self.w.register_channel(
+                topic, encoding, schema_id, metadata or {}
+            )
+        return self._channels[topic]
+
+    def add(self, cid: int, t_ns: int, data: bytes, publish_ns: int | None = None) -> None:
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        publish = t_ns if publish_ns is None else publish_ns
+        self.w.add_message(cid, log_time=t_ns, data=data, publish_time=publish, sequence=seq)
+
+    def cdr(self, topic: str, msgtype: str, t_ns: int, msg: Any) -> None:
+        if topic not in self._channels:
+            text, _ = M.TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+            self.channel(topic, "cdr", self.schema(msgtype, "ros2msg", text.encode()))
+        self.add(self._channels[topic], t_ns, bytes(M.TYPESTORE.serialize_cdr(msg, msgtype)))
+
+    def json(self, topic: str, schema: dict[str, Any], t_ns: int, data: bytes) -> None:
+        if topic not in self._channels:
+            sid = self.schema(schema["title"], fg.SCHEMA_ENCODING, fg.schema_bytes(schema))
+            self.channel(topic, fg.MESSAGE_ENCODING, sid)
+        self.add(self._channels[topic], t_ns, data)
+
+    def keyframes(self, sc: Sidecar) -> None:
+        """The `/bpp/keyframes` String channel and the `foxglove.Event` channel."""
+        for i, k in enumerate(sc.keyframes):
+            self.cdr(KEYFRAME_TOPIC, M.STRING, k.t_ns, M.string(keyframe_message(sc, i)))
+        for i, k in enumerate(sc.keyframes):
+            self.json(
+                EVENT_TOPIC,
+                fg.EVENT_SCHEMA,
+                k.t_ns,
+                fg.event(k.t_ns, k.t_ns, event_metadata(sc, i)),
+            )
+        self.w.add_metadata(KEYFRAME_METADATA, summary(sc))
+
+
 def export_mcap(episode: Path, sc: Sidecar, out: Path) -> Path:
-    """Write `episode` as MCAP at `out` with the `/bpp/keyframes` channel and metadata."""
+    """Write `episode` as MCAP at `out` with the `/bpp/keyframes` channel, the
+    `/bpp/keyframes/events` `foxglove.Event` channel and the `bpp.keyframes` metadata."""
     if out.exists():
         raise ExportError(f"{out}: already exists; remove it or pick another --dest")
-    if episode.is_file() and episode.suffix == ".mcap":
-        _copy_mcap(episode, sc, out)
-    else:
-        _convert(episode, sc, out)
-    return out
-
-
-def _string_cdr(text: str) -> bytes:
-    return bytes(M.TYPESTORE.serialize_cdr(M.string(text), M.STRING))
-
-
-def _copy_mcap(src: Path, sc: Sidecar, out: Path) -> None:
-    from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
-
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.part")
     try:
-        with open(src, "rb") as f, open(tmp, "wb") as o:
-            reader = make_reader(f)
-            w = Writer(o, chunk_size=1 << 20, compression=CompressionType.NONE)
-            header = reader.get_header()
-            w.start(profile=header.profile or "ros2", library=header.library or "bpp")
-            schema_ids: dict[int, int] = {}
-            channel_ids: dict[int, int] = {}
-            for schema, channel, msg in reader.iter_messages(log_time_order=True):
-                if channel.id not in channel_ids:
-                    sid = 0
-                    if schema is not None:
-                        if schema.id not in schema_ids:
-                            schema_ids[schema.id] = w.register_schema(
-                                schema.name, schema.encoding, schema.data
-                            )
-                        sid = schema_ids[schema.id]
-                    channel_ids[channel.id] = w.register_channel(
-                        channel.topic, channel.message_encoding, sid, dict(channel.metadata)
-                    )
-                w.add_message(
-                    channel_ids[channel.id],
-                    log_time=msg.log_time,
-                    data=msg.data,
-                    publish_time=msg.publish_time,
-                    sequence=msg.sequence,
-                )
-            text, _ = M.TYPESTORE.generate_msgdef(M.STRING, ros_version=2)
-            kid = w.register_channel(
-                KEYFRAME_TOPIC, "cdr", w.register_schema(M.STRING, "ros2msg", text.encode())
-            )
-            for i, k in enumerate(sc.keyframes):
-                data = _string_cdr(keyframe_message(sc, i))
-                w.add_message(kid, log_time=k.t_ns, data=data, publish_time=k.t_ns, sequence=i)
-            f.seek(0)
-            for m in make_reader(f).iter_metadata():
-                if m.name != KEYFRAME_METADATA:
-                    w.add_metadata(m.name, dict(m.metadata))
-            f.seek(0)
-            for a in make_reader(f).iter_attachments():
-                w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-            w.add_metadata(KEYFRAME_METADATA, summary(sc))
-            w.finish()
+        with open(tmp, "wb") as o:
+            if episode.is_file() and episode.suffix == ".mcap":
+                _copy_mcap(episode, sc, o)
+            else:
+                _convert(episode, sc, o)
             o.flush()
             os.fsync(o.fileno())
         os.replace(tmp, out)
@@ -291,33 +371,118 @@ def _copy_mcap(src: Path, sc: Sidecar, out: Path) -> None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    return out
 
 
-def _convert(src: Path, sc: Sidecar, out: Path) -> None:
-    with open_episode(src) as ep, McapEpisodeWriter(out) as w:
+def _copy_mcap(src: Path, sc: Sidecar, o: Any) -> None:
+    from mcap.reader import make_reader
+
+    ours = (KEYFRAME_TOPIC, EVENT_TOPIC)  # a re-export replaces them
+    with open(src, "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        w = _McapOut(o, header.profile or "ros2", header.library or "bpp")
+        channel_ids: dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=True):
+            if channel.topic in ours:
+                continue
+            if channel.id not in channel_ids:
+                sid = 0 if schema is None else w.schema(schema.name, schema.encoding, schema.data)
+                channel_ids[channel.id] = w.channel(
+                    channel.topic, channel.message_encoding, sid, dict(channel.metadata)
+                )
+            w.w.add_message(
+                channel_ids[channel.id],
+                log_time=msg.log_time,
+                data=msg.data,
+                publish_time=msg.publish_time,
+                sequence=msg.sequence,
+            )
+        f.seek(0)
+        for m in make_reader(f).iter_metadata():
+            if m.name != KEYFRAME_METADATA:
+                w.w.add_metadata(m.name, dict(m.metadata))
+        f.seek(0)
+        for a in make_reader(f).iter_attachments():
+            w.w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        w.keyframes(sc)
+        w.w.finish()
+
+
+def _video_streams(ep: Any) -> dict[str, list[tuple[int, bytes]]]:
+    """For a LeRobot episode: each video camera topic's frames as (log time ns, JSON
+    `foxglove.CompressedVideo` message), packets copied from the MP4 and logged at the row
+    they show. Cameras Foxglove cannot play are left out (written as JPEG by the caller)."""
+    from data_schemas.readers.lerobot import LeRobotReader, camera_topic
+    from labeler.video_packets import span_packets
+
+    reader = ep.reader
+    if not isinstance(reader, LeRobotReader):
+        return {}
+    lay = reader.layout()
+    tol = 0.5 / lay.fps
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    for key, span in sorted(lay.videos.items()):
+        topic = camera_topic(key)
+        if topic not in ep.topics:
+            continue
+        got = span_packets(span.path, span.from_s, span.to_s, tol)
+        if got is None:
+            continue
+        fmt, packets = got
+        times = ep.topics[topic].times_ns
+        rows = [int(t) for t in times]
+        frames: list[tuple[int, bytes]] = []
+        for p in packets:
+            rel_ns = (p.t_s - span.from_s) * 1e9
+            j = int(np.clip(np.searchsorted(times, rel_ns - tol * 1e9), 0, len(rows) - 1))
+            frames.append((rows[j], fg.compressed_video(rows[j], topic.strip("/"), p.data, fmt)))
+        out[topic] = frames
+    return out
+
+
+def _convert(src: Path, sc: Sidecar, o: Any) -> None:
+    from data_schemas.images import encode_jpeg
+
+    with open_episode(src) as ep:
+        w = _McapOut(o, "ros2", "bpp")
+        video = _video_streams(ep)
         # Messages go in log-time order across topics, as a recorder would have written them.
-        streams: list[tuple[int, str, str]] = []
+        streams: list[tuple[int, str, str, int]] = []
         for topic in sorted(ep.topics):
             info = ep.topics[topic]
-            if info.count:
-                streams.extend((int(t), topic, info.msgtype) for t in info.times_ns)
+            if topic in video:
+                streams.extend((t, topic, "", i) for i, (t, _) in enumerate(video[topic]))
+            elif info.count:
+                streams.extend((int(t), topic, info.msgtype, 0) for t in info.times_ns)
         streams.sort()
         by_topic: dict[str, dict[int, Any]] = {}
-        for t, topic, msgtype in streams:
+        for t, topic, msgtype, i in streams:
+            if topic in video:
+                w.json(topic, fg.COMPRESSED_VIDEO_SCHEMA, t, video[topic][i][1])
+                continue
             if topic not in by_topic or t not in by_topic[topic]:
                 times = ep.topics[topic].times_ns
                 j = int(np.searchsorted(times, t))
                 by_topic[topic] = ep.reader.fetch(topic, [int(x) for x in times[j : j + 64]])
+            msg = by_topic[topic][t]
+            if msgtype == M.IMAGE and ep.index.format == "lerobot":
+                # Decoded video Foxglove cannot play: JPEG, not raw pixels (~100x smaller).
+                msgtype, msg = M.COMPRESSED_IMAGE, _jpeg(t, msg, encode_jpeg)
             try:
-                w.write(topic, msgtype, t, by_topic[topic][t])
+                w.cdr(topic, msgtype, t, msg)
             except (KeyError, TypeError, AttributeError, ValueError) as e:
                 raise ExportError(
                     f"{src}: {topic} ({msgtype}) cannot be written as ROS 2 CDR "
                     f"({type(e).__name__}); export only MCAP sources or convert this topic"
                 ) from None
-        for i, k in enumerate(sc.keyframes):
-            w.write(KEYFRAME_TOPIC, M.STRING, k.t_ns, M.string(keyframe_message(sc, i)))
         for name, rec in ep.index.metadata.items():
             if name != KEYFRAME_METADATA:
-                w.write_metadata(name, rec)
-        w.write_metadata(KEYFRAME_METADATA, summary(sc))
+                w.w.add_metadata(name, {k: str(v) for k, v in rec.items()})
+        w.keyframes(sc)
+        w.w.finish()
+
+
+def _jpeg(t_ns: int, msg: Any, encode: Any) -> Any:
+    rgb = np.asarray(msg.data, dtype=np.uint8).reshape(int(msg.height), int(msg.width), 3)
+    return M.compressed_image(t_ns, encode(rgb), "jpeg")

@@ -1,16 +1,21 @@
 """`bpp-label export`: LeRobot copies with a keyframe column, MCAP copies with a keyframe
-channel; checked with independent readers (pyarrow; mcap + mcap_ros2)."""
+channel and a `foxglove.Event` channel; checked with independent readers (pyarrow; mcap +
+mcap_ros2; the foxglove-sdk's own Event type; PyAV decoding the exported video packets)."""
 
 from __future__ import annotations
 
 import json
 import os
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pyarrow.parquet as pq
 import pytest
+from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
+from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
 from data_schemas.readers import open_episode
@@ -101,17 +106,32 @@ def test_lerobot_copy_gets_a_keyframe_column(
     assert "already exists" in capsys.readouterr().err
 
 
+class JsonDecoderFactory(McapDecoderFactory):
+    """JSON channels (Foxglove's well-known types with a jsonschema schema)."""
+
+    def decoder_for(
+        self, message_encoding: str, schema: Schema | None
+    ) -> Callable[[bytes], Any] | None:
+        return json.loads if message_encoding == "json" else None
+
+
+EVENTS = "/bpp/keyframes/events"
+
+
 def _decoded(
-    path: Path,
+    path: Path, events: list[tuple[int, str, dict[str, Any]]] | None = None
 ) -> tuple[Counter[str], list[tuple[int, dict[str, object]]], dict[str, dict[str, str]]]:
     counts: Counter[str] = Counter()
     kfs = []
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, message, msg in reader.iter_decoded_messages():
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
+        for schema, channel, message, msg in reader.iter_decoded_messages():
             counts[channel.topic] += 1
             if channel.topic == "/bpp/keyframes":
                 kfs.append((message.log_time, json.loads(msg.data)))
+            if channel.topic == EVENTS and events is not None:
+                assert schema is not None
+                events.append((message.log_time, schema.name, msg))
         f.seek(0)
         meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
     return counts, kfs, meta
@@ -128,8 +148,26 @@ def test_mcap_copy_gets_a_keyframe_channel_and_metadata(tmp_path: Path) -> None:
         )
         == 0
     )
-    counts, kfs, meta = _decoded(dest / "ep_3.mcap")
-    assert counts == src_counts + Counter({"/bpp/keyframes": 2})
+    events: list[tuple[int, str, dict[str, Any]]] = []
+    counts, kfs, meta = _decoded(dest / "ep_3.mcap", events)
+    assert counts == src_counts + Counter({"/bpp/keyframes": 2, EVENTS: 2})
+    assert [(t, name) for t, name, _ in events] == [
+        (NS, "foxglove.Event"),
+        (2 * NS, "foxglove.Event"),
+    ]
+    # The message is the foxglove-sdk's Event: start = end = the keyframe time, metadata.
+    fox = pytest.importorskip("foxglove.messages")
+    for t, _, ev in events:
+        assert ev["start_time"] == ev["end_time"] == {"sec": t // NS, "nsec": t % NS}
+        md = {kv["key"]: kv["value"] for kv in ev["metadata"]}
+        assert md["task"] == TASK and md["source"] == "vlm"
+        assert md["review_status"] == "unreviewed" and md["revision"] == "0"
+        sdk = fox.Event(
+            start_time=fox.Timestamp(**ev["start_time"]),
+            end_time=fox.Timestamp(**ev["end_time"]),
+            metadata=[fox.KeyValuePair(**kv) for kv in ev["metadata"]],
+        )
+        assert sdk.encode()  # every field name is one the SDK's schema has
     assert [(t, k["t_ns"], k["task"]) for t, k in kfs] == [(NS, NS, TASK), (2 * NS, 2 * NS, TASK)]
     assert meta["bpp.keyframes"]["n_keyframes"] == "2"
     assert json.loads(meta["bpp.keyframes"]["keyframes_t_ns"]) == [NS, 2 * NS]
@@ -149,7 +187,7 @@ def test_bags_convert_to_mcap(tmp_path: Path, fmt: Format) -> None:
     counts, kfs, _ = _decoded(dest / "ep.mcap")
     with open_episode(src) as a, open_episode(dest / "ep.mcap") as b:
         assert counts == Counter({t: i.count for t, i in a.topics.items()}) + Counter(
-            {"/bpp/keyframes": 1}
+            {"/bpp/keyframes": 1, EVENTS: 1}
         )
         cam = a.image_topics()[0]
         t = int(a.topics[cam].times_ns[5])
@@ -172,6 +210,7 @@ def test_aloha_episode_exports_as_mcap(tmp_path: Path) -> None:
             "/joint_states": 60,
             "/action": 60,
             "/bpp/keyframes": 1,
+            EVENTS: 1,
         }
     )
     assert kfs[0][0] == NS // 2 and meta["aloha.episode"]["compress"] == "true"
@@ -208,3 +247,88 @@ def test_missing_or_stale_sidecar_is_reported(
     assert (
         label_main(["export", str(src), "--task", "nope", "--to", "mcap", "--dest", str(dest)]) == 2
     )
+
+
+def test_editing_the_lerobot_copy_leaves_the_source_byte_identical(tmp_path: Path) -> None:
+    root = write_lerobot(tmp_path / "src" / "ds", LeRobotSpec(version="v3.0"))
+    stats = {
+        "observation.state": {
+            "min": [0.0],
+            "max": [1.0],
+            "mean": [0.5],
+            "std": [0.1],
+            "count": [60],
+            "q01": [0.0],
+            "q99": [1.0],
+        },
+    }
+    (root / "meta/stats.json").write_text(json.dumps(stats))
+    out = tmp_path / "sidecars"
+    write_keyframes(root / "episode_000000", TASK, (NS, 2 * NS), out, root)
+    write_keyframes(root / "episode_000001", TASK, (NS,), out, root)
+    before = {k: v[0] for k, v in _files(root).items()}
+    dest = tmp_path / "export"
+    args = ["export", str(root), "--task", TASK, "--to", "lerobot", "--dest", str(dest)]
+    assert label_main([*args, "--out", str(out)]) == 0
+    copy = dest / "ds"
+    for p in copy.rglob("*"):  # every file of the copy is its own inode
+        if p.is_file():
+            src = root / p.relative_to(copy)
+            assert not src.exists() or not os.path.samefile(p, src)
+            assert p.stat().st_nlink == 1
+    # Edit the copy in place (as a user's script would: open for update, write over bytes).
+    for p in sorted(copy.rglob("*.mp4")) + sorted((copy / "data").rglob("*.parquet")):
+        with open(p, "r+b") as f:
+            f.seek(100)
+            f.write(b"edited!")
+    assert {k: v[0] for k, v in _files(root).items()} == before
+    # stats.json: the new column next to the old entries, with the same statistics.
+    new = json.loads((copy / "meta/stats.json").read_text())
+    assert new["observation.state"] == stats["observation.state"]
+    assert set(new[COL]) == {"min", "max", "mean", "std", "count", "q01", "q99"}
+    assert new[COL]["count"] == [60] and new[COL]["max"] == [1.0] and new[COL]["min"] == [0.0]
+    assert new[COL]["mean"] == pytest.approx([3 / 60])
+    assert new[COL]["q01"] == [0.0] and new[COL]["q99"] == [1.0]  # 3 of 60 rows: top 5%
+
+
+@pytest.mark.parametrize(("codec", "fmt"), [("libsvtav1", "av1"), ("libx264", "h264")])
+def test_lerobot_video_exports_as_compressed_video_packets(
+    tmp_path: Path, codec: str, fmt: str
+) -> None:
+    import av
+
+    spec = LeRobotSpec(
+        version="v3.0", episodes=1, codec=codec, size=(96, 128), textured=True, duration_s=3.0
+    )
+    root = write_lerobot(tmp_path / "ds", spec)
+    write_keyframes(root / "episode_000000", TASK, (NS,))
+    dest = tmp_path / "out"
+    args = ["export", str(root / "episode_000000"), "--task", TASK, "--to", "mcap"]
+    assert label_main([*args, "--dest", str(dest)]) == 0
+    mcap_path = dest / "episode_000000.mcap"
+    source_bytes = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    assert mcap_path.stat().st_size <= 3 * source_bytes
+    frames: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
+        for schema, channel, message, msg in reader.iter_decoded_messages():
+            if schema is not None and schema.name == "foxglove.CompressedVideo":
+                frames.setdefault(channel.topic, []).append((message.log_time, msg))
+    assert sorted(frames) == ["/cam_high", "/cam_left_wrist"]
+    with open_episode(root / "episode_000000") as ep:
+        rows = [int(t) for t in ep.step_times()]
+        first = ep.frames("/cam_high", [rows[0]])[rows[0]].rgb()
+    cam = frames["/cam_high"]
+    assert [t for t, _ in cam] == rows  # one packet per row, logged at the row's time
+    assert {m["format"] for _, m in cam} == {fmt}
+    assert cam[0][1]["timestamp"] == {"sec": 0, "nsec": 0}
+    # The packets alone (no MP4 around them) decode: a fresh decoder, message by message.
+    import base64
+
+    dec: Any = av.CodecContext.create(fmt if fmt != "av1" else "libdav1d", "r")
+    decoded = []
+    for _, m in cam:
+        decoded.extend(dec.decode(av.Packet(base64.b64decode(m["data"]))))
+    decoded.extend(dec.decode(None))
+    assert len(decoded) == len(rows)
+    assert (decoded[0].to_ndarray(format="rgb24") == first).all()
