@@ -5,6 +5,10 @@ Layout: the control panel (right) holds the episode picker, playback, keyframe e
 On the left, one panel shows every camera of the episode at the slider time and one beside
 it the images that query sent (previous and current frame per detector camera).
 
+Every action has a hotkey (`viewer.keys.HOTKEYS`, registered with viser's command palette and
+listed in the "Keys" folder): Space play/pause, ←/→ one frame, Shift+←/→ previous/next
+keyframe, K add, Delete remove the nearest keyframe, A accept, N next unreviewed.
+
 Slider moves are coalesced: while a frame set is being sent, newer slider values replace
 older pending ones, so a fast scrub never queues stale work.
 """
@@ -29,6 +33,7 @@ from viser._messages import GuiSliderMark
 from data_schemas.errors import BppError
 from data_schemas.images import encode_jpeg
 from data_schemas.tasks import Task
+from viewer import keys
 from viewer.catalog import Catalog, Entry
 from viewer.frames import CameraFrame, EpisodePool, FrameSource
 from viewer.plot import answers_svg, legend_html
@@ -120,6 +125,8 @@ class ClientView:
             self.nudge_back_btn = gui.add_button("◀ Nudge")
             self.nudge_fwd_btn = gui.add_button("Nudge ▶")
             self.last_action = gui.add_html("")
+        with gui.add_folder("Keys", expand_by_default=False):
+            self.keys_help = gui.add_html(keys.help_html())
         with gui.add_folder("Why the VLM said so"):
             self.plot = gui.add_html("")
             gui.add_html(legend_html())
@@ -140,9 +147,55 @@ class ClientView:
         self.pause_btn.on_click(lambda _: self._set_playing(False))
         self.speed.on_update(self._on_speed)
         self.slider.on_update(lambda ev: self.request_seek(float(ev.target.value)))
+        self._register_hotkeys()
         first = self.app.catalog.lookup(self._label_to_key[labels[0]])
         if first is not None:
             self.open(first)
+
+    def _register_hotkeys(self) -> None:
+        gui = self.client.gui
+        for h in keys.HOTKEYS:
+            cmd = gui.add_command(h.label, description=h.shown, hotkey=h.key, modifier=h.modifier)
+            cmd.on_trigger(self._trigger(h.action))
+
+    def _trigger(self, action: keys.Action) -> Callable[[Any], None]:
+        return lambda _: self.hotkey(action)
+
+    def hotkey(self, action: keys.Action) -> None:
+        """Do what the key bound to `action` does (also called by tests and benchmarks)."""
+        if action == "play_pause":
+            self._set_playing(not self.session.playing)
+        elif action in ("prev_frame", "next_frame"):
+            self._step_frame(-1 if action == "prev_frame" else 1)
+        elif action in ("prev_keyframe", "next_keyframe"):
+            self._step_keyframe(-1 if action == "prev_keyframe" else 1)
+        elif action == "next_unreviewed":
+            self._next_unreviewed()
+        elif action in ("add", "delete", "accept"):
+            self._edit(action)
+
+    def _move_slider(self, t_s: float | None) -> None:
+        if t_s is not None:
+            self.session.playing = False
+            _assign(self.slider, round(min(t_s, float(self.slider.max)), 2))
+
+    def _step_frame(self, direction: Literal[-1, 1]) -> None:
+        s = self.session
+        src = s.source
+        if src is None or not src.cameras:
+            return
+        times = src.episode.topics[src.cameras[0]].times_ns
+        t_ns = s.start_ns + round(float(self.slider.value) * 1e9)
+        self._move_slider(keys.frame_step(times, t_ns, s.start_ns, direction))
+
+    def _step_keyframe(self, direction: Literal[-1, 1]) -> None:
+        s = self.session
+        sc = s.sidecar
+        if sc is None or not sc.keyframes:
+            self._report(Outcome("refused", "this episode has no keyframes"))
+            return
+        kfs = [k.t_ns for k in sc.keyframes]
+        self._move_slider(keys.keyframe_step(kfs, float(self.slider.value), s.start_ns, direction))
 
     def _labels(self) -> list[str]:
         cat = self.app.catalog

@@ -214,3 +214,59 @@ def test_screenshot_is_not_blank(browser: Browser, review, tmp_path: Path):
     (tmp_path / "viewer.png").write_bytes(png)
     if os.environ.get("BPP_WRITE_DOCS") == "1":
         DOCS_SHOT.write_bytes(png)
+
+
+def test_hotkeys_review_an_episode_without_the_mouse(browser: Browser, review):
+    url, root = review
+    page = _open(browser, url, [])
+    sc_path = root / f"ep_a.mcap.{TASK}.keyframes.json"
+    page.get_by_text("query 1/9").wait_for()
+    box = page.locator("input.mantine-NumberInput-input").first
+
+    def at(seconds: float) -> Callable[[], bool]:
+        return lambda: abs(float(box.input_value() or -1) - seconds) < 1e-6
+
+    # The page lists the keys.
+    table = page.locator("[data-hotkeys]")
+    assert table.count() == 1
+    for shown in ("Space", "←", "→", "Shift+←", "Shift+→", "K", "Delete", "A", "N"):
+        assert f"<kbd>{shown}</kbd>" in table.inner_html()
+    keys = page.keyboard
+    keys.press("ArrowRight")  # 10 Hz cameras: one frame is 0.1 s
+    _wait_for(at(0.1), "one frame forward")
+    keys.press("ArrowRight")
+    _wait_for(at(0.2), "another frame forward")
+    keys.press("ArrowLeft")
+    _wait_for(at(0.1), "one frame back")
+    keys.press("Shift+ArrowRight")  # keyframes of ep_a: 2 s and 7 s
+    _wait_for(at(2.0), "the first keyframe")
+    page.get_by_text("query 3/9 at 2.00 s").wait_for()
+    keys.press("Shift+ArrowRight")
+    _wait_for(at(7.0), "the second keyframe")
+    keys.press("Shift+ArrowLeft")
+    _wait_for(at(2.0), "back to the first keyframe")
+    keys.press("Delete")
+    sc = _wait_for(_revision(sc_path, 1), "the deletion on disk")
+    assert [k.t_ns for k in sc.keyframes] == [SEC + 7 * SEC]
+    for _ in range(3):
+        keys.press("ArrowRight")
+    _wait_for(at(2.3), "three frames later")
+    keys.press("k")
+    sc = _wait_for(_revision(sc_path, 2), "the added keyframe on disk")
+    assert [(k.t_ns, k.source) for k in sc.keyframes] == [
+        (SEC + 2_300_000_000, "human"),
+        (SEC + 7 * SEC, "vlm"),
+    ]
+    keys.press("a")
+    sc = _wait_for(_revision(sc_path, 3), "the acceptance on disk")
+    assert sc.review.status == "accepted"
+    assert [e.op for e in sc.review.history] == ["delete", "add", "accept"]
+    keys.press("n")
+    _wait_for(lambda: _episode_value(page).startswith("ep_b.mcap"), "the next unreviewed")
+    _wait_for(at(0.0), "the new episode at its start")
+    keys.press("Space")
+    _wait_for(lambda: float(box.input_value() or 0) >= 0.3, "playback to start")
+    keys.press("Space")
+    before = box.input_value()
+    time.sleep(0.5)
+    assert box.input_value() == before  # paused

@@ -1,0 +1,95 @@
+"""Review hotkeys: the key table (DESIGN.md "Review hotkeys") and where each move lands.
+
+The targets are pure functions of the slider position, frame times and keyframe times, so
+they are tested without a browser; `viewer.app` registers the table with viser's
+`gui.add_command(label, hotkey=..., modifier=...)` and lists it in the page.
+
+Slider positions are seconds from the episode start on the slider's 0.01 s grid. A frame or
+keyframe at time t is reached at the first grid point at or after t, so the frame shown there
+(the newest at or before the slider time) is that one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+Action = Literal[
+    "play_pause",
+    "prev_frame",
+    "next_frame",
+    "prev_keyframe",
+    "next_keyframe",
+    "add",
+    "delete",
+    "accept",
+    "next_unreviewed",
+]
+#: The slider's resolution, ns (0.01 s).
+GRID_NS = 10_000_000
+
+
+@dataclass(frozen=True)
+class Hotkey:
+    """One binding: viser's key and modifier names, and how the page shows it."""
+
+    action: Action
+    label: str
+    key: Literal["space", "arrowleft", "arrowright", "K", "delete", "A", "N"]
+    modifier: Literal["shift"] | None
+    shown: str
+
+
+HOTKEYS: tuple[Hotkey, ...] = (
+    Hotkey("play_pause", "Play / pause", "space", None, "Space"),
+    Hotkey("prev_frame", "Previous frame", "arrowleft", None, "←"),
+    Hotkey("next_frame", "Next frame", "arrowright", None, "→"),
+    Hotkey("prev_keyframe", "Previous keyframe", "arrowleft", "shift", "Shift+←"),
+    Hotkey("next_keyframe", "Next keyframe", "arrowright", "shift", "Shift+→"),
+    Hotkey("add", "Add keyframe at the slider", "K", None, "K"),
+    Hotkey("delete", "Delete the nearest keyframe", "delete", None, "Delete"),
+    Hotkey("accept", "Accept the episode", "A", None, "A"),
+    Hotkey("next_unreviewed", "Next unreviewed episode", "N", None, "N"),
+)
+
+
+def slider_at(t_ns: int, start_ns: int) -> float:
+    """The first slider position (s, 0.01 s grid) at or after time `t_ns`."""
+    return -(-max(0, t_ns - start_ns) // GRID_NS) * GRID_NS / 1e9
+
+
+def frame_step(
+    times_ns: np.ndarray, t_ns: int, start_ns: int, direction: Literal[-1, 1]
+) -> float | None:
+    """Slider position of the frame after (1) or before (-1) the one shown at `t_ns`
+    (`times_ns`: (N,) int64 sorted frame log times, ns); None at either end."""
+    shown = int(np.searchsorted(times_ns, t_ns, side="right")) - 1
+    j = shown + direction
+    if direction < 0 and shown < 0:
+        return None
+    if j < 0 or j >= len(times_ns):
+        return None
+    return slider_at(int(times_ns[j]), start_ns)
+
+
+def keyframe_step(
+    keyframes_ns: Sequence[int], slider_s: float, start_ns: int, direction: Literal[-1, 1]
+) -> float | None:
+    """Slider position of the nearest keyframe strictly after (1) or before (-1) the slider
+    position `slider_s`; None when there is none that way."""
+    positions = sorted(slider_at(t, start_ns) for t in keyframes_ns)
+    eps = GRID_NS / 2e9
+    if direction > 0:
+        return next((p for p in positions if p > slider_s + eps), None)
+    return next((p for p in reversed(positions) if p < slider_s - eps), None)
+
+
+def help_html() -> str:
+    """The key table shown in the page."""
+    rows = "".join(f"<tr><td><kbd>{h.shown}</kbd></td><td>{h.label}</td></tr>" for h in HOTKEYS)
+    return (
+        f'<table data-hotkeys style="font: 12px sans-serif; border-spacing: 8px 2px">{rows}</table>'
+    )
