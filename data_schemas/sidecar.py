@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -21,7 +23,8 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from data_schemas.errors import SidecarConflict, SidecarError
-from data_schemas.files import atomic_write
+from data_schemas.files import NotRegularFile, atomic_write, read_regular
+from data_schemas.tasks import check_task_name
 
 SCHEMA = "bpp.keyframes/1"
 Answer = Literal["yes", "no", "unknown"]
@@ -134,8 +137,10 @@ def sidecar_path(
 
     Next to the episode by default (for a bag folder `ep_7/`, `ep_7.<task>.keyframes.json`
     beside it). With `out_dir`, under it, mirroring the episode's path relative to `root`.
+    `task` must be a safe task name (`data_schemas.tasks.check_task_name`): it is part of
+    the file name, never a path.
     """
-    name = f"{episode_path.name}.{task}.keyframes.json"
+    name = f"{episode_path.name}.{check_task_name(task)}.keyframes.json"
     if out_dir is None:
         return episode_path.parent / name
     rel_parent = Path()
@@ -361,9 +366,15 @@ def _edit(c: _Check, v: Any, i: int) -> Edit:
 
 
 def load(path: Path) -> Sidecar:
-    """Read and validate a sidecar file. Raises `SidecarError` (also for unreadable files)."""
+    """Read and validate a sidecar file. Raises `SidecarError` (also for unreadable files).
+
+    Only a regular file is read: a FIFO or device under a sidecar's name is refused at once
+    (reading it would block forever).
+    """
     try:
-        data = path.read_bytes()
+        data = read_regular(path)
+    except NotRegularFile as e:
+        raise SidecarError(f"{path}: {e.strerror}; remove it (a sidecar is a JSON file)") from None
     except OSError as e:
         raise SidecarError(f"{path}: cannot read ({e.strerror})") from None
     return loads(data, str(path))
@@ -388,7 +399,11 @@ def locked(path: Path) -> Iterator[None]:
     can own them then).
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path.parent / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    lock = path.parent / LOCK_NAME
+    try:  # 0666 less the umask: teammates who may write the sidecars may take the lock
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    except PermissionError:  # made by someone else, not writable by us: flock needs no write
+        fd = os.open(lock, os.O_RDONLY | os.O_CLOEXEC)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         for stale in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
@@ -446,19 +461,107 @@ def overwrite(path: Path, sc: Sidecar) -> Sidecar:
         return out
 
 
-def overwrite_with(path: Path, build: Callable[[Sidecar | None], Sidecar]) -> Sidecar:
+def backup_path(path: Path, revision: int | None) -> Path:
+    """Where a forced relabel keeps the file it replaced: beside it, named by revision."""
+    tag = f"rev{revision}" if revision is not None else "unreadable"
+    return path.with_name(f"{path.name}.{tag}.bak")
+
+
+@dataclass(frozen=True)
+class Overwritten:
+    """What `overwrite_with` wrote, and where the replaced file was kept (None: not kept)."""
+
+    sidecar: Sidecar
+    backup: Path | None
+    replaced_review: bool
+
+
+def overwrite_with(path: Path, build: Callable[[Sidecar | None], Sidecar]) -> Overwritten:
     """`overwrite`, but built from what is on disk under the lock (labeler `--force`).
 
     `build` gets the sidecar on disk now (None when missing or corrupt), so a save made
-    since the caller last read the file is seen, not silently replaced.
+    since the caller last read the file is seen, not silently replaced. A human-reviewed or
+    unreadable file is first copied to `backup_path` (same mode), so no review is lost to a
+    forced relabel; a vlm-only sidecar is simply replaced.
     """
     with locked(path):
+        raw: bytes | None
         try:
-            current = load(path) if path.exists() else None
-        except SidecarError:
-            current = None
+            raw = read_regular(path)
+        except FileNotFoundError:
+            raw = None
+        except OSError:  # a FIFO or unreadable file: replace it; nothing of ours to keep
+            raw = None
+        current: Sidecar | None = None
+        broken = False
+        if raw is not None:
+            try:
+                current = loads(raw, str(path))
+            except SidecarError:
+                broken = True
+        backup = None
+        if raw is not None and (broken or (current is not None and current.human_reviewed)):
+            backup = backup_path(path, None if current is None else current.review.revision)
+            atomic_write(backup, raw)
+            with contextlib.suppress(OSError):
+                os.chmod(backup, os.stat(path).st_mode & 0o7777)
         out = build(current)
         new_rev = 0 if current is None else current.review.revision + 1
         out = dataclasses.replace(out, review=dataclasses.replace(out.review, revision=new_rev))
         atomic_write(path, dumps(out).encode())
-        return out
+        return Overwritten(out, backup, current is not None and current.human_reviewed)
+
+
+class EpisodeLeases:
+    """Per-episode leases, so two labeling runs on one folder never pay for one episode twice.
+
+    A lease is a POSIX record lock on one byte of a hidden per-folder file
+    (`.bpp-leases.lock`), at an offset taken from the sidecar's name: one file per folder
+    however many episodes, released by the kernel when the process dies (no stale leases).
+    Record locks belong to the process, so this object keeps each folder's file open until
+    `close` (closing any descriptor of the file would drop every lease on it).
+    """
+
+    NAME = ".bpp-leases.lock"
+
+    def __init__(self) -> None:
+        self._fds: dict[Path, int] = {}
+        self._held: set[Path] = set()
+
+    @staticmethod
+    def _offset(sidecar: Path) -> int:
+        return int.from_bytes(hashlib.sha256(sidecar.name.encode()).digest()[:7], "big")
+
+    def _fd(self, folder: Path) -> int:
+        fd = self._fds.get(folder)
+        if fd is None:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd = os.open(folder / self.NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            self._fds[folder] = fd
+        return fd
+
+    def try_acquire(self, sidecar: Path) -> bool:
+        """Take the lease of the episode whose sidecar is `sidecar`; False if another run has it."""
+        if sidecar in self._held:
+            return True
+        fd = self._fd(sidecar.parent)
+        try:
+            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB, 1, self._offset(sidecar))
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EACCES):
+                return False
+            raise
+        self._held.add(sidecar)
+        return True
+
+    def release(self, sidecar: Path) -> None:
+        if sidecar in self._held:
+            self._held.discard(sidecar)
+            fd = self._fds[sidecar.parent]
+            fcntl.lockf(fd, fcntl.LOCK_UN, 1, self._offset(sidecar))
+
+    def close(self) -> None:
+        for fd in self._fds.values():
+            os.close(fd)
+        self._fds.clear()
+        self._held.clear()

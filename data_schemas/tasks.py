@@ -17,12 +17,33 @@ signal = "pouring"       # optional: ground-truth signal the stub reads
 from __future__ import annotations
 
 import hashlib
+import math
+import re
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from data_schemas.errors import TaskError
+from data_schemas.files import read_regular
+
+#: What a task name may be: it becomes part of every sidecar's file name
+#: (`<episode>.<task>.keyframes.json`), so never a path, a dot or a separator.
+TASK_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
+#: A task file larger than this is not a task file.
+MAX_TASK_FILE_BYTES = 1 << 20
+
+
+def check_task_name(name: object, where: str = "task") -> str:
+    """`name` if it is a safe task identifier (`[a-z][a-z0-9_]*`, at most 64), else `TaskError`."""
+    if not isinstance(name, str) or TASK_NAME.fullmatch(name) is None:
+        shown = repr(name)[:80]
+        raise TaskError(
+            f"{where}: task name {shown} is not allowed; use lower-case letters, digits and "
+            "underscores, starting with a letter (e.g. 'pour_water')"
+        )
+    return name
+
 
 #: The instruction appended to every prompt so answers are easy to parse.
 ANSWER_FORMAT = "Reply with exactly one word: YES or NO."
@@ -165,9 +186,13 @@ def get_task(name: str, task_file: Path | None = None) -> Task:
 def load_task_file(path: Path) -> Task:
     """Read a custom task from TOML (a `[task]` table). Raises `TaskError`."""
     try:
-        doc = tomllib.loads(path.read_text())
+        raw = read_regular(path, MAX_TASK_FILE_BYTES + 1)
     except OSError as e:
         raise TaskError(f"{path}: cannot read task file ({e.strerror})") from None
+    if len(raw) > MAX_TASK_FILE_BYTES:
+        raise TaskError(f"{path}: larger than {MAX_TASK_FILE_BYTES} bytes; not a task file")
+    try:
+        doc = tomllib.loads(raw.decode())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise TaskError(f"{path}: not valid TOML ({e})") from None
     table = doc.get("task", doc)
@@ -184,6 +209,7 @@ def task_from_dict(d: dict[str, Any], where: str) -> Task:
     for key in ("name", "prompt"):
         if not isinstance(d.get(key), str) or not d[key].strip():
             raise TaskError(f"{where}: task needs a non-empty string {key!r}")
+    check_task_name(d["name"], where)
     kw: dict[str, Any] = dict(d)
     if "cameras" in kw:
         cams = kw["cameras"]
@@ -191,10 +217,13 @@ def task_from_dict(d: dict[str, Any], where: str) -> Task:
             raise TaskError(f"{where}: cameras must be a non-empty list of strings")
         kw["cameras"] = tuple(cams)
     for key in ("rate_hz", "history_horizon_s", "history_stride_s"):
-        if key in kw and (not isinstance(kw[key], int | float) or kw[key] <= 0):
-            raise TaskError(f"{where}: {key} must be a positive number")
+        v = kw.get(key, 1.0)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < math.inf:
+            raise TaskError(f"{where}: {key} must be a positive finite number, got {v!r}")
     if "max_keyframes" in kw and (
-        not isinstance(kw["max_keyframes"], int) or kw["max_keyframes"] < 1
+        isinstance(kw["max_keyframes"], bool)
+        or not isinstance(kw["max_keyframes"], int)
+        or kw["max_keyframes"] < 1
     ):
         raise TaskError(f"{where}: max_keyframes must be a positive integer")
     for key in ("use_previous", "sim"):

@@ -1,26 +1,34 @@
 """`bpp-label`: label episodes with VLM keyframes and write sidecars.
 
 Exit status: 0 every episode labeled completely (or up to date); 1 some episode failed, is
-incomplete or conflicted (the others are still written), or the run was stopped; 2 usage error.
+incomplete or conflicted (the others are still written), or the run was stopped; 2 usage error;
+130/143 interrupted by SIGINT/SIGTERM (one line and the summary of what was done; what was
+answered is written, and the same command goes on from there).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
+import math
+import os
+import signal
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from types import FrameType
 
 from data_schemas.errors import BppError
 from data_schemas.readers import find_episodes
 from data_schemas.tasks import get_task
 from labeler.cache import ResponseCache, default_cache_path
-from labeler.engine import LabelConfig, Labeler, RunStopped
+from labeler.engine import EpisodeResult, LabelConfig, Labeler, RunStopped
 from labeler.executors.gate import Gate
-from labeler.report import summary
+from labeler.report import printable, summary
 from labeler.vlm import BackendConfig, api_key_from_env, backend_names, make_backend
 
 
@@ -173,8 +181,70 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _usage_error(msg: str) -> int:
-    print(f"bpp-label: error: {msg}", file=sys.stderr)
+    print(f"bpp-label: error: {printable(msg)}", file=sys.stderr)
     return 2
+
+
+class _Terminated(BaseException):
+    """SIGTERM arrived outside the labeling loop (which handles it itself)."""
+
+
+def _on_sigterm(_signum: int, _frame: FrameType | None) -> None:
+    raise _Terminated
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM raises `_Terminated` (instead of a silent death) while the CLI runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _finite(v: float | None) -> bool:
+    return v is None or math.isfinite(v)
+
+
+def check_flags(args: argparse.Namespace) -> str | None:
+    """The first flag value that cannot work, as a message naming the fix; None if all can.
+
+    Checked before anything is read or sent, so a typo never costs a request.
+    """
+    for name, v in (("--concurrency", args.concurrency), ("--retries", args.retries + 1)):
+        if v < 1:
+            return f"{name} must be positive"
+    if args.rate is not None and not (_finite(args.rate) and args.rate > 0):
+        return f"--rate {args.rate}: must be positive (queries per second)"
+    if args.rpm is not None and not (_finite(args.rpm) and args.rpm >= 1):
+        return (
+            f"--rpm {args.rpm}: must be at least 1 request per minute (leave it out for no "
+            "limit; --rpd N caps requests per day)"
+        )
+    if not (_finite(args.timeout) and args.timeout > 0):
+        return f"--timeout {args.timeout}: must be positive (seconds)"
+    if not (_finite(args.poll_interval) and args.poll_interval > 0):
+        return f"--poll-interval {args.poll_interval}: must be positive (seconds)"
+    if args.max_image_side is not None and args.max_image_side < 16:
+        return f"--max-image-side {args.max_image_side}: must be at least 16 pixels"
+    for name, v in (("--stub-fpr", args.stub_fpr), ("--stub-fnr", args.stub_fnr)):
+        if not (_finite(v) and 0.0 <= v <= 1.0):
+            return f"{name} {v}: must be a probability between 0 and 1"
+    if not (_finite(args.stub_latency) and args.stub_latency >= 0):
+        return f"--stub-latency {args.stub_latency}: must be a non-negative number of seconds"
+    if args.out is not None and not args.dry_run:
+        folder = args.out
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        if not folder.is_dir():
+            return f"--out {args.out}: {folder} is a file, not a folder; pass a folder"
+        if not os.access(folder, os.W_OK | os.X_OK):
+            return f"--out {args.out}: {folder} is read-only; pass a folder you can write"
+    return None
 
 
 #: `bpp-label SUBCOMMAND ...`: other jobs on labeled episodes, each a module with `main(argv)`.
@@ -185,6 +255,19 @@ SUBCOMMANDS: dict[str, str] = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        with _sigterm_raises():
+            return _main(argv)
+    except (KeyboardInterrupt, _Terminated) as e:
+        sig = signal.SIGTERM if isinstance(e, _Terminated) else signal.SIGINT
+        print(
+            f"bpp-label: interrupted by {sig.name} before labeling began; nothing was written",
+            file=sys.stderr,
+        )
+        return 128 + sig
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in SUBCOMMANDS:
         import importlib
@@ -205,13 +288,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         task = get_task(args.task, args.task_file)
     except BppError as e:
         return _usage_error(str(e))
-    for name, v in (("--concurrency", args.concurrency), ("--retries", args.retries + 1)):
-        if v < 1:
-            return _usage_error(f"{name} must be positive")
-    if args.rate is not None and args.rate <= 0:
-        return _usage_error("--rate must be positive")
-    if args.timeout <= 0:
-        return _usage_error("--timeout must be positive")
+    problem = check_flags(args)
+    if problem is not None:
+        return _usage_error(problem)
+    args.camera = list(dict.fromkeys(args.camera))  # a camera named twice is shown once
     cfg_b = BackendConfig(
         model=args.model,
         base_url=args.base_url,
@@ -231,7 +311,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     items: list[tuple[Path, Path]] = list(found.episodes)
     errors: list[str] = list(found.problems)
     for msg in errors:
-        print(f"error: {msg}", file=sys.stderr)
+        print(f"error: {printable(msg)}", file=sys.stderr)
     if not items:
         print("bpp-label: no episodes found", file=sys.stderr)
         return 1
@@ -250,14 +330,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         episode_window=max(4, args.concurrency // 4),
     )
+    cache = None
+    if not args.no_cache and backend.cacheable:
+        try:  # checked (read and write) before anything is sent
+            cache = ResponseCache(args.cache or default_cache_path())
+        except BppError as e:
+            return _usage_error(str(e))
     if args.executor != "local" or args.batch or args.rpd is not None or args.spread_days:
         from labeler.executors.dispatch import run_scaled
 
+        if cache is not None:
+            cache.close()  # the scaled paths open their own
         return run_scaled(args, cfg, cfg_b, backend, items, bool(errors))
-    cache = None
-    if not args.no_cache and backend.cacheable:
-        cache = ResponseCache(args.cache or default_cache_path())
-    return asyncio.run(_run(cfg, backend, cache, items, args.quiet, bool(errors)))
+    return asyncio.run(
+        _run(cfg, backend, cache, items, args.quiet, bool(errors), base_url=args.base_url)
+    )
 
 
 async def _run(
@@ -268,6 +355,7 @@ async def _run(
     quiet: bool,
     had_errors: bool,
     gate: Gate | None = None,
+    base_url: str | None = None,
 ) -> int:
     from tqdm import tqdm
 
@@ -287,24 +375,31 @@ async def _run(
     labeler = Labeler(cfg, backend, cache, on_query=bar.update, on_planned=planned, gate=gate)  # type: ignore[arg-type]
     t0 = time.monotonic()
     stopped: str | None = None
-    results = []
-    try:
-        results = await labeler.run(items)
-    except RunStopped as e:
-        stopped = str(e)
-    finally:
-        bar.close()
-        await backend.aclose()  # type: ignore[attr-defined]
-        if cache is not None:
-            cache.close()
+    results: list[EpisodeResult] = []
+    got: list[int] = []  # the signal that interrupted the run
+    with _signals_stop(labeler, got):
+        try:
+            results = await labeler.run(items)
+        except RunStopped as e:
+            stopped = str(e)
+        except asyncio.CancelledError:  # a second signal: stop at once
+            if not got:
+                raise
+        finally:
+            bar.close()
+            await backend.aclose()  # type: ignore[attr-defined]
+            if cache is not None:
+                cache.close()
     wall = time.monotonic() - t0
     if stopped is not None:
-        print(f"error: run stopped: {stopped}", file=sys.stderr)
+        print(f"error: run stopped: {printable(stopped)}", file=sys.stderr)
         return 1
+    if got:
+        return _report_interrupted(got[0], results, cfg, labeler, wall, items)
     for r in results:
         if r.status in ("failed", "conflict", "incomplete") and r.message:
             print(
-                f"{'error' if r.status != 'incomplete' else 'warning'}: {r.message}",
+                f"{'error' if r.status != 'incomplete' else 'warning'}: {printable(r.message)}",
                 file=sys.stderr,
             )
     print(
@@ -317,10 +412,108 @@ async def _run(
             labeler.stats.retries,
         )
     )
-    if labeler.stopped is not None:  # the daily quota: the rest waits for a later run
-        print(f"error: stopped early: {labeler.stopped}", file=sys.stderr)
+    if labeler.stopped is not None:  # quota, cache fault, dead server: the rest waits
+        cause = _connect_cause(base_url) if labeler.server_unreachable else None
+        print(
+            f"error: stopped early: {printable(labeler.stopped)}"
+            + (f" ({printable(cause)})" if cause else ""),
+            file=sys.stderr,
+        )
     bad = had_errors or any(r.status in ("failed", "conflict", "incomplete") for r in results)
     return 1 if bad else 0
+
+
+@contextlib.contextmanager
+def _signals_stop(labeler: Labeler, got: list[int]) -> Iterator[None]:
+    """SIGINT/SIGTERM stop `labeler` (nothing more is sent, what was answered is written);
+    a second one cancels the run at once. The signal number is appended to `got`."""
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+
+    def on_signal(signum: int) -> None:
+        if not got:
+            got.append(signum)
+            labeler.stop(f"interrupted by {signal.Signals(signum).name}", interrupted=True)
+        elif task is not None:
+            task.cancel()
+
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, on_signal, sig)
+            installed.append(sig)
+        except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
+            pass
+    try:
+        yield
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+        if signal.SIGTERM in installed:
+            signal.signal(signal.SIGTERM, _on_sigterm)
+
+
+def _connect_cause(url: str | None) -> str | None:
+    """Why a TCP connection to `url`'s host and port fails ("Connection refused"), or None."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if not url:
+        return None
+    try:
+        parts = urlsplit(url)
+        host = parts.hostname
+        port = parts.port or (443 if parts.scheme == "https" else 80)
+    except ValueError:
+        return None
+    if host is None:
+        return None
+    try:
+        with socket.create_connection((host, port), timeout=3.0):
+            return None
+    except socket.gaierror as e:
+        return f"{host}: cannot resolve the name ({e.strerror})"
+    except OSError as e:
+        return f"{host}:{port}: {e.strerror or type(e).__name__}"
+
+
+def _report_interrupted(
+    signum: int,
+    results: list[EpisodeResult],
+    cfg: LabelConfig,
+    labeler: Labeler,
+    wall: float,
+    items: list[tuple[Path, Path]],
+) -> int:
+    """One line saying what was done and how to go on, then the summary; 128 + signal."""
+    name = signal.Signals(signum).name
+    if not results:  # cancelled by a second signal: no per-episode results
+        print(
+            f"bpp-label: interrupted by {name} twice: stopped at once; finished sidecars and "
+            "cached answers are kept; run the same command again to go on",
+            file=sys.stderr,
+        )
+        return 128 + signum
+    done = sum(r.status == "labeled" for r in results)
+    partial = sum(r.status == "incomplete" for r in results)
+    left = len(results) - done - partial
+    print(
+        f"bpp-label: interrupted by {name}: stopped sending; {done} episodes labeled, "
+        f"{partial} partly (answers kept), {left} not labeled; run the same command again "
+        "to go on",
+        file=sys.stderr,
+    )
+    print(
+        summary(
+            results,
+            wall,
+            [root for _, root in items],
+            cfg.dry_run,
+            labeler.stats.requests,
+            labeler.stats.retries,
+        )
+    )
+    return 128 + signum
 
 
 if __name__ == "__main__":

@@ -7,27 +7,38 @@ memory stays flat. Each query is answered from the response cache when possible;
 it is sent with retries (capped full-jitter backoff, Retry-After honoured, 400 never
 retried) and re-asked strictly when the reply cannot be parsed. Failures stay inside their
 episode, except an authentication error, which stops the run.
+
+A run can also be stopped (`Labeler.stop`: a signal, the daily quota, a failing response
+cache, a VLM server that never answered): nothing more is sent, requests in flight are
+dropped, and every episode already begun still writes what was answered; episodes not yet
+begun are left for the next run. An episode is leased (`data_schemas.sidecar.EpisodeLeases`)
+while it is labeled, so two runs on one folder never pay for one episode twice.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
+import errno
 import logging
+import math
+import os
 import random
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TypeVar
 
 from data_schemas import sidecar as sc
-from data_schemas.errors import BppError, SidecarConflict, SidecarError
+from data_schemas.episode import Episode
+from data_schemas.errors import BppError, EpisodeError, SidecarConflict, SidecarError
 from data_schemas.hashing import episode_sha256
 from data_schemas.readers import open_episode
 from data_schemas.tasks import Task
-from labeler.cache import CachedReply, ResponseCache, request_key
+from labeler.cache import CachedReply, CacheError, ResponseCache, request_key
 from labeler.executors.gate import Gate, LocalGate
 from labeler.limits import backoff_s
 from labeler.parse import parse_answer
@@ -45,9 +56,15 @@ from labeler.vlm.base import (
 
 log = logging.getLogger("bpp.labeler")
 
+T = TypeVar("T")
 Status = Literal["labeled", "incomplete", "skipped", "failed", "conflict"]
 #: Tokens an image of <= 384 px per side costs on Gemini-class models (PERF_NOTES.md).
 TOKENS_PER_IMAGE = 258
+#: A query rate may exceed the fastest selected camera's mean frame rate by this factor
+#: (frame-time jitter); beyond it every query would repeat the previous one's frames.
+RATE_SLACK = 1.25
+#: Seconds between tries for the lease of an episode another run is labeling.
+LEASE_POLL_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -90,6 +107,9 @@ class EpisodeResult:
     images: int = 0
     frames_fetched: int = 0
     est_tokens: int = 0
+    #: A forced relabel replaced a human review; the old file was kept at `backup`.
+    replaced_review: bool = False
+    backup: str = ""
 
 
 class RunStopped(BppError):
@@ -100,11 +120,31 @@ class _QueryFailed(Exception):
     pass
 
 
+class _Stopped(_QueryFailed):
+    """The run was stopped before this query got an answer."""
+
+
 @dataclass
 class RunStats:
     requests: int = 0
     retries: int = 0
+    #: Replies received (any parseable or not); 0 means the server never answered.
+    replies: int = 0
     started: float = field(default_factory=time.monotonic)
+
+
+def os_error_line(path: Path, e: OSError) -> str:
+    """One line for an OS error met while labeling `path`, with the fix where there is one."""
+    what = e.strerror or type(e).__name__
+    where = f" ({e.filename})" if e.filename and str(e.filename) != str(path) else ""
+    hint = {
+        errno.ENOSPC: "; the disk is full: free space (or pass --out DIR on another disk)",
+        errno.EDQUOT: "; over the disk quota: free space (or pass --out DIR elsewhere)",
+        errno.EROFS: "; read-only file system: pass --out DIR to write sidecars elsewhere",
+        errno.EACCES: "; check the permissions (or pass --out DIR for sidecars)",
+        errno.EPERM: "; check the permissions (or pass --out DIR for sidecars)",
+    }.get(e.errno or 0, "")
+    return f"{path}: {what}{where}{hint}"
 
 
 def _episode_key(path: Path, sha: str) -> str:
@@ -131,8 +171,17 @@ class Labeler:
         self._params = backend.params()
         # Request slots: in flight, per minute, per day (a Ray run shares one across workers).
         self._gate = gate if gate is not None else LocalGate(cfg.concurrency, cfg.rpm)
-        #: Why the run stopped early (the daily quota), else None; later episodes are not begun.
+        #: Why the run stopped early (quota, signal, cache fault), else None; later episodes
+        #: are not begun.
         self.stopped: str | None = None
+        #: True when `stop` came from a signal (episodes not begun are skipped, not failed).
+        self.interrupted = False
+        self._stop_event: asyncio.Event | None = None
+        self.leases = sc.EpisodeLeases()
+        #: True when the run stopped because no connection to the server ever worked.
+        self.server_unreachable = False
+        #: Distinct request keys counted by a dry run (identical requests are sent once).
+        self._dry_keys: set[str] = set()
         self._window = asyncio.Semaphore(max(1, cfg.episode_window))
         self._rng = random.Random(cfg.seed)
         self._inflight: dict[str, asyncio.Future[tuple[VlmReply, float]]] = {}
@@ -144,17 +193,62 @@ class Labeler:
         """Label `items` = (episode path, root it was found under). Results keep the order.
 
         Raises `RunStopped` on an authentication error, after cancelling what is in flight.
+        `done` (when given) receives each result as its episode finishes, so a caller that
+        is cancelled still knows what was done.
         """
+        self._stop_event = asyncio.Event()
+        if self.stopped is not None:
+            self._stop_event.set()
         try:
             async with asyncio.TaskGroup() as tg:
                 tasks = [tg.create_task(self._guarded(p, root)) for p, root in items]
         except* AuthError as eg:
             raise RunStopped(str(eg.exceptions[0])) from None
+        finally:
+            self.leases.close()
         return [t.result() for t in tasks]
+
+    def stop(self, reason: str, interrupted: bool = False) -> None:
+        """Stop the run: send nothing more, drop requests in flight, keep what was answered.
+
+        Safe to call from a signal handler installed with `loop.add_signal_handler`.
+        """
+        if self.stopped is None:
+            self.stopped = reason
+            self.interrupted = interrupted
+        if self._stop_event is not None:
+            self._stop_event.set()
+
+    async def _until_stopped(self, aw: Awaitable[T]) -> T:
+        """Await `aw`, unless the run is stopped first: then cancel it and raise `_Stopped`."""
+        ev = self._stop_event
+        if ev is None:
+            return await aw
+        if ev.is_set():
+            if asyncio.iscoroutine(aw):
+                aw.close()
+            raise _Stopped(self.stopped or "run stopped")
+        task = asyncio.ensure_future(aw)
+        waiter = asyncio.ensure_future(ev.wait())
+        try:
+            await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+        except asyncio.CancelledError:
+            task.cancel()
+            raise
+        finally:
+            waiter.cancel()
+        if task.done():
+            return task.result()
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await task
+        raise _Stopped(self.stopped or "run stopped")
 
     async def _guarded(self, path: Path, root: Path) -> EpisodeResult:
         async with self._window:
             if self.stopped is not None:
+                if self.interrupted:
+                    return EpisodeResult(path, "skipped", f"{path}: not begun ({self.stopped})")
                 return EpisodeResult(path, "failed", f"{path}: not labeled: {self.stopped}")
             try:
                 return await self.label_episode(path, root)
@@ -162,6 +256,8 @@ class Labeler:
                 raise
             except BppError as e:
                 return EpisodeResult(path, "failed", str(e))
+            except OSError as e:  # unreadable episode, read-only folder, disk full
+                return EpisodeResult(path, "failed", os_error_line(path, e))
             except Exception as e:  # the episode boundary: report, keep the batch going
                 log.debug("internal error on %s", path, exc_info=True)
                 return EpisodeResult(
@@ -174,44 +270,107 @@ class Labeler:
     async def label_episode(self, path: Path, root: Path) -> EpisodeResult:
         cfg, task = self.cfg, self.cfg.task
         out_path = sc.sidecar_path(path, task.name, cfg.out_dir, root)
+        if cfg.dry_run:
+            return await self._label_leased(path, out_path)
+        self._check_writable(path, out_path)
+        while not self.leases.try_acquire(out_path):  # another run is labeling it: wait
+            try:
+                await self._until_stopped(asyncio.sleep(LEASE_POLL_S))
+            except _Stopped:
+                return EpisodeResult(path, "skipped", f"{path}: not begun ({self.stopped})")
+        try:
+            return await self._label_leased(path, out_path)
+        finally:
+            self.leases.release(out_path)
+
+    def _check_writable(self, path: Path, out_path: Path) -> None:
+        """Fail before any request when the sidecar's folder cannot be written."""
+        folder = out_path.parent
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        fix = "choose another --out" if self.cfg.out_dir is not None else "pass --out DIR"
+        if not folder.is_dir():
+            raise EpisodeError(f"{path}: cannot write its sidecar: {folder} is not a folder")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise EpisodeError(
+                f"{path}: cannot write its sidecar: {folder} is read-only; {fix} to write "
+                "sidecars elsewhere"
+            )
+
+    async def _label_leased(self, path: Path, out_path: Path) -> EpisodeResult:
+        cfg = self.cfg
         try:
             existing = sc.load_optional(out_path)
         except SidecarError as e:
             if not cfg.force:
-                return EpisodeResult(path, "failed", f"{e} (or pass --force)")
+                return EpisodeResult(
+                    path,
+                    "failed",
+                    f"{e}; or relabel only this episode: run the same command on {path} "
+                    "alone with --force (the old file is kept beside it as .bak)",
+                )
             existing = None
         if existing is not None and existing.human_reviewed and not cfg.force:
             return EpisodeResult(
                 path,
                 "skipped",
-                f"{path}: reviewed by a person ({existing.review.status}); --force relabels it",
+                f"{path}: reviewed by a person ({existing.review.status}); --force on this "
+                "episode alone relabels it (the review is kept beside it as .bak)",
             )
         sha = await asyncio.to_thread(episode_sha256, path)
         plan, detector, ep_ref = await asyncio.to_thread(self._prepare, path, sha, existing)
         if plan is None:
             return EpisodeResult(path, "skipped", f"{path}: up to date")
+        # Answers already in an incomplete sidecar of the same episode and settings are kept:
+        # a re-run asks only what is still unknown, even without the response cache.
+        known: dict[int, sc.Query] = {}
+        if (
+            existing is not None
+            and not cfg.force
+            and existing.episode.sha256 == sha
+            and existing.detector == detector
+            and existing.task.prompt_sha256 == cfg.task.prompt_sha256
+        ):
+            known = {q.t_ns: q for q in existing.queries if q.answer != "unknown"}
         self._on_planned(len(plan.requests))
         est = self._estimate_tokens(plan)
         if cfg.dry_run:
-            cached = sum(self._cache_get(r) is not None for r in plan.requests)
+            new = sum(self._dry_new(r) for r in plan.requests if r.t_ns not in known)
             return EpisodeResult(
                 path,
                 "skipped",
                 "dry run",
                 queries=len(plan.requests),
-                new=len(plan.requests) - cached,
-                cached=cached,
+                new=new,
+                cached=len(plan.requests) - new,
                 images=plan.n_images,
                 frames_fetched=plan.frames_fetched,
                 est_tokens=est,
             )
         try:
-            queries = await asyncio.gather(*(self._answer(r) for r in plan.requests))
+            queries = await asyncio.gather(
+                *(self._answer(r, known.get(r.t_ns)) for r in plan.requests)
+            )
         finally:
             forget = getattr(self.backend, "forget", None)
             if forget is not None:
                 forget(_episode_key(path, sha))
+        if (self.interrupted or self.server_unreachable) and all(
+            q.answer == "unknown" for q in queries
+        ):  # nothing was answered: leave no sidecar behind
+            status: Status = "skipped" if self.interrupted else "failed"
+            return EpisodeResult(path, status, f"{path}: not labeled: {self.stopped}")
         return self._write(path, out_path, existing, plan, queries, detector, ep_ref, est)
+
+    def _dry_new(self, request: VlmRequest) -> bool:
+        """Dry run: whether `request` would be sent (not cached, not identical to one before)."""
+        key = self._cache_key(request)
+        if key is None:
+            return True
+        if key in self._dry_keys or self._cache_lookup(key) is not None:
+            return False
+        self._dry_keys.add(key)
+        return True
 
     def _prepare(
         self, path: Path, sha: str, existing: sc.Sidecar | None
@@ -238,6 +397,7 @@ class Labeler:
                 and existing.task.prompt_sha256 == task.prompt_sha256
             ):
                 return None, detector, ep_ref
+            check_rate(episode, cameras, cfg.rate_hz)
             if not cfg.dry_run:
                 self.backend.prepare(episode, _episode_key(path, sha))
             plan = plan_episode(
@@ -284,7 +444,9 @@ class Labeler:
         )
         try:
             if self.cfg.force:
-                sc.overwrite_with(out_path, lambda cur: _relabeled(new, cur))
+                ow = sc.overwrite_with(out_path, lambda cur: _relabeled(new, cur))
+                result.replaced_review = ow.replaced_review
+                result.backup = "" if ow.backup is None else str(ow.backup)
             else:
                 sc.save(out_path, new, None if existing is None else existing.review.revision)
         except SidecarConflict as e:
@@ -308,18 +470,43 @@ class Labeler:
             return None
         return request_key(self.backend.name, self.backend.model, self._params, request)
 
-    def _cache_get(self, request: VlmRequest) -> CachedReply | None:
-        key = self._cache_key(request)
-        return None if key is None or self.cache is None else self.cache.get(key)
+    def _cache_lookup(self, key: str) -> CachedReply | None:
+        if self.cache is None:
+            return None
+        try:
+            return self.cache.get(key)
+        except CacheError as e:
+            self._cache_failed(e)
+            return None
 
-    async def _answer(self, request: VlmRequest) -> sc.Query:
-        """Answer one query: cache, else ask (with retries), re-asking on unparseable text."""
+    def _cache_store(self, key: str, reply: CachedReply) -> None:
+        if self.cache is None:
+            return
+        try:
+            self.cache.put(key, reply)
+        except CacheError as e:
+            self._cache_failed(e)
+
+    def _cache_failed(self, e: CacheError) -> None:
+        """The cache broke mid-run (disk full, read-only): stop, keep what was answered."""
+        self.cache = None
+        self.stop(
+            f"the response cache failed ({e}); the answers received are written to the "
+            "sidecars; free the disk or pass another --cache (or --no-cache) and run again"
+        )
+
+    async def _answer(self, request: VlmRequest, known: sc.Query | None = None) -> sc.Query:
+        """Answer one query: from the sidecar being redone (`known`), the cache, else ask
+        (with retries), re-asking on unparseable text."""
+        if known is not None:
+            self._on_query(1)
+            return dataclasses.replace(known, cached=True)
         text, latency, tokens, cached = "", 0.0, 0, True
         try:
             for attempt in range(self.cfg.reasks + 1):
                 req = dataclasses.replace(request, strict=attempt > 0)
                 key = self._cache_key(req)
-                hit = self.cache.get(key) if key is not None and self.cache is not None else None
+                hit = self._cache_lookup(key) if key is not None else None
                 if hit is not None:
                     text, latency = hit.text, hit.latency_ms
                     tokens += hit.tokens_in + hit.tokens_out
@@ -330,8 +517,8 @@ class Labeler:
                     tokens += reply.tokens_in + reply.tokens_out
                 verdict = parse_answer(text)
                 if verdict is not None:
-                    if hit is None and not shared and key is not None and self.cache is not None:
-                        self.cache.put(
+                    if hit is None and not shared and key is not None:
+                        self._cache_store(
                             key, CachedReply(text, reply.tokens_in, reply.tokens_out, latency)
                         )
                     return sc.Query(
@@ -342,7 +529,7 @@ class Labeler:
             text = f"error: {e}"
             cached = False
         except QuotaExhausted as e:  # this query stays unanswered; a later run asks it
-            self.stopped = str(e)
+            self.stop(str(e))
             text = f"error: {e}"
             cached = False
         finally:
@@ -383,34 +570,16 @@ class Labeler:
     async def _send(self, request: VlmRequest) -> tuple[VlmReply, float]:
         """One request with retries. Returns (reply, latency ms). Raises `_QueryFailed`."""
         cfg = self.cfg
-        last: RetryableError | None = None
         failures = 0  # failures that count against --retries
         tries = 0
         throttled_since: float | None = None
         while True:
             tries += 1
-            async with self._gate.slot():
-                if self.stopped is not None:  # the quota ran out: send nothing more
-                    raise QuotaExhausted(self.stopped)
-                t0 = time.monotonic()
-                self.stats.requests += 1
-                try:
-                    # The backend enforces the timeout; the margin here guards against one
-                    # that does not.
-                    reply = await asyncio.wait_for(
-                        self.backend.ask(request, cfg.timeout_s), cfg.timeout_s + 5.0
-                    )
-                    return reply, (time.monotonic() - t0) * 1000.0
-                except TimeoutError:
-                    last = RetryableError(f"no reply within {cfg.timeout_s:g} s")
-                except RetryableError as e:
-                    reason = daily_quota_reason(e)
-                    if reason is not None:  # retrying cannot help before the quota resets
-                        raise QuotaExhausted(f"{reason}; run again once it resets") from None
-                    last = e
-                except RequestRejected as e:
-                    raise _QueryFailed(f"rejected: {e}") from None
-            assert last is not None
+            got = await self._until_stopped(self._attempt(request))
+            if not isinstance(got, RetryableError):
+                self.stats.replies += 1
+                return got
+            last = got
             if last.status == 429:
                 # "Slow down", not "fail": keep backing off for up to `patience_s`, so a
                 # rate-limit storm delays the run instead of failing its episodes.
@@ -421,18 +590,99 @@ class Labeler:
             else:
                 failures += 1
                 if failures > cfg.retries:
+                    if self.stats.replies == 0 and _cannot_connect(last):
+                        # not one reply and no connection: the server is not there
+                        self.server_unreachable = True
+                        self.stop(
+                            f"the VLM server never answered ({tries} attempts, last: {last}); "
+                            "check that it is running and --base-url"
+                        )
                     raise _QueryFailed(f"gave up after {tries} attempts: {last}")
             self.stats.retries += 1
-            await asyncio.sleep(backoff_s(tries - 1, self._rng, retry_after_s=last.retry_after))
+            delay = backoff_s(tries - 1, self._rng, retry_after_s=last.retry_after)
+            await self._until_stopped(asyncio.sleep(delay))
+
+    async def _attempt(self, request: VlmRequest) -> tuple[VlmReply, float] | RetryableError:
+        """One attempt through the gate: the reply and its latency, or the retryable error."""
+        try:
+            return await self._attempt_in_slot(request)
+        except QuotaExhausted as e:  # stop before a waiting query takes the freed slot
+            self.stop(str(e))
+            raise
+
+    async def _attempt_in_slot(
+        self, request: VlmRequest
+    ) -> tuple[VlmReply, float] | RetryableError:
+        cfg = self.cfg
+        async with self._gate.slot():
+            if self.stopped is not None:  # stopped while waiting for the slot: send nothing
+                raise _Stopped(self.stopped)
+            t0 = time.monotonic()
+            self.stats.requests += 1
+            try:
+                # The backend enforces the timeout; the margin here guards against one that
+                # does not.
+                reply = await asyncio.wait_for(
+                    self.backend.ask(request, cfg.timeout_s), cfg.timeout_s + 5.0
+                )
+                return reply, (time.monotonic() - t0) * 1000.0
+            except TimeoutError:
+                return RetryableError(f"no reply within {cfg.timeout_s:g} s")
+            except RetryableError as e:
+                reason = daily_quota_reason(e)
+                if reason is not None:  # retrying cannot help before the quota resets
+                    raise QuotaExhausted(f"{reason}; run again once it resets") from None
+                return e
+            except RequestRejected as e:
+                raise _QueryFailed(f"rejected: {e}") from None
+
+
+def _cannot_connect(e: RetryableError) -> bool:
+    """A failure to connect at all (refused, unreachable, no route), not an HTTP error."""
+    return e.status is None and "Connect" in str(e)
+
+
+def check_rate(episode: Episode, cameras: Sequence[str], rate_hz: float) -> None:
+    """Refuse a query rate the episode cannot use, before any query is planned.
+
+    Above the fastest selected camera's frame rate (with `RATE_SLACK`) every query would
+    repeat frames; a plan longer than a sidecar may hold (`sidecar.MAX_QUERIES`) could
+    never be read back. Raises `EpisodeError` naming the rate to use.
+    """
+    if not 0 < rate_hz < math.inf:
+        raise EpisodeError(f"{episode.path}: query rate {rate_hz!r} Hz; pass a positive --rate")
+    fps = 0.0
+    for c in cameras:
+        t = episode.topics[c].times_ns
+        if len(t) >= 2 and int(t[-1]) > int(t[0]):
+            fps = max(fps, (len(t) - 1) / ((int(t[-1]) - int(t[0])) / 1e9))
+    if fps > 0 and rate_hz > fps * RATE_SLACK:
+        raise EpisodeError(
+            f"{episode.path}: query rate {rate_hz:g} Hz is above the camera frame rate "
+            f"(~{fps:.3g} Hz): queries would repeat frames; pass --rate {fps:.3g} or less"
+        )
+    n = (episode.end_ns - episode.start_ns) / 1e9 * rate_hz + 1
+    if n > sc.MAX_QUERIES:
+        raise EpisodeError(
+            f"{episode.path}: {n:.0f} queries at {rate_hz:g} Hz, more than a sidecar holds "
+            f"({sc.MAX_QUERIES}); pass a lower --rate"
+        )
 
 
 def _relabeled(new: sc.Sidecar, current: sc.Sidecar | None) -> sc.Sidecar:
-    """`new` with the review history of the sidecar on disk kept (a forced relabel)."""
+    """`new` with the review history of the sidecar on disk kept (a forced relabel).
+
+    The reviewed keyframes it replaces are listed in the history (op "relabel_dropped",
+    with their step and time), so they can be restored from the file itself; the whole
+    replaced file is also kept beside it (`sidecar.overwrite_with`).
+    """
     if current is None or not current.human_reviewed:
         return new
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
+    rev = current.review.revision + 1
     history = (
         *current.review.history,
-        sc.Edit("relabel", -1, 0, stamp, current.review.revision + 1),
+        *(sc.Edit("relabel_dropped", k.step, k.t_ns, stamp, rev) for k in current.keyframes),
+        sc.Edit("relabel", -1, 0, stamp, rev),
     )
     return dataclasses.replace(new, review=sc.Review("unreviewed", 0, history))

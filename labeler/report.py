@@ -2,10 +2,27 @@
 
 from __future__ import annotations
 
+import unicodedata
 from collections.abc import Sequence
 from pathlib import Path
 
 from labeler.engine import EpisodeResult
+
+
+def printable(text: str) -> str:
+    """`text` safe to print on one terminal line: control characters (ANSI escapes,
+    newlines) and bytes that are not UTF-8 (file names decoded with surrogateescape) are
+    shown as escapes, so a file name can neither break the table nor drive the terminal."""
+    out = []
+    for ch in text:
+        o = ord(ch)
+        if 0xDC80 <= o <= 0xDCFF:  # an undecodable byte of a file name
+            out.append(f"\\x{o - 0xDC00:02x}")
+        elif unicodedata.category(ch) in ("Cc", "Cf", "Cs", "Zl", "Zp"):
+            out.append(ch.encode("unicode_escape").decode("ascii"))
+        else:
+            out.append(ch)
+    return "".join(out)
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
@@ -25,10 +42,10 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
 def _name(p: Path, roots: Sequence[Path]) -> str:
     for r in roots:
         try:
-            return str(p.relative_to(r)) or p.name
+            return printable(str(p.relative_to(r)) or p.name)
         except ValueError:
             continue
-    return str(p)
+    return printable(str(p))
 
 
 def summary(
@@ -87,4 +104,11 @@ def summary(
         f"tokens: {sum(r.tokens for r in done)}   wall: {wall_s:.2f} s   "
         f"{n_q / wall_s if wall_s > 0 else 0:.1f} queries/s",
     ]
+    replaced = [r for r in results if r.replaced_review]
+    if replaced:
+        lines.append(
+            f"reviews replaced: {len(replaced)} human-reviewed sidecars relabeled by --force; "
+            "each old file is kept beside it (*.rev<N>.bak) and its keyframes are listed in "
+            "review.history (op relabel_dropped)"
+        )
     return "\n".join(lines)

@@ -1,13 +1,15 @@
 """`bpp-view PATH... --task NAME`: review and correct keyframes in the browser.
 
 Prints the URL and serves until interrupted. Listens on 127.0.0.1 unless `--host` says
-otherwise (then it warns); refuses WebSocket handshakes from other origins; never opens a
-share URL; never opens a file outside the folders it was given.
+otherwise (then it warns); whatever the bind, answers only requests whose Host names this
+server (DNS rebinding) and WebSocket handshakes from its own origin; never opens a share
+URL; never opens a file outside the folders it was given.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import threading
 from collections.abc import Sequence
@@ -32,6 +34,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--host",
         default="127.0.0.1",
         help="address to listen on (default 127.0.0.1; others are reachable from other machines)",
+    )
+    p.add_argument(
+        "--allow-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="with --host other than loopback: a further name browsers may use to reach this "
+        "server (a DNS name, a proxy in front); this machine's host name and addresses are "
+        "always allowed (repeatable)",
     )
     p.add_argument(
         "--port",
@@ -85,23 +96,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     if warning:
         print(warning, file=sys.stderr)
     try:
-        server, _stats = start_server(args.host, args.port, label=f"bpp review · {task.name}")
-    except (BppError, OSError) as e:
-        print(
-            f"bpp-view: cannot start the server on {args.host}:{args.port} ({e})", file=sys.stderr
+        server, _stats = start_server(
+            args.host, args.port, label=f"bpp review · {task.name}", allow_hosts=args.allow_host
         )
+    except (BppError, OSError) as e:
+        print(f"bpp-view: {e}", file=sys.stderr)
         return 1
     app = ReviewApp(server, catalog, task, robot=robot)
     host = f"[{args.host}]" if ":" in args.host else args.host
     print(f"bpp-view: {len(catalog.entries)} episodes, task {task.name}")
     print(f"http://{host}:{server.get_port()}", flush=True)
+    stop = threading.Event()
+    got: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        got.append(signum)
+        stop.set()
+
+    previous = signal.signal(signal.SIGTERM, on_signal)
     try:
-        threading.Event().wait()
+        while not stop.wait(0.5):  # a timed wait, so SIGINT is seen at once
+            pass
     except KeyboardInterrupt:
-        pass
+        got.append(signal.SIGINT)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         app.stop()
         server.stop()
+    name = signal.Signals(got[0]).name if got else "signal"
+    print(f"bpp-view: stopped ({name}); saved edits are on disk", file=sys.stderr)
     return 0
 
 

@@ -3,10 +3,14 @@
 viser binds 0.0.0.0 by default, accepts WebSocket handshakes from any Origin and lets any
 client ask for a public share-URL tunnel. The review app must do none of that:
 
-- it binds 127.0.0.1 unless `--host` says otherwise (and then warns);
+- it binds 127.0.0.1 unless `--host` says otherwise (and then warns); an address it cannot
+  bind (not on this machine, `host:port` typed into `--host`) fails at once, naming it;
 - every HTTP request must name this server in its `Host` header (defeats DNS rebinding),
-  and every WebSocket handshake must carry an `Origin` equal to the server's own
-  (`http://<host>:<port>`), else it is refused with 403 before a connection exists;
+  whatever the bind: for loopback its loopback names, otherwise this machine's host name,
+  the bound address (for a wildcard bind, any address of this machine) or a name given
+  with `--allow-host`; every WebSocket handshake must carry an `Origin` equal to the
+  server's own (`http://<host>:<port>`), else it is refused with 403 before a connection
+  exists;
 - the share-URL request handlers are removed, the share button is hidden, and any call to
   `request_share_url` is refused, so no outbound connection is ever made.
 
@@ -19,11 +23,14 @@ returns once the socket is bound), and `start_server` verifies the guard is in p
 from __future__ import annotations
 
 import contextlib
+import errno
+import functools
 import http
 import ipaddress
 import logging
+import socket
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import urlsplit
@@ -40,6 +47,8 @@ LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
 WILDCARD_HOSTS = frozenset({"0.0.0.0", "::", ""})
 #: A header longer than this is refused outright (hostile clients).
 MAX_HEADER_LEN = 1024
+#: How long viser may take to bind before `start_server` gives up, s.
+START_TIMEOUT_S = 30.0
 
 _patch_lock = threading.Lock()
 
@@ -68,30 +77,56 @@ def bind_warning(host: str) -> str | None:
     )
 
 
+def machine_names() -> frozenset[str]:
+    """This machine's host name and fully qualified name, lower case."""
+    names = {socket.gethostname(), socket.getfqdn()}
+    return frozenset(n.lower() for n in names if n)
+
+
+@functools.lru_cache(maxsize=512)
+def is_local_address(host: str) -> bool:
+    """True when `host` is an IP address literal of this machine (it can be bound)."""
+    try:
+        ip = ipaddress.ip_address(host.strip("[]"))
+    except ValueError:
+        return False
+    family = socket.AF_INET6 if ip.version == 6 else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as sock:
+            sock.bind((str(ip), 0))
+    except OSError:
+        return False
+    return True
+
+
 @dataclass(frozen=True)
 class OriginPolicy:
     """Which `Host`/`Origin` host names a request may name.
 
-    `allowed_hosts`: lower-case host names (no port). Empty means "any host name" (used for
-    wildcard binds, where the machine's names cannot be listed); the Origin must then still
-    equal the request's own `Host`, i.e. be same-origin.
+    `allowed_hosts`: lower-case host names (no port). `local_addresses`: also any IP
+    literal that is an address of this machine (wildcard binds, where the addresses the
+    server answers on cannot be listed up front). The Origin must in every case equal the
+    request's own `Host`, i.e. be same-origin.
     """
 
     allowed_hosts: frozenset[str]
+    local_addresses: bool = False
 
     @staticmethod
-    def for_bind(host: str) -> OriginPolicy:
-        if host in WILDCARD_HOSTS:
-            return OriginPolicy(frozenset())
-        names = {host.lower().strip("[]")}
+    def for_bind(host: str, allow_hosts: Iterable[str] = ()) -> OriginPolicy:
+        names = {h.lower().strip("[]") for h in allow_hosts if h}
         if is_loopback(host):
-            names |= LOOPBACK_NAMES
-        return OriginPolicy(frozenset(names))
+            return OriginPolicy(frozenset(names | {host.lower().strip("[]")} | LOOPBACK_NAMES))
+        names |= machine_names()
+        if host in WILDCARD_HOSTS:
+            return OriginPolicy(frozenset(names | LOOPBACK_NAMES), local_addresses=True)
+        return OriginPolicy(frozenset(names | {host.lower().strip("[]")}))
 
     def _host_ok(self, hostname: str | None) -> bool:
         if not hostname:
             return False
-        return not self.allowed_hosts or hostname.lower() in self.allowed_hosts
+        name = hostname.lower()
+        return name in self.allowed_hosts or (self.local_addresses and is_local_address(name))
 
     def refusal(self, headers: Any, local_port: int) -> str | None:
         """Why a request with `headers` (a websockets `Headers`) must be refused, or None.
@@ -216,20 +251,77 @@ class _QuietHandshakeFailures(logging.Filter):
         return record.getMessage() != "opening handshake failed"
 
 
+def check_bind(host: str, port: int) -> None:
+    """Fail at once, naming the problem, when `host` cannot be listened on.
+
+    viser retries the next port on any bind error and waits forever when none works, so an
+    address that is not on this machine (or `127.0.0.1:8080` given as the host) would hang.
+    A port in use is fine: viser moves to the next free one.
+    """
+    if host.count(":") == 1 and host.rsplit(":", 1)[1].isdigit():
+        h, p = host.rsplit(":", 1)
+        raise ExposureError(f"--host {host}: give the address alone: --host {h} --port {p}")
+    if not 0 <= port <= 65535:
+        raise ExposureError(f"--port {port}: must be 0..65535")
+    try:
+        infos = socket.getaddrinfo(
+            host.strip("[]") or None, None, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+        )
+    except (socket.gaierror, UnicodeError) as e:
+        raise ExposureError(f"--host {host}: cannot resolve it ({e}); pass an address") from None
+    family, _, _, _, addr = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((addr[0], 0))
+        except OSError as e:
+            why = (
+                "not an address of this machine"
+                if e.errno == errno.EADDRNOTAVAIL
+                else (e.strerror or str(e))
+            )
+            raise ExposureError(
+                f"--host {host}: cannot listen on {addr[0]} ({why}); pass one of this "
+                "machine's addresses, 127.0.0.1 or 0.0.0.0"
+            ) from None
+
+
 def start_server(
-    host: str, port: int, label: str | None = None
+    host: str, port: int, label: str | None = None, allow_hosts: Iterable[str] = ()
 ) -> tuple[viser.ViserServer, GuardStats]:
-    """A ViserServer bound to `host:port` with the Origin guard and no share URL.
+    """A ViserServer bound to `host:port` with the Host/Origin guard and no share URL.
 
     viser moves to the next free port when `port` is taken; read `server.get_port()`.
-    Raises `ExposureError` when the guard could not be installed.
+    `allow_hosts`: extra names a request's Host may give (a DNS name or proxy in front).
+    Raises `ExposureError` when the address cannot be bound or the guard could not be
+    installed; never waits more than `START_TIMEOUT_S`.
     """
+    check_bind(host, port)
     stats = GuardStats()
     ws_logger = logging.getLogger("websockets.server")
     if not any(isinstance(f, _QuietHandshakeFailures) for f in ws_logger.filters):
         ws_logger.addFilter(_QuietHandshakeFailures())
-    with origin_guarded(OriginPolicy.for_bind(host), stats):
-        server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+    made: list[viser.ViserServer] = []
+    failed: list[BaseException] = []
+
+    def make() -> None:
+        try:
+            with origin_guarded(OriginPolicy.for_bind(host, allow_hosts), stats):
+                made.append(viser.ViserServer(host=host, port=port, label=label, verbose=False))
+        except BaseException as e:  # reported below, in the caller's thread
+            failed.append(e)
+
+    worker = threading.Thread(target=make, name="bpp-view-start", daemon=True)
+    worker.start()
+    worker.join(START_TIMEOUT_S)
+    if failed:
+        raise ExposureError(f"cannot start the server on {host}:{port} ({failed[0]})")
+    if not made:
+        raise ExposureError(
+            f"cannot listen on {host} near port {port}: no port could be bound within "
+            f"{START_TIMEOUT_S:g} s"
+        )
+    server = made[0]
     if stats.installed == 0:
         server.stop()
         raise ExposureError(

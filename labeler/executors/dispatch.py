@@ -139,7 +139,18 @@ def _run(
     else:
         gate = LocalGate(cfg.concurrency, cfg.rpm, quota)
         cache = ResponseCache(cache_path) if cache_path is not None else None
-        rc = asyncio.run(cli._run(cfg, backend, cache, items, args.quiet, had_errors, gate=gate))
+        rc = asyncio.run(
+            cli._run(
+                cfg,
+                backend,
+                cache,
+                items,
+                args.quiet,
+                had_errors,
+                gate=gate,
+                base_url=args.base_url,
+            )
+        )
     return rc
 
 

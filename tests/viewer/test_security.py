@@ -163,7 +163,7 @@ def test_hostile_dropdown_values_select_nothing(served):
 
 
 def test_origin_policy_for_wildcard_binds_requires_same_origin():
-    policy = OriginPolicy.for_bind("0.0.0.0")
+    policy = OriginPolicy.for_bind("0.0.0.0", ["robot-pc"])
     from websockets.datastructures import Headers
 
     ok = Headers(
@@ -175,3 +175,23 @@ def test_origin_policy_for_wildcard_binds_requires_same_origin():
     )
     assert policy.refusal(bad, 8080) is not None
     assert policy.refusal(ok, 9090) is not None  # not the port it arrived on
+
+
+def test_wildcard_and_lan_binds_still_require_a_host_naming_this_server():
+    import socket
+
+    from websockets.datastructures import Headers
+
+    def host_ok(policy: OriginPolicy, host: str) -> bool:
+        return policy.refusal(Headers({"Host": f"{host}:8080"}), 8080) is None
+
+    for bind in ("0.0.0.0", "::"):
+        policy = OriginPolicy.for_bind(bind)
+        assert not host_ok(policy, "evil.example")  # DNS rebinding
+        assert not host_ok(policy, "203.0.113.7")  # an address that is not this machine's
+        assert host_ok(policy, "127.0.0.1") and host_ok(policy, "localhost")
+        assert host_ok(policy, socket.gethostname())
+        assert host_ok(OriginPolicy.for_bind(bind, ["Robot-PC.lab"]), "robot-pc.lab")
+    lan = OriginPolicy.for_bind("192.0.2.10")
+    assert host_ok(lan, "192.0.2.10") and host_ok(lan, socket.gethostname())
+    assert not host_ok(lan, "evil.example") and not host_ok(lan, "127.0.0.1")
