@@ -125,37 +125,46 @@ class Episode:
         self.close()
 
     # -- cameras
-    def image_topics(self) -> list[str]:
-        """All image topics, sorted by name."""
+    def all_image_topics(self) -> list[str]:
+        """Every topic of an image type with messages, depth and every transport included."""
         return sorted(n for n, t in self.topics.items() if t.msgtype in IMAGE_TYPES and t.count)
+
+    def image_topics(self) -> list[str]:
+        """The colour cameras, sorted by name: image topics that are not depth streams, one
+        image_transport variant per camera (`/compressed` preferred; see `colour_cameras`)."""
+        return colour_cameras(self.all_image_topics())
 
     def select_cameras(self, selectors: Sequence[str], override: Sequence[str] = ()) -> list[str]:
         """Image topics to query.
 
-        `override` (the `--camera` flags) names topics exactly; otherwise every image topic
-        whose name contains one of `selectors` (a task's camera selectors, e.g. "wrist").
-        Raises `EpisodeError` with the topics found when nothing matches.
+        `override` (the `--camera` flags) names topics exactly (a depth topic too);
+        otherwise every colour camera whose name contains one of `selectors` (a task's
+        camera selectors, e.g. "wrist"). Raises `EpisodeError` with the topics found when
+        nothing matches.
         """
+        every = self.all_image_topics()
         images = self.image_topics()
-        if not images:
+        if not every:
             found = ", ".join(sorted(self.topics)) or "nothing"
             raise EpisodeError(
                 f"{self.path}: no image topic; found {found}. Pass --camera "
                 "or record a sensor_msgs CompressedImage/Image topic."
             )
         if override:
-            missing = [c for c in override if c not in images]
+            missing = [c for c in override if c not in every]
             if missing:
                 raise EpisodeError(
                     f"{self.path}: camera {missing[0]} not found; image topics: "
-                    f"{', '.join(images)}. Fix --camera."
+                    f"{', '.join(every)}. Fix --camera."
                 )
-            return list(override)
+            return list(dict.fromkeys(override))
         chosen = [t for t in images if any(s in t for s in selectors)]
         if not chosen:
+            left_out = [t for t in every if t not in images]
+            note = f" (not colour cameras: {', '.join(left_out)})" if left_out else ""
             raise EpisodeError(
-                f"{self.path}: no image topic matches {list(selectors)}; image "
-                f"topics: {', '.join(images)}. Pass --camera TOPIC."
+                f"{self.path}: no camera matches {list(selectors)}; colour cameras: "
+                f"{', '.join(images) or 'none'}{note}. Pass --camera TOPIC."
             )
         return chosen
 
@@ -229,6 +238,33 @@ class Episode:
 
     def metadata(self, name: str) -> dict[str, str]:
         return self.index.metadata.get(name, {})
+
+
+#: image_transport's sub-topic names: `<camera topic>/<transport>`.
+TRANSPORTS = ("compressed", "compressedDepth", "theora", "ffmpeg", "h264", "zstd")
+
+
+def is_depth_topic(topic: str) -> bool:
+    """A depth stream by its name (RealSense, ZED and image_transport conventions:
+    `/camera/depth/image_rect_raw`, `/camera/aligned_depth_to_color/image_raw`,
+    `.../compressedDepth`)."""
+    return "depth" in topic.lower()
+
+
+def colour_cameras(topics: Sequence[str]) -> list[str]:
+    """`topics` less depth streams, keeping one image_transport variant per camera: the
+    `/compressed` one when there is one, else the raw topic, else the first other one."""
+    rank = {"compressed": 0, "": 1}
+    best: dict[str, tuple[int, str]] = {}
+    for t in topics:
+        if is_depth_topic(t):
+            continue
+        base, _, last = t.rpartition("/")
+        camera, transport = (base, last) if last in TRANSPORTS and base else (t, "")
+        key = (rank.get(transport, 2), t)
+        if camera not in best or key < best[camera]:
+            best[camera] = key
+    return sorted(t for _, t in best.values())
 
 
 def vector_from_msg(msg: Any) -> np.ndarray:

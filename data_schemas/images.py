@@ -1,7 +1,9 @@
 """Image messages as frames: JPEG bytes passed through untouched, raw pixels decoded on demand.
 
 Supports `sensor_msgs/msg/CompressedImage` (jpeg, png) and `sensor_msgs/msg/Image`
-(rgb8, bgr8, mono8, rgba8, bgra8).
+(rgb8, bgr8, mono8, rgba8, bgra8), ROS 1 names too, and Foxglove's `foxglove.CompressedImage`
+/ `foxglove.RawImage` (protobuf or JSON; same fields). Depth streams (`16UC1`, `32FC1`,
+`compressedDepth`) are image messages but not colour cameras (`is_depth_topic`).
 """
 
 from __future__ import annotations
@@ -16,8 +18,13 @@ from data_schemas.errors import EpisodeError
 
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 RAW = "sensor_msgs/msg/Image"
-IMAGE_TYPES = (COMPRESSED, RAW)
+FOXGLOVE_COMPRESSED = "foxglove.CompressedImage"
+FOXGLOVE_RAW = "foxglove.RawImage"
+COMPRESSED_TYPES = (COMPRESSED, FOXGLOVE_COMPRESSED)
+RAW_TYPES = (RAW, FOXGLOVE_RAW)
+IMAGE_TYPES = COMPRESSED_TYPES + RAW_TYPES
 RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
+DEPTH_ENCODINGS = ("16uc1", "32fc1", "mono16")
 
 Codec = Literal["jpeg", "png", "raw"]
 
@@ -93,8 +100,13 @@ def _raw_to_rgb(f: ImageFrame) -> np.ndarray:
 
 def frame_from_msg(msgtype: str, msg: Any, t_ns: int, where: str) -> ImageFrame:
     """An `ImageFrame` from a deserialized image message. Raises `EpisodeError` naming `where`."""
-    if msgtype == COMPRESSED:
+    if msgtype in COMPRESSED_TYPES:
         fmt = str(msg.format).lower()
+        if "compresseddepth" in fmt:
+            raise EpisodeError(
+                f"{where}: a compressedDepth stream (depth, not a colour camera); name a "
+                "colour camera with --camera"
+            )
         data = bytes(msg.data)
         if "jpeg" in fmt or "jpg" in fmt or data[:2] == b"\xff\xd8":
             return ImageFrame(t_ns, "jpeg", data)
@@ -103,8 +115,13 @@ def frame_from_msg(msgtype: str, msg: Any, t_ns: int, where: str) -> ImageFrame:
         raise EpisodeError(
             f"{where}: unsupported CompressedImage format {msg.format!r}; supported: jpeg, png"
         )
-    if msgtype == RAW:
+    if msgtype in RAW_TYPES:
         enc = str(msg.encoding).lower()
+        if enc in DEPTH_ENCODINGS:
+            raise EpisodeError(
+                f"{where}: {msg.encoding} is a depth stream, not a colour camera; name a "
+                "colour camera with --camera"
+            )
         if enc not in RAW_ENCODINGS:
             raise EpisodeError(
                 f"{where}: unsupported Image encoding {msg.encoding!r}; "
