@@ -162,13 +162,20 @@ class ClientView:
         return lambda _: self.hotkey(action)
 
     def hotkey(self, action: keys.Action) -> None:
-        """Do what the key bound to `action` does (also called by tests and benchmarks)."""
+        """Do what the key bound to `action` does (also called by tests and benchmarks).
+
+        Moves read and set the slider under the view's lock, so keys pressed faster than
+        the server answers (a held arrow key) each count, from where the last one landed.
+        Edits take the lock themselves (and refresh other tabs after releasing it)."""
         if action == "play_pause":
-            self._set_playing(not self.session.playing)
+            with self.lock:
+                self._set_playing(not self.session.playing)
         elif action in ("prev_frame", "next_frame"):
-            self._step_frame(-1 if action == "prev_frame" else 1)
+            with self.lock:
+                self._step_frame(-1 if action == "prev_frame" else 1)
         elif action in ("prev_keyframe", "next_keyframe"):
-            self._step_keyframe(-1 if action == "prev_keyframe" else 1)
+            with self.lock:
+                self._step_keyframe(-1 if action == "prev_keyframe" else 1)
         elif action == "next_unreviewed":
             self._next_unreviewed()
         elif action in ("add", "delete", "accept"):
