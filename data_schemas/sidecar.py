@@ -530,7 +530,7 @@ class EpisodeLeases:
 
     @staticmethod
     def _offset(sidecar: Path) -> int:
-        return int.from_bytes(hashlib.sha256(sidecar.name.encode()).digest()[:7], "big")
+        return int.from_bytes(hashlib.sha256(os.fsencode(sidecar.name)).digest()[:7], "big")
 
     def _fd(self, folder: Path) -> int:
         fd = self._fds.get(folder)

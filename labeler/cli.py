@@ -210,6 +210,29 @@ def _finite(v: float | None) -> bool:
     return v is None or math.isfinite(v)
 
 
+#: Suffixes of episode files; a symlink so named whose target is missing is reported.
+EPISODE_SUFFIXES = (".mcap", ".bag", ".hdf5", ".db3")
+
+
+def dangling_episode_links(root: Path) -> list[str]:
+    """One line per symlink under `root` named like an episode whose target is missing (an
+    un-fetched git-annex or DVC file): discovery cannot list it, and silence would read as
+    "done"."""
+    if not root.is_dir():
+        return []
+    out = []
+    for folder, dirs, files in os.walk(root):
+        dirs[:] = [d for d in dirs if not d.startswith(".")]
+        for name in files + [d for d in dirs if d.endswith(EPISODE_SUFFIXES)]:
+            p = Path(folder) / name
+            if name.endswith(EPISODE_SUFFIXES) and p.is_symlink() and not p.exists():
+                out.append(
+                    f"{p}: a symlink to a missing file ({os.readlink(p)}); fetch it "
+                    "(git annex get, dvc pull) or remove the link"
+                )
+    return out
+
+
 def check_flags(args: argparse.Namespace) -> str | None:
     """The first flag value that cannot work, as a message naming the fix; None if all can.
 
@@ -310,6 +333,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     found = find_episodes(args.paths)  # a folder that cannot be searched is one line
     items: list[tuple[Path, Path]] = list(found.episodes)
     errors: list[str] = list(found.problems)
+    errors += [msg for p in args.paths for msg in dangling_episode_links(p)]
     for msg in errors:
         print(f"error: {printable(msg)}", file=sys.stderr)
     if not items:

@@ -148,8 +148,12 @@ def os_error_line(path: Path, e: OSError) -> str:
 
 
 def _episode_key(path: Path, sha: str) -> str:
-    """Identifies one episode within a run (identical files at two paths stay apart)."""
-    return f"{sha}:{path}"
+    """Identifies one episode within a run (identical files at two paths stay apart).
+
+    Valid text even for a file name that is not UTF-8 (its bytes are shown as escapes).
+    """
+    name = os.fsencode(path).decode("utf-8", "backslashreplace")
+    return f"{sha}:{name}"
 
 
 class Labeler:
@@ -176,7 +180,8 @@ class Labeler:
         self.stopped: str | None = None
         #: True when `stop` came from a signal (episodes not begun are skipped, not failed).
         self.interrupted = False
-        self._stop_event: asyncio.Event | None = None
+        self._stop_event: asyncio.Event | None = None  # any stop: send nothing more
+        self._drop_event: asyncio.Event | None = None  # a signal: drop requests in flight
         self.leases = sc.EpisodeLeases()
         #: True when the run stopped because no connection to the server ever worked.
         self.server_unreachable = False
@@ -196,9 +201,11 @@ class Labeler:
         `done` (when given) receives each result as its episode finishes, so a caller that
         is cancelled still knows what was done.
         """
-        self._stop_event = asyncio.Event()
+        self._stop_event, self._drop_event = asyncio.Event(), asyncio.Event()
         if self.stopped is not None:
             self._stop_event.set()
+            if self.interrupted:
+                self._drop_event.set()
         try:
             async with asyncio.TaskGroup() as tg:
                 tasks = [tg.create_task(self._guarded(p, root)) for p, root in items]
@@ -209,19 +216,22 @@ class Labeler:
         return [t.result() for t in tasks]
 
     def stop(self, reason: str, interrupted: bool = False) -> None:
-        """Stop the run: send nothing more, drop requests in flight, keep what was answered.
+        """Stop the run: send nothing more and keep what was answered. Requests in flight
+        still get their (paid) answers, unless `interrupted` (a signal): then they are
+        dropped, so the run ends at once.
 
         Safe to call from a signal handler installed with `loop.add_signal_handler`.
         """
         if self.stopped is None:
             self.stopped = reason
-            self.interrupted = interrupted
+        self.interrupted = self.interrupted or interrupted
         if self._stop_event is not None:
             self._stop_event.set()
+        if interrupted and self._drop_event is not None:
+            self._drop_event.set()
 
-    async def _until_stopped(self, aw: Awaitable[T]) -> T:
-        """Await `aw`, unless the run is stopped first: then cancel it and raise `_Stopped`."""
-        ev = self._stop_event
+    async def _until(self, ev: asyncio.Event | None, aw: Awaitable[T]) -> T:
+        """Await `aw`, unless `ev` is set first: then cancel it and raise `_Stopped`."""
         if ev is None:
             return await aw
         if ev.is_set():
@@ -275,7 +285,7 @@ class Labeler:
         self._check_writable(path, out_path)
         while not self.leases.try_acquire(out_path):  # another run is labeling it: wait
             try:
-                await self._until_stopped(asyncio.sleep(LEASE_POLL_S))
+                await self._until(self._stop_event, asyncio.sleep(LEASE_POLL_S))
             except _Stopped:
                 return EpisodeResult(path, "skipped", f"{path}: not begun ({self.stopped})")
         try:
@@ -575,7 +585,7 @@ class Labeler:
         throttled_since: float | None = None
         while True:
             tries += 1
-            got = await self._until_stopped(self._attempt(request))
+            got = await self._attempt(request)
             if not isinstance(got, RetryableError):
                 self.stats.replies += 1
                 return got
@@ -600,7 +610,7 @@ class Labeler:
                     raise _QueryFailed(f"gave up after {tries} attempts: {last}")
             self.stats.retries += 1
             delay = backoff_s(tries - 1, self._rng, retry_after_s=last.retry_after)
-            await self._until_stopped(asyncio.sleep(delay))
+            await self._until(self._stop_event, asyncio.sleep(delay))
 
     async def _attempt(self, request: VlmRequest) -> tuple[VlmReply, float] | RetryableError:
         """One attempt through the gate: the reply and its latency, or the retryable error."""
@@ -614,16 +624,19 @@ class Labeler:
         self, request: VlmRequest
     ) -> tuple[VlmReply, float] | RetryableError:
         cfg = self.cfg
-        async with self._gate.slot():
+        async with contextlib.AsyncExitStack() as stack:
+            # Waiting for a slot (in-flight limit, --rpm pacing) ends when the run stops.
+            await self._until(self._stop_event, stack.enter_async_context(self._gate.slot()))
             if self.stopped is not None:  # stopped while waiting for the slot: send nothing
                 raise _Stopped(self.stopped)
             t0 = time.monotonic()
             self.stats.requests += 1
             try:
                 # The backend enforces the timeout; the margin here guards against one that
-                # does not.
-                reply = await asyncio.wait_for(
-                    self.backend.ask(request, cfg.timeout_s), cfg.timeout_s + 5.0
+                # does not. A signal drops the request; other stops let it finish (paid).
+                reply = await self._until(
+                    self._drop_event,
+                    asyncio.wait_for(self.backend.ask(request, cfg.timeout_s), cfg.timeout_s + 5.0),
                 )
                 return reply, (time.monotonic() - t0) * 1000.0
             except TimeoutError:
