@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -26,6 +27,7 @@ from data_schemas.readers.lerobot import (
 )
 from data_schemas.readers.mcap_file import McapFileReader
 from data_schemas.readers.rosbag import RosbagReader
+from data_schemas.readers.rosbag2_folder import open_bag2
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +53,7 @@ def _is_bag2(p: Path) -> bool:
 READERS: dict[str, tuple[Callable[[Path], bool], Callable[[Path], EpisodeReader]]] = {
     "mcap": (_is_mcap, McapFileReader),
     "rosbag1": (_is_bag1, RosbagReader),
-    "rosbag2": (_is_bag2, RosbagReader),
+    "rosbag2": (_is_bag2, open_bag2),
     "aloha_hdf5": (is_aloha, AlohaHdf5Reader),
     "lerobot": (is_lerobot_episode, LeRobotReader),
 }
@@ -190,16 +192,47 @@ def _walk(folder: Path, found: list[Path], problems: list[str]) -> None:
         problems.append(f"{folder}: cannot list ({e.strerror}); check its permissions")
         return
     readers = all_readers()
+    here: list[Path] = []
+    db3 = 0
     for entry in entries:
         if entry.name.startswith("."):
             continue
         child = Path(entry.path)
         if any(detect(child) for detect, _ in readers.values()):
+            here.append(child)
             found.append(child)
         elif entry.is_dir(follow_symlinks=False) or (
             entry.is_symlink() and any(detect(child) for detect, _ in COLLECTIONS.values())
         ):  # linked folders are not searched, linked datasets are listed
             _walk(child, found, problems)
+        elif entry.name.endswith(".db3"):
+            db3 += 1
+    if db3:
+        problems.append(
+            f"{folder}: {db3} ROS 2 sqlite3 storage file(s) (*.db3) without metadata.yaml; "
+            f"rebuild it with `ros2 bag reindex -s sqlite3 {folder}`, then label the folder"
+        )
+    problems.extend(_split_recordings(folder, here))
+
+
+_SPLIT = re.compile(r"^(.+)_(\d+)\.mcap$")
+
+
+def _split_recordings(folder: Path, episodes: list[Path]) -> list[str]:
+    """A line for each `<name>_0.mcap, <name>_1.mcap, ...` group (rosbag2's split files) in a
+    folder without metadata.yaml: each is read as an episode of its own."""
+    groups: dict[str, list[str]] = {}
+    for ep in episodes:
+        m = _SPLIT.match(ep.name)
+        if m:
+            groups.setdefault(m.group(1), []).append(ep.name)
+    return [
+        f"{folder}: {', '.join(names[:2])}{', ...' if len(names) > 2 else ''} look like one "
+        f"recording split in {len(names)} files without its metadata.yaml; each is labeled "
+        f"as an episode of its own. To read them as one, run `ros2 bag reindex -s mcap {folder}`"
+        for name, names in sorted(groups.items())
+        if len(names) > 1 and "0" in {_SPLIT.match(n).group(2) for n in names}  # type: ignore[union-attr]
+    ]
 
 
 def open_episode(path: Path) -> Episode:

@@ -30,7 +30,7 @@ import numpy as np
 from data_schemas import messages as M
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import translated_errors
+from data_schemas.readers.common import placeholder, translated_errors
 
 DEFAULT_RATE_HZ = 50.0
 #: File attributes that may carry the control rate, Hz (first one present wins).
@@ -86,6 +86,8 @@ class AlohaHdf5Reader:
             try:
                 self._f = h5py.File(self.path, "r")
             except OSError as e:
+                if (hint := placeholder(self.path)) is not None:
+                    raise hint from None
                 raise EpisodeError(
                     f"{self.path}: not a readable HDF5 file ({str(e)[:120]}); copy it again"
                 ) from None

@@ -17,8 +17,34 @@ def normalize_msgtype(name: str) -> str:
     return name
 
 
+LFS_POINTER = b"version https://git-lfs.github.com/spec/v1"
+ANNEX_MARK = b"/annex/objects/"
+
+
+def placeholder(path: Path) -> EpisodeError | None:
+    """The error for a file that only stands for the recording (a git-LFS pointer or a
+    git-annex link left by a clone that did not fetch the data), else None."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(200)
+    except OSError:
+        return None
+    if head.startswith(LFS_POINTER):
+        return EpisodeError(
+            f"{path}: a git-LFS pointer, not the recording (the clone did not fetch it); run "
+            "`git lfs pull` in its repository"
+        )
+    if ANNEX_MARK in head[:200] and len(head) < 200:
+        return EpisodeError(
+            f"{path}: a git-annex placeholder, not the recording; run `git annex get` on it"
+        )
+    return None
+
+
 def unreadable(path: Path, err: BaseException) -> EpisodeError:
     """The one-line error for a container that fails to parse, whatever the library raised."""
+    if path.is_file() and (hint := placeholder(path)) is not None:
+        return hint
     detail = str(err).splitlines()[0][:160] if str(err) else ""
     kind = type(err).__name__
     return EpisodeError(

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from data_schemas.errors import EpisodeError
+from data_schemas.readers.common import placeholder
 
 SUPPORTED_VERSIONS = ("v2.0", "v2.1", "v3.0")
 EPISODE_RE = re.compile(r"^episode_(\d{6,})$")
@@ -219,6 +220,8 @@ def read_rows(lay: EpisodeLayout, columns: list[str] | None = None) -> Any:
         else:
             table = pq.read_table(lay.data_path, columns=columns)
     except Exception as e:  # pyarrow raises ArrowInvalid, OSError, ...
+        if (hint := placeholder(lay.data_path)) is not None:
+            raise hint from None
         raise EpisodeError(
             f"{lay.data_path}: unreadable parquet ({type(e).__name__}); copy the dataset again"
         ) from None

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from data_schemas.errors import EpisodeError
+from data_schemas.readers.common import placeholder
 
 
 def _av() -> Any:
@@ -56,6 +57,8 @@ class VideoFile:
                 self._stream = self._container.streams.video[0]
             except (av.error.FFmpegError, IndexError) as e:
                 self.close()
+                if (hint := placeholder(self.path)) is not None:
+                    raise hint from None
                 raise EpisodeError(
                     f"{self.path}: not a readable video ({type(e).__name__}); copy it again"
                 ) from None

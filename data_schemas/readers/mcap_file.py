@@ -34,7 +34,7 @@ from mcap.stream_reader import get_chunk_data_stream
 
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import translated_errors
+from data_schemas.readers.common import placeholder, translated_errors
 from data_schemas.readers.mcap_decode import Decoders, type_name
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -89,6 +89,8 @@ class McapFileReader:
         self._size = f.tell()
         f.seek(0)
         if f.read(len(MAGIC)) != MAGIC:
+            if (hint := placeholder(self.path)) is not None:
+                raise hint
             raise EpisodeError(
                 f"{self.path}: not an MCAP file (bad magic bytes); "
                 "check the file is a ROS 2 .mcap recording"
@@ -262,7 +264,7 @@ class McapFileReader:
             raise EpisodeError(
                 f"{self.path}: {topic}: cannot read its {ch.message_encoding} messages of "
                 f"{name} ({str(e).splitlines()[0][:120] if str(e) else type(e).__name__}); "
-                "the other topics are readable, pick another with --camera"
+                "only this topic is unreadable (for a camera, pick another with --camera)"
             ) from None
 
     def _fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:

@@ -1,7 +1,9 @@
-"""ROS 1 `.bag` files and ROS 2 bag folders (sqlite3 or mcap storage), through `rosbags`.
+"""ROS 1 `.bag` files and compressed ROS 2 bag folders, through `rosbags`.
 
+(Uncompressed ROS 2 bag folders are read file by file: `rosbag2_folder`.)
 `AnyReader` deserializes with the message definitions stored in the bag, so no ROS install
-is needed. ROS 1 bags carry a per-connection index of log times that rosbags loads on open;
+is needed. ROS 1 bags carry a per-connection index of log times that rosbags loads on open:
+indexing uses it and reads no chunk (each chunk's place is checked against the file size);
 ROS 2 bags are indexed by one pass over the raw records (payloads are not deserialized).
 Fetching uses time-windowed reads for ROS 2 (an SQL range or an MCAP seek) and one filtered
 linear pass for ROS 1, whose seeks walk the index from the start on every call.
@@ -10,18 +12,22 @@ linear pass for ROS 1, whose seeks walk the index from the start on every call.
 from __future__ import annotations
 
 import contextlib
+import logging
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.highlevel import AnyReader
+from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection
+from rosbags.typesys import Stores, get_typestore
 
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
 from data_schemas.readers.common import normalize_msgtype, unreadable
+
+log = logging.getLogger(__name__)
 
 
 class RosbagReader:
@@ -37,7 +43,21 @@ class RosbagReader:
         if self._reader is None:
             try:
                 reader = AnyReader([self.path])
-                reader.open()
+                try:
+                    reader.open()
+                except AnyReaderError as e:
+                    if "no type definitions" not in str(e):
+                        raise
+                    # Foxy–Humble bags store none: read them with Humble's (same for the
+                    # sensor_msgs and std_msgs types episodes use).
+                    log.warning(
+                        "%s: the bag stores no message definitions; assumed ROS 2 humble's",
+                        self.path,
+                    )
+                    reader = AnyReader(
+                        [self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)
+                    )
+                    reader.open()
             except Exception as e:  # rosbags raises its own errors, sqlite3 and yaml ones too
                 raise unreadable(self.path, e) from None
             self._reader = reader
@@ -60,9 +80,7 @@ class RosbagReader:
                 for topic, conns in self._conns.items():
                     for c in conns:
                         times[topic].extend(e.time for e in ros1_indexes.get(c.id, []))
-                # The index can be intact while chunk data is cut off: read it all once.
-                for _ in reader.messages():
-                    pass
+                self._check_ros1_chunks(reader)
             else:
                 self._check_sqlite_files()
                 for c, t, _raw in reader.messages():
@@ -113,6 +131,20 @@ class RosbagReader:
                     f"{self.path}: {topic} has {len(times.get(topic, []))} "
                     f"messages, metadata.yaml says {expected}; the bag is "
                     "incomplete, copy or record it again"
+                )
+
+    def _check_ros1_chunks(self, reader: AnyReader) -> None:
+        """The index (at the end of the file) can be intact while chunk data is cut off or
+        misplaced: check every chunk the index names lies inside the file, without reading
+        the chunks (their data is read, and CRC-free ROS 1 records checked, when fetched)."""
+        size = self.path.stat().st_size
+        chunks = getattr(reader.readers[0], "chunks", {}) or {}
+        for pos, chunk in chunks.items():
+            if not 0 < pos < chunk.datapos <= chunk.datapos + chunk.datasize <= size:
+                raise EpisodeError(
+                    f"{self.path}: chunk at byte {pos} runs past the end of the file "
+                    f"({size} bytes); the bag is truncated, copy it again or run "
+                    "`rosbag reindex`"
                 )
 
     @staticmethod

@@ -93,12 +93,14 @@ def write_mcap_ros2(
             sid = w.register_schema(name, "ros2msg", text)
             w.add_message(w.register_channel(topic, "cdr", sid), 0, payload, 0)
         for t in camera_times(hz=20.0):
-            w.add_message(jc, t, STORE.serialize_cdr(_joints(t), "sensor_msgs/msg/JointState"), t)
+            w.add_message(
+                jc, t, bytes(STORE.serialize_cdr(_joints(t), "sensor_msgs/msg/JointState")), t
+            )
             if t % (NS // 10) == 0:
                 for ci, ch in enumerate(chans):
                     msg = _compressed(t, jpeg(t, ci))
                     w.add_message(
-                        ch, t, STORE.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"), t
+                        ch, t, bytes(STORE.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage")), t
                     )
         w.finish()
     return path
@@ -204,11 +206,11 @@ def write_foxglove(path: Path, encoding: str = "protobuf") -> Path:
                 "/cam_top", message_encoding="json", schema=schema("foxglove.RawImage"), context=ctx
             )
             for t in camera_times():
-                ts = {"sec": t // NS, "nsec": t % NS}
+                stamp = {"sec": t // NS, "nsec": t % NS}
                 comp_j.log(
                     json.dumps(
                         {
-                            "timestamp": ts,
+                            "timestamp": stamp,
                             "frame_id": "w",
                             "format": "jpeg",
                             "data": base64.b64encode(jpeg(t, 0)).decode(),
@@ -220,7 +222,7 @@ def write_foxglove(path: Path, encoding: str = "protobuf") -> Path:
                 raw_j.log(
                     json.dumps(
                         {
-                            "timestamp": ts,
+                            "timestamp": stamp,
                             "frame_id": "t",
                             "width": 32,
                             "height": 32,
@@ -234,4 +236,4 @@ def write_foxglove(path: Path, encoding: str = "protobuf") -> Path:
     return path
 
 
-__all__ = ["IndexType", "CompressionType"]
+__all__ = ["CompressionType", "IndexType"]
