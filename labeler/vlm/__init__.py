@@ -37,6 +37,13 @@ class BackendConfig:
     stub_signal: str | None = None
     #: Longest side of images sent, px; None sends recorded JPEG bytes untouched.
     max_image_side: int | None = None
+    #: Image detail the model reads: "low" | "medium" | "high"; None: the provider's default
+    #: (Gemini `media_resolution`; OpenAI-compatible `detail`: low, auto, high).
+    media_resolution: str | None = None
+    #: Thinking/reasoning effort: "none" | "minimal" | "low" | "medium" | "high"; None: the
+    #: model's default (Gemini 3 `thinking_level`, Gemini 2.5 `thinking_budget`, OpenAI
+    #: `reasoning_effort`).
+    reasoning_effort: str | None = None
 
 
 def _stub(cfg: BackendConfig) -> VlmBackend:

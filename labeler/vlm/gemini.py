@@ -13,6 +13,11 @@ header, never in a URL, so httpx2's INFO log of request URLs cannot leak it.
 
 Token usage: `tokens_in` is the prompt count, `tokens_out` the answer plus thinking tokens
 (both are billed as output).
+
+Cost settings (`--media-resolution`, `--reasoning-effort`; both enter `params()`, so the
+cache key): `media_resolution` LOW/MEDIUM/HIGH (Gemini 3 bills an image 280/560/1,120
+tokens; unset is HIGH); thinking as `thinking_level` on Gemini 3 (none is sent as MINIMAL,
+the least it allows) and as `thinking_budget` on Gemini 2.x (`THINKING_BUDGETS`).
 """
 
 from __future__ import annotations
@@ -47,6 +52,20 @@ TEMPERATURE = 0.0
 #: against `max_output_tokens`, so a small cap yields empty answers (finish MAX_TOKENS).
 MAX_OUTPUT_TOKENS: int | None = None
 KEY_HINT = "check GEMINI_API_KEY (or GOOGLE_API_KEY) and that the key may use this model"
+#: Gemini 2.x thinking budgets (tokens) per effort; Pro cannot turn thinking off (min 128).
+THINKING_BUDGETS = {"none": 0, "minimal": 128, "low": 1024, "medium": 8192, "high": 24576}
+
+
+def thinking_config(model: str, effort: str | None) -> dict[str, object] | None:
+    """The `thinkingConfig` fields for `effort` on `model` (None: the model's default)."""
+    if effort is None:
+        return None
+    if model.startswith("gemini-3"):
+        return {"thinking_level": "MINIMAL" if effort == "none" else effort.upper()}
+    budget = THINKING_BUDGETS[effort]
+    if "pro" in model:
+        budget = max(budget, 128)
+    return {"thinking_budget": budget}
 
 
 class GeminiBackend:
@@ -63,6 +82,8 @@ class GeminiBackend:
                 "gemini: no API key; export GEMINI_API_KEY (or GOOGLE_API_KEY) and run again"
             )
         self.model = cfg.model or DEFAULT_MODEL
+        self._media_resolution = cfg.media_resolution
+        self._effort = cfg.reasoning_effort
         self._key = cfg.api_key
         self._base_url = cfg.base_url
         self._types = types
@@ -89,10 +110,16 @@ class GeminiBackend:
         )
 
     def params(self) -> dict[str, str]:
-        return {
+        out = {
             "temperature": f"{TEMPERATURE:g}",
             "max_output_tokens": "default" if MAX_OUTPUT_TOKENS is None else str(MAX_OUTPUT_TOKENS),
         }
+        # Only when set, so that the default settings keep the cache keys they always had.
+        if self._media_resolution is not None:
+            out["media_resolution"] = self._media_resolution
+        if self._effort is not None:
+            out["reasoning_effort"] = self._effort
+        return out
 
     def prepare(self, episode: Episode, episode_key: str) -> None:
         return None
@@ -114,6 +141,16 @@ class GeminiBackend:
             max_output_tokens=MAX_OUTPUT_TOKENS,
             automatic_continuation=False,
             automatic_function_calling=t.AutomaticFunctionCallingConfig(disable=True),
+            media_resolution=(
+                t.MediaResolution(f"MEDIA_RESOLUTION_{self._media_resolution.upper()}")
+                if self._media_resolution
+                else None
+            ),
+            thinking_config=(
+                t.ThinkingConfig(**thinking)
+                if (thinking := thinking_config(self.model, self._effort))
+                else None
+            ),
             # Tells the server our deadline too (X-Server-Timeout); asyncio.timeout below is
             # the hard cut, since httpx timeouts restart with every byte a slow server sends.
             http_options=t.HttpOptions(timeout=max(1, round(timeout_s * 1000))),

@@ -9,6 +9,10 @@ One attempt per `ask` (`max_retries=0`); the key travels in the Authorization he
 in a URL. `max_tokens` (not `max_completion_tokens`) is sent because every compatible
 server reads it; OpenAI's own reasoning models refuse it and temperature 0 (HTTP 400,
 RequestRejected), so use a chat model there.
+
+Cost settings (both enter `params()`, so the cache key, and are sent only when set):
+`--media-resolution` as each image's `detail` (low, auto for medium, high) and
+`--reasoning-effort` as `reasoning_effort` (servers that do not reason ignore or refuse it).
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ TEMPERATURE = 0.0
 MAX_TOKENS = 16
 #: Sent when no key is set: local servers ignore it, but the SDK requires one.
 NO_KEY = "EMPTY"
+#: `--media-resolution` as OpenAI's image `detail`.
+DETAIL = {"low": "low", "medium": "auto", "high": "high"}
 KEY_HINT = (
     "check OPENAI_API_KEY (for a local server without keys leave it unset; otherwise set "
     "the key the server expects)"
@@ -61,6 +67,8 @@ class OpenAIBackend:
                 "(e.g. --model qwen2.5-vl)"
             )
         self.model = cfg.model
+        self._detail = DETAIL[cfg.media_resolution] if cfg.media_resolution else None
+        self._effort = cfg.reasoning_effort
         self._key = cfg.api_key or None
         self._base_url = cfg.base_url
         try:
@@ -82,26 +90,43 @@ class OpenAIBackend:
         )
 
     def params(self) -> dict[str, str]:
-        return {"temperature": f"{TEMPERATURE:g}", "max_tokens": str(MAX_TOKENS)}
+        out = {"temperature": f"{TEMPERATURE:g}", "max_tokens": str(MAX_TOKENS)}
+        # Only when set, so that the default settings keep the cache keys they always had.
+        if self._detail is not None:
+            out["detail"] = self._detail
+        if self._effort is not None:
+            out["reasoning_effort"] = self._effort
+        return out
 
     def prepare(self, episode: Episode, episode_key: str) -> None:
         return None
 
     @staticmethod
-    def messages(request: VlmRequest) -> list[ChatCompletionMessageParam]:
-        """The one user message for `request`: (caption, image) per image, then the prompt."""
+    def messages(
+        request: VlmRequest, detail: str | None = None
+    ) -> list[ChatCompletionMessageParam]:
+        """The one user message for `request`: (caption, image) per image, then the prompt;
+        `detail` ("low", "auto", "high") goes with each image when given."""
         content: list[ChatCompletionContentPartParam] = []
         for image in request.images:
             content.append({"type": "text", "text": image.caption})
             url = "data:image/jpeg;base64," + base64.b64encode(image.jpeg).decode("ascii")
-            content.append({"type": "image_url", "image_url": {"url": url}})
+            if detail is None:
+                content.append({"type": "image_url", "image_url": {"url": url}})
+            else:
+                content.append(
+                    {"type": "image_url", "image_url": {"url": url, "detail": detail}}  # type: ignore[typeddict-item]
+                )
         content.append({"type": "text", "text": request.text})
         return [{"role": "user", "content": content}]
 
     async def ask(self, request: VlmRequest, timeout_s: float) -> VlmReply:
         import openai
 
-        messages = self.messages(request)
+        messages = self.messages(request, self._detail)
+        extra: dict[str, Any] = {}
+        if self._effort is not None:
+            extra["reasoning_effort"] = self._effort
         self._session = session = session_for_loop(self._session, self._make_client)
         try:
             # asyncio.timeout is the hard cut: httpx timeouts restart with every byte a slow
@@ -113,6 +138,7 @@ class OpenAIBackend:
                     temperature=TEMPERATURE,
                     max_tokens=MAX_TOKENS,
                     timeout=timeout_s,
+                    **extra,
                 )
         except (TimeoutError, openai.APITimeoutError):  # whichever deadline fired first
             raise RetryableError(

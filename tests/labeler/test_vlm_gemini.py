@@ -210,3 +210,57 @@ def test_loopback_server_bypasses_an_environment_proxy(
     monkeypatch.delenv("no_proxy", raising=False)
     (reply,) = ask_all(server, [sample_request(yes=True)])
     assert isinstance(reply, VlmReply) and reply.text == "YES"
+
+
+@pytest.mark.parametrize(
+    ("model", "effort", "thinking"),
+    [
+        ("gemini-3-flash-preview", "low", {"thinkingLevel": "LOW"}),
+        ("gemini-3-pro-preview", "none", {"thinkingLevel": "MINIMAL"}),
+        ("gemini-2.5-flash", "none", {"thinkingBudget": 0}),
+        ("gemini-2.5-pro", "none", {"thinkingBudget": 128}),
+    ],
+)
+def test_media_resolution_and_thinking_reach_the_server_and_the_cache_key(
+    server: FakeGeminiServer, model: str, effort: str, thinking: dict[str, object]
+) -> None:
+    cfg = BackendConfig(
+        model=model,
+        base_url=server.url,
+        api_key=KEY,
+        media_resolution="low",
+        reasoning_effort=effort,
+    )
+
+    async def run() -> dict[str, str]:
+        backend = GeminiBackend(cfg)
+        try:
+            await backend.ask(sample_request(), 10.0)
+            return backend.params()
+        finally:
+            await backend.aclose()
+
+    params = asyncio.run(run())
+    (got,) = server.requests
+    assert got.body is not None
+    gen = got.body["generationConfig"]
+    assert gen["mediaResolution"] == "MEDIA_RESOLUTION_LOW"
+    # The SDK spells these fields in snake_case (the API reads both spellings).
+    sent = gen.get("thinkingConfig", gen.get("thinking_config"))
+    assert {k.replace("_", "").lower(): v for k, v in sent.items()} == {
+        k.lower(): v for k, v in thinking.items()
+    }
+    assert params["media_resolution"] == "low" and params["reasoning_effort"] == effort
+
+
+def test_default_settings_send_neither_and_keep_the_old_cache_key(
+    server: FakeGeminiServer,
+) -> None:
+    ask(server, sample_request())
+    (got,) = server.requests
+    assert got.body is not None
+    assert "mediaResolution" not in got.body["generationConfig"]
+    assert "thinkingConfig" not in got.body["generationConfig"]
+    backend = GeminiBackend(BackendConfig(api_key=KEY, base_url=server.url))
+    assert set(backend.params()) == {"temperature", "max_output_tokens"}
+    asyncio.run(backend.aclose())

@@ -226,3 +226,40 @@ def test_loopback_server_bypasses_an_environment_proxy(
     monkeypatch.delenv("no_proxy", raising=False)
     (reply,) = ask_all(server, [sample_request(yes=True)])
     assert isinstance(reply, VlmReply) and reply.text == "YES"
+
+
+def test_detail_and_reasoning_effort_reach_the_server_and_the_cache_key(
+    server: FakeOpenAIServer,
+) -> None:
+    cfg = BackendConfig(
+        model=MODEL,
+        base_url=server.url,
+        api_key=KEY,
+        media_resolution="low",
+        reasoning_effort="minimal",
+    )
+
+    async def run() -> dict[str, str]:
+        backend = OpenAIBackend(cfg)
+        try:
+            await backend.ask(sample_request(), 10.0)
+            return backend.params()
+        finally:
+            await backend.aclose()
+
+    params = asyncio.run(run())
+    (got,) = server.requests
+    assert got.body is not None and got.body["reasoning_effort"] == "minimal"
+    parts = got.body["messages"][0]["content"]
+    details = [p["image_url"]["detail"] for p in parts if p["type"] == "image_url"]
+    assert details and set(details) == {"low"}
+    assert params == {
+        "temperature": "0",
+        "max_tokens": str(MAX_TOKENS),
+        "detail": "low",
+        "reasoning_effort": "minimal",
+    }
+    ask_all(server, [sample_request(seed=9)])  # defaults: neither is sent
+    body = server.requests[-1].body
+    assert body is not None and "reasoning_effort" not in body
+    assert all("detail" not in p.get("image_url", {}) for p in body["messages"][0]["content"])
