@@ -185,6 +185,9 @@ class Labeler:
         self.leases = sc.EpisodeLeases()
         #: True when the run stopped because no connection to the server ever worked.
         self.server_unreachable = False
+        #: The query probing a server that has not answered yet (see `_send`).
+        self._probe: object | None = None
+        self._probe_done = asyncio.Event()
         #: Distinct request keys counted by a dry run (identical requests are sent once).
         self._dry_keys: set[str] = set()
         self._window = asyncio.Semaphore(max(1, cfg.episode_window))
@@ -578,18 +581,48 @@ class Labeler:
             del self._inflight[key]
 
     async def _send(self, request: VlmRequest) -> tuple[VlmReply, float]:
-        """One request with retries. Returns (reply, latency ms). Raises `_QueryFailed`."""
+        """One request with retries. Returns (reply, latency ms). Raises `_QueryFailed`.
+
+        While the server has never answered and a connection to it has failed, one query
+        (the probe) goes on retrying and the others wait: a server that is not there costs
+        one query's retries, not every query's, and the run stops naming the cause.
+        """
+        me = asyncio.current_task()
+        try:
+            return await self._send_retrying(request, me)
+        finally:
+            if self._probe is me:
+                self._release_probe()
+
+    def _release_probe(self) -> None:
+        self._probe = None
+        self._probe_done.set()
+        self._probe_done = asyncio.Event()
+
+    async def _wait_for_probe(self, me: object) -> None:
+        while self._probe is not None and self._probe is not me and self.stats.replies == 0:
+            await self._until(self._stop_event, self._probe_done.wait())
+
+    async def _send_retrying(self, request: VlmRequest, me: object) -> tuple[VlmReply, float]:
         cfg = self.cfg
         failures = 0  # failures that count against --retries
         tries = 0
         throttled_since: float | None = None
         while True:
             tries += 1
+            await self._wait_for_probe(me)
             got = await self._attempt(request)
             if not isinstance(got, RetryableError):
                 self.stats.replies += 1
+                if self._probe is me:
+                    self._release_probe()
                 return got
             last = got
+            if self.stats.replies == 0 and _cannot_connect(last):
+                if self._probe is None:
+                    self._probe = me
+            elif self._probe is me:  # the server is there (it answered HTTP)
+                self._release_probe()
             if last.status == 429:
                 # "Slow down", not "fail": keep backing off for up to `patience_s`, so a
                 # rate-limit storm delays the run instead of failing its episodes.
