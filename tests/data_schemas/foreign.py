@@ -237,3 +237,51 @@ def write_foxglove(path: Path, encoding: str = "protobuf") -> Path:
 
 
 __all__ = ["CompressionType", "IndexType"]
+
+
+REALSENSE = {
+    "/wrist_cam/color/image_raw": "rgb8",
+    "/wrist_cam/color/image_raw/compressed": "jpeg",
+    "/wrist_cam/depth/image_rect_raw": "16UC1",
+    "/wrist_cam/aligned_depth_to_color/image_raw/compressedDepth": "16UC1; compressedDepth png",
+}
+
+
+def write_realsense(path: Path) -> Path:
+    """A RealSense-style recording (realsense2_camera + image_transport topics): colour raw
+    and `/compressed`, 16UC1 depth and `compressedDepth`, 10 Hz for 2 s, via `mcap`'s Writer."""
+    T = STORE.types
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="test")
+        ids = {}
+        for name in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"):
+            ids[name] = w.register_schema(name, "ros2msg", ros2_msgdef(name))
+        chans = {}
+        for topic, enc in REALSENSE.items():
+            compressed = enc == "jpeg" or "compressedDepth" in enc
+            kind = "sensor_msgs/msg/" + ("CompressedImage" if compressed else "Image")
+            chans[topic] = (w.register_channel(topic, "cdr", ids[kind]), kind, enc)
+        for t in camera_times(2.0):
+            stamp = T["builtin_interfaces/msg/Time"](sec=t // NS, nanosec=t % NS)
+            hdr = T["std_msgs/msg/Header"](stamp=stamp, frame_id="cam")
+            for _topic, (cid, kind, enc) in chans.items():
+                if kind == "sensor_msgs/msg/CompressedImage":
+                    data = jpeg(t, 0) if enc == "jpeg" else b"\x00" * 12 + b"\x89PNG\r\n"
+                    msg = T[kind](header=hdr, format=enc, data=np.frombuffer(data, np.uint8))
+                else:
+                    px = (
+                        frame_pixels(t, 0, 16) if enc == "rgb8" else np.zeros((16, 16, 2), np.uint8)
+                    )
+                    msg = T[kind](
+                        header=hdr,
+                        height=16,
+                        width=16,
+                        encoding=enc,
+                        is_bigendian=0,
+                        step=16 * px.shape[2],
+                        data=px.reshape(-1),
+                    )
+                w.add_message(cid, t, bytes(STORE.serialize_cdr(msg, kind)), t)
+        w.finish()
+    return path

@@ -134,3 +134,24 @@ def test_foxglove_compressed_and_raw_images_are_cameras(tmp_path: Path, encoding
         raw = ep.frames("/cam_top", [t])[t]
         assert raw.codec == "raw"
         assert np.array_equal(raw.rgb(), frame_pixels(t, 1, 32))
+
+
+def test_depth_streams_and_duplicate_transports_are_not_colour_cameras(tmp_path: Path) -> None:
+    path = F.write_realsense(tmp_path / "realsense.mcap")
+    depth = "/wrist_cam/aligned_depth_to_color/image_raw/compressedDepth"
+    with open_episode(path) as ep:
+        assert ep.all_image_topics() == sorted(F.REALSENSE)
+        # One variant of the colour camera (compressed preferred), no depth stream.
+        assert ep.image_topics() == ["/wrist_cam/color/image_raw/compressed"]
+        assert ep.select_cameras(["wrist"]) == ["/wrist_cam/color/image_raw/compressed"]
+        # Named with --camera, a depth topic is taken; its frames say what they are.
+        assert ep.select_cameras(["wrist"], [depth, depth]) == [depth]
+        with pytest.raises(EpisodeError) as err:
+            ep.frames(depth, [0])
+        assert str(path) in str(err.value) and depth in str(err.value)
+        assert "compressedDepth" in str(err.value) and "--camera" in str(err.value)
+        raw = "/wrist_cam/depth/image_rect_raw"
+        with pytest.raises(EpisodeError, match="16UC1 is a depth stream"):
+            ep.frames(raw, [0])
+        with pytest.raises(EpisodeError, match=r"not colour cameras: .*depth"):
+            ep.select_cameras(["top"])
