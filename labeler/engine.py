@@ -63,6 +63,8 @@ TOKENS_PER_IMAGE = 258
 #: A query rate may exceed the fastest selected camera's mean frame rate by this factor
 #: (frame-time jitter); beyond it every query would repeat the previous one's frames.
 RATE_SLACK = 1.25
+#: Free space a sidecar's disk must have before an episode's requests are sent, bytes.
+MIN_FREE_BYTES = 1 << 20
 #: Seconds between tries for the lease of an episode another run is labeling.
 LEASE_POLL_S = 0.2
 
@@ -309,6 +311,13 @@ class Labeler:
                 f"{path}: cannot write its sidecar: {folder} is read-only; {fix} to write "
                 "sidecars elsewhere"
             )
+        with contextlib.suppress(OSError):
+            st = os.statvfs(folder)
+            if st.f_bavail * st.f_frsize < MIN_FREE_BYTES:
+                raise EpisodeError(
+                    f"{path}: cannot write its sidecar: the disk holding {folder} is full; "
+                    f"free space or {fix} on another disk"
+                )
 
     async def _label_leased(self, path: Path, out_path: Path) -> EpisodeResult:
         cfg = self.cfg
