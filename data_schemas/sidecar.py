@@ -24,6 +24,7 @@ from typing import Any, Literal, cast
 
 from data_schemas.errors import SidecarConflict, SidecarError
 from data_schemas.files import NotRegularFile, atomic_write, read_regular
+from data_schemas.placement import mirrored
 from data_schemas.tasks import check_task_name
 
 SCHEMA = "bpp.keyframes/1"
@@ -136,18 +137,15 @@ def sidecar_path(
     """Where the sidecar of `episode_path` for `task` lives.
 
     Next to the episode by default (for a bag folder `ep_7/`, `ep_7.<task>.keyframes.json`
-    beside it). With `out_dir`, under it, mirroring the episode's path relative to `root`.
+    beside it). With `out_dir`, under it, mirroring the episode's path relative to the
+    parent of `root`, the folder it was found under (`data_schemas.placement`).
     `task` must be a safe task name (`data_schemas.tasks.check_task_name`): it is part of
     the file name, never a path.
     """
     name = f"{episode_path.name}.{check_task_name(task)}.keyframes.json"
     if out_dir is None:
         return episode_path.parent / name
-    rel_parent = Path()
-    if root is not None:
-        with contextlib.suppress(ValueError):
-            rel_parent = episode_path.resolve().parent.relative_to(root.resolve())
-    return out_dir / rel_parent / name
+    return out_dir / mirrored(episode_path, root).parent / name
 
 
 # ---------------------------------------------------------------- to and from JSON

@@ -23,6 +23,7 @@ from pathlib import Path
 from types import FrameType
 
 from data_schemas.errors import BppError
+from data_schemas.placement import shared_sidecars
 from data_schemas.readers import find_episodes
 from data_schemas.tasks import get_task
 from labeler.cache import ResponseCache, default_cache_path
@@ -331,8 +332,9 @@ def _main(argv: Sequence[str] | None = None) -> int:
     except (KeyError, ValueError, BppError) as e:
         return _usage_error(str(e).strip("'\""))
     found = find_episodes(args.paths)  # a folder that cannot be searched is one line
-    items: list[tuple[Path, Path]] = list(found.episodes)
-    errors: list[str] = list(found.problems)
+    # Two episodes never share a sidecar (same-named roots under --out): one line each.
+    items, clashes = shared_sidecars(found.episodes, task.name, args.out)
+    errors: list[str] = [*found.problems, *clashes]
     errors += [msg for p in args.paths for msg in dangling_episode_links(p)]
     for msg in errors:
         print(f"error: {printable(msg)}", file=sys.stderr)

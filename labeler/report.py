@@ -6,6 +6,7 @@ import unicodedata
 from collections.abc import Sequence
 from pathlib import Path
 
+from data_schemas.placement import display_name
 from labeler.engine import EpisodeResult
 
 
@@ -40,12 +41,12 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
 
 
 def _name(p: Path, roots: Sequence[Path]) -> str:
-    for r in roots:
-        try:
-            return printable(str(p.relative_to(r)) or p.name)
-        except ValueError:
-            continue
-    return printable(str(p))
+    """The episode's path as mirrored under --out (`day1/ep_0.hdf5`), taken from the most
+    specific root it lies in (`data_schemas.placement`)."""
+    inside = [r for r in roots if p == r or p.is_relative_to(r)]
+    if not inside:
+        return printable(str(p))
+    return printable(display_name(p, max(inside, key=lambda r: len(r.parts))))
 
 
 def summary(

@@ -80,7 +80,7 @@ def test_sidecars_under_out_dir(tmp_path: Path):
     (root / "sub").mkdir(parents=True)
     ep = write_episode(root / "sub" / "ep.mcap", 2.0)
     sc_path = sidecar_path(ep, TASK, out, root)
-    assert sc_path == out / "sub" / f"ep.mcap.{TASK}.keyframes.json"
+    assert sc_path == out / "eps" / "sub" / f"ep.mcap.{TASK}.keyframes.json"  # under OUT/<root>/
     save(sc_path, make_sidecar(10**9, 3 * 10**9, "nyn"), None)
     cat = Catalog([root], TASK, out)
     assert cat.entries[0].key == "sub/ep.mcap"
