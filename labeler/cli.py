@@ -31,6 +31,7 @@ from labeler.engine import EpisodeResult, LabelConfig, Labeler, RunStopped
 from labeler.executors.gate import Gate
 from labeler.report import printable, summary
 from labeler.vlm import BackendConfig, api_key_from_env, backend_names, make_backend
+from labeler.vlm.pricing import EFFORTS, MEDIA_RESOLUTIONS, Metered, RunCost, Usage
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -157,6 +158,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="shrink images larger than PX before sending (default: send as recorded)",
     )
     p.add_argument(
+        "--media-resolution",
+        choices=MEDIA_RESOLUTIONS,
+        help="image detail the model reads (gemini media_resolution: 280/560/1120 tokens an "
+        "image on Gemini 3; openai detail: low/auto/high); default: the provider's",
+    )
+    p.add_argument(
+        "--reasoning-effort",
+        choices=EFFORTS,
+        help="thinking (gemini 3 thinking_level, 2.5 thinking_budget; openai "
+        "reasoning_effort); billed as output; default: the model's",
+    )
+    p.add_argument(
+        "--price-in",
+        type=float,
+        metavar="USD",
+        help="price per million input tokens for the cost estimate (default: the built-in "
+        "table in labeler/vlm/pricing.py)",
+    )
+    p.add_argument(
+        "--price-out",
+        type=float,
+        metavar="USD",
+        help="price per million output (and thinking) tokens for the cost estimate",
+    )
+    p.add_argument(
         "--stub-fpr",
         type=float,
         default=0.0,
@@ -271,6 +297,30 @@ def check_flags(args: argparse.Namespace) -> str | None:
     return None
 
 
+def _cost_flags(args: argparse.Namespace) -> str | None:
+    """The cost flags' problem, if any (batch jobs build their own requests)."""
+    for name, v in (("--price-in", args.price_in), ("--price-out", args.price_out)):
+        if v is not None and not (_finite(v) and v >= 0):
+            return f"{name} {v}: must be a non-negative price in USD per million tokens"
+    if args.batch and (args.media_resolution or args.reasoning_effort):
+        return (
+            "--media-resolution and --reasoning-effort are not applied to --batch jobs yet; "
+            "drop them or label without --batch"
+        )
+    return None
+
+
+def _cost_report(
+    cost: RunCost, results: Sequence[EpisodeResult], backend: object, dry_run: bool
+) -> str:
+    """Estimated tokens and cost (dry run) or what the provider billed (a run)."""
+    if dry_run:
+        to_send = sum(r.new for r in results)
+        images = sum(r.images * r.new // r.queries for r in results if r.queries)
+        return cost.dry_run(to_send, images)
+    return cost.reported(backend.usage if isinstance(backend, Metered) else Usage(0, 0, 0))
+
+
 #: `bpp-label SUBCOMMAND ...`: other jobs on labeled episodes, each a module with `main(argv)`.
 SUBCOMMANDS: dict[str, str] = {
     "export": "labeler.export_cli",
@@ -326,7 +376,12 @@ def _main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         stub_signal=task.signal,
         max_image_side=args.max_image_side,
+        media_resolution=args.media_resolution,
+        reasoning_effort=args.reasoning_effort,
     )
+    problem = _cost_flags(args)
+    if problem is not None:
+        return _usage_error(problem)
     try:
         backend = make_backend(args.vlm, cfg_b)
     except (KeyError, ValueError, BppError) as e:
@@ -368,8 +423,26 @@ def _main(argv: Sequence[str] | None = None) -> int:
         if cache is not None:
             cache.close()  # the scaled paths open their own
         return run_scaled(args, cfg, cfg_b, backend, items, bool(errors))
+    cost = RunCost(
+        args.vlm,
+        backend.model,
+        args.media_resolution,
+        args.reasoning_effort,
+        task.full_prompt,
+        price_in=args.price_in,
+        price_out=args.price_out,
+    )
     return asyncio.run(
-        _run(cfg, backend, cache, items, args.quiet, bool(errors), base_url=args.base_url)
+        _run(
+            cfg,
+            Metered(backend),
+            cache,
+            items,
+            args.quiet,
+            bool(errors),
+            base_url=args.base_url,
+            cost=cost,
+        )
     )
 
 
@@ -382,6 +455,7 @@ async def _run(
     had_errors: bool,
     gate: Gate | None = None,
     base_url: str | None = None,
+    cost: RunCost | None = None,
 ) -> int:
     from tqdm import tqdm
 
@@ -438,6 +512,8 @@ async def _run(
             labeler.stats.retries,
         )
     )
+    if cost is not None:
+        print(_cost_report(cost, results, backend, cfg.dry_run))
     if labeler.stopped is not None:  # quota, cache fault, dead server: the rest waits
         cause = _connect_cause(base_url) if labeler.server_unreachable else None
         print(

@@ -212,3 +212,100 @@ class Metered:
 
     def __getattr__(self, name: str) -> object:  # backend-specific extras (the stub's)
         return getattr(self.inner, name)
+
+
+#: The rows a dry run compares the chosen setting with: (backend, model, media, effort).
+REFERENCE_SETTINGS: tuple[tuple[str, str, str | None, str | None], ...] = (
+    ("gemini", "gemini-3-flash-preview", "low", "low"),
+    ("gemini", "gemini-3-flash-preview", None, None),
+    ("gemini", "gemini-3-pro-preview", "low", "low"),
+    ("gemini", "gemini-3-pro-preview", None, None),
+    ("gemini", "gemini-2.5-flash", None, None),
+    ("openai", "gpt-4o-mini", "low", None),
+    ("openai", "gpt-4o", None, None),
+)
+
+
+@dataclass(frozen=True)
+class RunCost:
+    """The cost settings of one `bpp-label` run (backend, model, flags, price overrides)."""
+
+    backend: str
+    model: str
+    media_resolution: str | None
+    effort: str | None
+    prompt: str
+    batch: bool = False
+    price_in: float | None = None
+    price_out: float | None = None
+
+    def price(self, model: str | None = None) -> Price | None:
+        if model is not None and model != self.model:
+            return price_for(model)
+        return price_for(self.model, self.price_in, self.price_out)
+
+    def dry_run(self, requests: int, images: int) -> str:
+        """Tokens and cost of sending `requests` queries with `images` images, for this run's
+        setting and the reference settings, standard and batch prices."""
+        if not requests:
+            return "estimated cost: nothing to send"
+        per_request = text_tokens(self.prompt, ["Current observation to label (camera x):"] * 2)
+        rows: list[tuple[str, ...]] = []
+        mine = (self.backend, self.model, self.media_resolution, self.effort)
+        settings = [mine] + [s for s in REFERENCE_SETTINGS if s != mine]
+        for backend, model, media, effort in settings:
+            if backend not in ("gemini", "openai"):
+                rows.append((f"{backend} (this run)", model or "-", "-", "-", "0", "0", "$0", "$0"))
+                continue
+            u = estimate(backend, model, media, effort, requests, images, per_request)
+            price = self.price(model)
+            rows.append(
+                (
+                    backend + (" (this run)" if (backend, model, media, effort) == mine else ""),
+                    model,
+                    media or "default",
+                    effort or "default",
+                    f"{u.tokens_in:,}",
+                    f"{u.tokens_out:,}",
+                    money(u.cost(price) if price else None),
+                    money(u.cost(price, batch=True) if price else None),
+                )
+            )
+        header = (
+            "backend",
+            "model",
+            "media",
+            "thinking",
+            "input tok",
+            "output tok",
+            "cost",
+            "batch",
+        )
+        w, h = ASSUMED_IMAGE
+        return (
+            f"estimated cost of {requests} queries to send ({images} images, {w}x{h} assumed "
+            f"where the size matters; output tokens per query assumed by thinking setting):\n"
+            + _table(header, rows)
+        )
+
+    def reported(self, usage: Usage) -> str:
+        """The summary line of a run from the tokens the provider reported."""
+        if self.backend not in ("gemini", "openai"):
+            return f"cost: none ({self.backend} answers locally)"
+        return cost_line(
+            f"cost of {usage.requests} requests", usage, self.price(), self.batch, self.model
+        )
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    cells = [list(header), *[list(r) for r in rows]]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = [
+        "  ".join(
+            c.ljust(wd) if i < 4 else c.rjust(wd)
+            for i, (c, wd) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in cells
+    ]
+    lines.insert(1, "  ".join("-" * wd for wd in widths))
+    return "\n".join(lines)
