@@ -2,12 +2,15 @@
 
 The frame of a camera at time t is the newest one logged at or before t (DESIGN.md).
 Recorded JPEG is passed through byte for byte; PNG and raw frames are encoded to JPEG once
-and cached. Readers are not thread-safe, so each open episode has a lock; several browser
-tabs on one episode share it through `EpisodePool`.
+and cached. A camera whose frame cannot be read shows the reason in its own tile. Readers
+are not thread-safe, so each open episode has a lock; several browser tabs on one episode
+share it through `EpisodePool`.
 """
 
 from __future__ import annotations
 
+import logging
+import textwrap
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -18,8 +21,11 @@ import cv2
 import numpy as np
 
 from data_schemas.episode import Episode
-from data_schemas.images import ImageFrame
+from data_schemas.errors import BppError
+from data_schemas.images import ImageFrame, encode_jpeg
 from data_schemas.readers import open_episode
+
+log = logging.getLogger(__name__)
 
 #: Frames kept per episode: 3 cameras x ~10 s at 30 Hz of ~40 KB JPEGs is ~36 MB.
 DEFAULT_CACHE_FRAMES = 900
@@ -27,11 +33,16 @@ DEFAULT_CACHE_FRAMES = 900
 
 @dataclass(frozen=True)
 class CameraFrame:
-    """One camera's frame at a requested time. `t_ns` is its log time (None: none yet)."""
+    """One camera's frame at a requested time. `t_ns` is its log time (None: none yet).
+
+    A frame that cannot be read or decoded has `error` (the one-line reason) and, as `jpeg`,
+    a tile showing that reason, so one bad camera never blanks the others.
+    """
 
     topic: str
     t_ns: int | None
     jpeg: bytes | None
+    error: str | None = None
 
 
 class LRU:
@@ -63,6 +74,26 @@ class LRU:
 
     def __len__(self) -> int:
         return len(self._d)
+
+
+def error_tile(topic: str, message: str, size: tuple[int, int] = (320, 240)) -> bytes:
+    """A JPEG tile, (W, H) = `size`, that shows why `topic`'s frame cannot be shown."""
+    w, h = size
+    img = np.full((h, w, 3), 48, np.uint8)
+    reason = message.split(f"{topic}: ", 1)[-1]  # the path and topic are in the caption
+    lines = [topic[-44:], "", *textwrap.wrap(reason, 44)[:9]]
+    for i, line in enumerate(lines):
+        cv2.putText(
+            img,
+            line,
+            (8, 20 + 18 * i),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            (235, 235, 235),
+            1,
+            cv2.LINE_AA,
+        )
+    return encode_jpeg(img, 85)
 
 
 def to_jpeg(frame: ImageFrame) -> bytes:
@@ -111,11 +142,19 @@ class FrameSource:
         if missing:
             with self.lock:
                 for tp, ft in missing.items():
-                    frame = self.episode.frames(tp, [ft])[ft]
-                    data = self.to_bytes(frame)
-                    self.cache.put((tp, ft), data)
-                    out[tp] = CameraFrame(tp, ft, data)
+                    out[tp] = self._read(tp, ft)
         return [out[tp] for tp in wanted]
+
+    def _read(self, tp: str, ft: int) -> CameraFrame:
+        """The frame of `tp` logged at `ft`, read and encoded now (the lock is held)."""
+        try:
+            data = self.to_bytes(self.episode.frames(tp, [ft])[ft])
+        except (BppError, ValueError, cv2.error) as e:  # this camera only: say so in its tile
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            log.warning("%s", msg)
+            return CameraFrame(tp, ft, error_tile(tp, msg), error=msg)
+        self.cache.put((tp, ft), data)
+        return CameraFrame(tp, ft, data)
 
     def frame_sizes(self) -> list[tuple[int, int]]:
         """(width, height) in pixels of each camera's first frame (decoded once)."""
