@@ -105,7 +105,8 @@ def _protobuf_decoder(schema: Schema) -> Decoder:
         from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     except ImportError:
         raise ValueError(
-            "protobuf messages need the protobuf package; install it with `pip install protobuf`"
+            "protobuf messages need the protobuf package; install it with "
+            "`pip install 'bpp[formats]'`"
         ) from None
     fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
     pool = descriptor_pool.DescriptorPool()
