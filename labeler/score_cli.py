@@ -18,7 +18,13 @@ response cache, and scored against the same reference: one row per variant. A SP
 - `prompts/v2.toml`: a task file (the default backend `--vlm`/`--model`),
 - `BACKEND[:MODEL]`: e.g. `gemini:gemini-2.5-flash`, `detector:detectors/fixed_password`,
 - or `key=value,...` with keys label, task_file, vlm, model, base_url, rate, stub_fpr,
-  stub_fnr, seed, max_image_side.
+  stub_fnr, seed, max_image_side, media_resolution, reasoning_effort.
+
+Each variant's row also shows its cost beside its quality: `est_cost`, what labeling these
+episodes with it costs (`labeler.vlm.pricing`: image tokens by backend and media resolution,
+output by reasoning effort, the price table or `--price-in`/`--price-out`), and `billed`, what
+this run's requests were billed by the tokens the provider reported (answers served from the
+cache cost nothing).
 
 Exit status: 0 scored; 1 nothing could be scored, or a variant failed on some episode;
 2 usage error.
@@ -32,7 +38,7 @@ import json
 import sys
 import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +48,16 @@ from data_schemas.readers import discover, open_episode
 from data_schemas.tasks import Task, get_task
 from labeler import scoring
 from labeler.schedule import effective_answers
+from labeler.vlm.pricing import (
+    EFFORTS,
+    MEDIA_RESOLUTIONS,
+    Metered,
+    Usage,
+    estimate,
+    money,
+    price_for,
+    text_tokens,
+)
 
 
 class ScoreError(BppError):
@@ -62,6 +78,38 @@ class Variant:
     stub_fnr: float = 0.0
     seed: int = 0
     max_image_side: int | None = None
+    media_resolution: str | None = None
+    reasoning_effort: str | None = None
+
+
+@dataclass
+class VariantUsage:
+    """What labeling a variant took: queries and images asked, tokens billed this run."""
+
+    queries: int = 0
+    images: int = 0
+    billed: Usage = field(default_factory=lambda: Usage(0, 0, 0))
+    model: str = ""
+
+    def cost_cells(
+        self, v: Variant, price_in: float | None, price_out: float | None
+    ) -> tuple[str, str]:
+        """(estimated cost of labeling with `v`, cost billed this run) as table cells."""
+        if v.vlm not in ("gemini", "openai"):
+            return "$0", "$0"
+        price = price_for(self.model, price_in, price_out)
+        if price is None:
+            return "?", "?"
+        est = estimate(
+            v.vlm,
+            self.model,
+            v.media_resolution,
+            v.reasoning_effort,
+            self.queries,
+            self.images,
+            text_tokens(v.task.full_prompt, ["Current observation to label (camera x):"] * 2),
+        )
+        return money(est.cost(price)), money(self.billed.cost(price))
 
 
 SPEC_KEYS = (
@@ -75,6 +123,8 @@ SPEC_KEYS = (
     "stub_fnr",
     "seed",
     "max_image_side",
+    "media_resolution",
+    "reasoning_effort",
 )
 
 
@@ -107,6 +157,9 @@ def parse_spec(spec: str, task: Task, vlm: str, model: str, base_url: str | None
         raise BppError(f"--compare {spec!r}: {e}") from None
     if rate is not None and rate <= 0:
         raise BppError(f"--compare {spec!r}: rate must be positive")
+    for key, allowed in (("media_resolution", MEDIA_RESOLUTIONS), ("reasoning_effort", EFFORTS)):
+        if key in kv and kv[key] not in allowed:
+            raise BppError(f"--compare {spec!r}: {key} must be one of {', '.join(allowed)}")
     return Variant(
         label=kv.get("label", spec),
         task=vtask,
@@ -118,6 +171,8 @@ def parse_spec(spec: str, task: Task, vlm: str, model: str, base_url: str | None
         stub_fnr=fnr,
         seed=seed,
         max_image_side=side,
+        media_resolution=kv.get("media_resolution"),
+        reasoning_effort=kv.get("reasoning_effort"),
     )
 
 
@@ -197,9 +252,10 @@ def run_variant(
     out_dir: Path,
     cache_path: Path | None,
     concurrency: int,
+    usage: VariantUsage | None = None,
 ) -> dict[Path, str]:
     """Label `items` with `variant` into `out_dir`. Returns episode -> error message for the
-    episodes it could not label completely."""
+    episodes it could not label completely; fills `usage` when given."""
     from labeler.cache import ResponseCache
     from labeler.engine import LabelConfig, Labeler
     from labeler.vlm import BackendConfig, api_key_from_env, make_backend
@@ -215,8 +271,11 @@ def run_variant(
             seed=variant.seed,
             stub_signal=variant.task.signal,
             max_image_side=variant.max_image_side,
+            media_resolution=variant.media_resolution,
+            reasoning_effort=variant.reasoning_effort,
         ),
     )
+    metered = Metered(backend)
     cache = ResponseCache(cache_path) if cache_path is not None and backend.cacheable else None
     cfg = LabelConfig(
         task=variant.task,
@@ -229,15 +288,20 @@ def run_variant(
 
     async def go() -> list[Any]:
         try:
-            return await Labeler(cfg, backend, cache).run(items)
+            return await Labeler(cfg, metered, cache).run(items)
         finally:
-            await backend.aclose()
+            await metered.aclose()
 
     try:
         results = asyncio.run(go())
     finally:
         if cache is not None:
             cache.close()
+    if usage is not None:
+        usage.queries = sum(r.queries for r in results)
+        usage.images = sum(r.images for r in results)
+        usage.billed = metered.usage
+        usage.model = metered.model
     return {
         r.path: r.message or r.status
         for r in results
@@ -284,6 +348,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--concurrency", type=int, default=8, metavar="N", help="--compare requests")
     p.add_argument(
         "--keep", type=Path, metavar="DIR", help="keep --compare sidecars under DIR/<variant #>"
+    )
+    p.add_argument(
+        "--price-in", type=float, metavar="USD", help="--compare cost: USD per million input tokens"
+    )
+    p.add_argument(
+        "--price-out",
+        type=float,
+        metavar="USD",
+        help="--compare cost: USD per million output (and thinking) tokens",
     )
     return p
 
@@ -362,12 +435,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(scoring.table(rows))
     else:
         rows = []
+        costs: dict[str, list[str]] = {"est_cost": [], "billed": []}
         with tempfile.TemporaryDirectory(prefix="bpp-score-") as tmp:
             base = args.keep or Path(tmp)
             for k, v in enumerate(variants):
                 out_dir = base / f"variant_{k}"
+                usage = VariantUsage()
                 try:
-                    errors = run_variant(v, scored, out_dir, cache_path, args.concurrency)
+                    errors = run_variant(v, scored, out_dir, cache_path, args.concurrency, usage)
                 except (BppError, KeyError, ValueError) as e:
                     print(f"error: --compare {v.label}: {str(e).strip(chr(39))}", file=sys.stderr)
                     failed = True
@@ -384,9 +459,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for ep, msg in errors.items():
                     per.errors.setdefault(str(ep), msg)
                 failed = failed or bool(per.errors)
-                report["variants"].append(_variant_json(v.label, v, per))
+                est, billed = usage.cost_cells(v, args.price_in, args.price_out)
+                report["variants"].append(
+                    {
+                        **_variant_json(v.label, v, per),
+                        "cost": {
+                            "est_usd": est,
+                            "billed_usd": billed,
+                            "requests": usage.billed.requests,
+                            "tokens_in": usage.billed.tokens_in,
+                            "tokens_out": usage.billed.tokens_out,
+                        },
+                    }
+                )
                 rows.append((v.label, scoring.overall(list(per.counts.values()))))
-        print(scoring.table(rows, first="variant"))
+                costs["est_cost"].append(est)
+                costs["billed"].append(billed)
+        print(scoring.table(rows, first="variant", extra=costs))
     for v in report["variants"]:
         for msg in v["errors"].values():
             print(f"error: {msg}", file=sys.stderr)
@@ -440,6 +529,8 @@ def _variant_json(label: str, v: Variant | None, per: EpisodeScores) -> dict[str
             "vlm": v.vlm,
             "model": v.model,
             "rate_hz": v.rate_hz or v.task.rate_hz,
+            "media_resolution": v.media_resolution,
+            "reasoning_effort": v.reasoning_effort,
         }
     return {
         "label": label,

@@ -22,7 +22,7 @@ reference's phi at the same query time (the newest reference value at or before 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -228,11 +228,20 @@ def _fmt(v: float | None, digits: int = 2) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
 
-def table(rows: Sequence[tuple[str, Score]], first: str = "episode") -> str:
-    """Plain-text fixed-width table: one row per (name, score)."""
-    header = (first, "tp", "fp", "fn", "prec", "recall", "F1", "offset_s", "agree", "queries")
+def table(
+    rows: Sequence[tuple[str, Score]],
+    first: str = "episode",
+    extra: Mapping[str, Sequence[str]] | None = None,
+) -> str:
+    """Plain-text fixed-width table: one row per (name, score), then the `extra` columns
+    (header -> one cell per row; `score --compare` puts each variant's cost there)."""
+    extra = extra or {}
+    header = (
+        first, "tp", "fp", "fn", "prec", "recall", "F1", "offset_s", "agree", "queries",
+        *extra,
+    )  # fmt: skip
     cells = [list(header)]
-    for name, s in rows:
+    for k, (name, s) in enumerate(rows):
         c = s.counts
         cells.append(
             [
@@ -246,6 +255,7 @@ def table(rows: Sequence[tuple[str, Score]], first: str = "episode") -> str:
                 _fmt(s.mean_offset_s, 3),
                 _fmt(s.agreement, 3),
                 str(c.queries),
+                *(col[k] for col in extra.values()),
             ]
         )
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]

@@ -160,7 +160,9 @@ def text_tokens(prompt: str, captions: Sequence[str]) -> int:
 def money(usd: float | None) -> str:
     if usd is None:
         return "?"
-    return f"${usd:,.2f}" if usd >= 0.01 or usd == 0 else f"${usd:.4f}"
+    if usd == 0:
+        return "$0"
+    return f"${usd:,.2f}" if usd >= 0.01 else f"${usd:.4f}"
 
 
 def cost_line(what: str, usage: Usage, price: Price | None, batch: bool, model: str) -> str:

@@ -3,6 +3,7 @@ through the CLI against a fake OpenAI-compatible server on 127.0.0.1."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -123,3 +124,37 @@ def test_cost_flags_are_checked_up_front(make_episode, tmp_path, capsys) -> None
         with pytest.raises(SystemExit):
             main([str(ep), *args, "--media-resolution", "ultra"])
         assert srv.request_count == 0
+
+
+def test_score_compare_puts_quality_and_cost_side_by_side(make_episode, tmp_path, capsys) -> None:
+    from labeler.score_cli import main as score_main
+
+    d = tmp_path / "eps"
+    d.mkdir()
+    make_episode("a", "mcap", folder=d, events=((1.5, 3.0),))
+    make_episode("b", "mcap", folder=d, events=((2.5, 4.0),))
+    cache = tmp_path / "c.sqlite"
+    with FakeOpenAIServer() as srv:
+        remote = (
+            f"label=mini-low,vlm=openai,model=gpt-4o-mini,base_url={srv.url},media_resolution=low"
+        )
+        args = [str(d), "--task", "drawer_search", "--against", "ground-truth", "--cache",
+                str(cache), "--compare", "stub", "--compare", remote]  # fmt: skip
+        assert score_main([*args, "--json", str(tmp_path / "s.json")]) in (0, 1)
+        sent_in = sum(r.tokens_in for r in srv.requests)
+        sent_out = sum(r.tokens_out for r in srv.requests)
+        n_sent = srv.request_count
+        out = capsys.readouterr().out
+        header, _, stub_row, mini_row = out.splitlines()[:4]
+        assert header.split()[-2:] == ["est_cost", "billed"]
+        assert stub_row.split()[0] == "stub" and stub_row.split()[-2:] == ["$0", "$0"]
+        est, billed = mini_row.split()[-2:]
+        assert mini_row.split()[0] == "mini-low"
+        assert billed == f"${(sent_in * 0.15 + sent_out * 0.60) / 1e6:.4f}"
+        cost = json.loads((tmp_path / "s.json").read_text())["variants"][1]["cost"]
+        assert cost["requests"] == n_sent > 0 and cost["tokens_in"] == sent_in
+        assert cost["est_usd"] == est
+        assert score_main(args) in (0, 1)  # again: every answer from the cache
+        assert srv.request_count == n_sent
+        again = capsys.readouterr().out.splitlines()[3].split()
+        assert again[-2:] == [est, "$0"]  # same estimate, nothing billed
