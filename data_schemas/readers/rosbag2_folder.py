@@ -16,10 +16,12 @@ Bags compressed by rosbag2 (`compression_mode`) go through `rosbags` (`RosbagRea
 from __future__ import annotations
 
 import logging
+import os
 import sqlite3
 from collections.abc import Iterator, Sequence
 from pathlib import Path, PurePath
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
@@ -102,7 +104,8 @@ class Sqlite3FileReader:
     def _conn(self) -> sqlite3.Connection:
         if self._db is None:
             try:
-                self._db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+                uri = f"file:{quote(os.fsencode(self.path))}?mode=ro"  # any file name
+                self._db = sqlite3.connect(uri, uri=True)
             except sqlite3.Error as e:
                 raise EpisodeError(f"{self.path}: cannot open ({e}); copy the bag again") from None
         return self._db
