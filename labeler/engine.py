@@ -126,6 +126,13 @@ class _Stopped(_QueryFailed):
     """The run was stopped before this query got an answer."""
 
 
+class _Probing:
+    """`_attempt`'s answer when it gave its slot back to wait for the probe (see `_send`)."""
+
+
+_PROBING = _Probing()
+
+
 @dataclass
 class RunStats:
     requests: int = 0
@@ -621,6 +628,9 @@ class Labeler:
             tries += 1
             await self._wait_for_probe(me)
             got = await self._attempt(request)
+            if isinstance(got, _Probing):
+                tries -= 1
+                continue
             if not isinstance(got, RetryableError):
                 self.stats.replies += 1
                 if self._probe is me:
@@ -654,7 +664,9 @@ class Labeler:
             delay = backoff_s(tries - 1, self._rng, retry_after_s=last.retry_after)
             await self._until(self._stop_event, asyncio.sleep(delay))
 
-    async def _attempt(self, request: VlmRequest) -> tuple[VlmReply, float] | RetryableError:
+    async def _attempt(
+        self, request: VlmRequest
+    ) -> tuple[VlmReply, float] | RetryableError | _Probing:
         """One attempt through the gate: the reply and its latency, or the retryable error."""
         try:
             return await self._attempt_in_slot(request)
@@ -664,13 +676,16 @@ class Labeler:
 
     async def _attempt_in_slot(
         self, request: VlmRequest
-    ) -> tuple[VlmReply, float] | RetryableError:
+    ) -> tuple[VlmReply, float] | RetryableError | _Probing:
         cfg = self.cfg
         async with contextlib.AsyncExitStack() as stack:
             # Waiting for a slot (in-flight limit, --rpm pacing) ends when the run stops.
             await self._until(self._stop_event, stack.enter_async_context(self._gate.slot()))
             if self.stopped is not None:  # stopped while waiting for the slot: send nothing
                 raise _Stopped(self.stopped)
+            probe = self._probe
+            if probe is not None and probe is not asyncio.current_task():
+                return _PROBING  # a probe began while this waited for the slot
             t0 = time.monotonic()
             self.stats.requests += 1
             try:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from data_schemas import sidecar as sc
-from data_schemas.errors import TaskError
+from data_schemas.errors import SidecarError, TaskError
 from labeler.cli import main
 from tests.episode_factory import EpisodeSpec
 from tests.fakes.vlm_servers import FakeOpenAIServer
@@ -149,7 +149,7 @@ def test_row19_rates_are_bounded_up_front_and_by_the_camera(
         19,
         "--rate inf / nan / -1 / 0, rate_hz = inf, --rate 1e9 / 60 / 7 on a 5 Hz camera",
         "all refused with one line naming the rate to use, each within "
-        f"{max(times.values()):.1f} s (no plan built); --rate 5 labels",
+        f"{max(times.values()):.2f} s (no plan built); --rate 5 labels",
     )
 
 
@@ -193,6 +193,9 @@ def test_row22_fifos_named_like_our_files_never_block(
     assert rc == 1 and dt < 20, err
     assert f"{fifo}: a FIFO, not a regular file" in err
     assert all(sc.load(sc.sidecar_path(e, TASK)).complete for e in eps[1:])
+    # bpp-train reads sidecars with this same function (trainer/episodes.py, distill.py)
+    with pytest.raises(SidecarError, match="a FIFO"):
+        sc.load(fifo)
     task_fifo = tmp_path / "task.toml"
     os.mkfifo(task_fifo)
     rc2, dt2 = run_bounded(lambda: main([str(eps[1]), "--task-file", str(task_fifo), "-q"]))
@@ -203,6 +206,6 @@ def test_row22_fifos_named_like_our_files_never_block(
     record_figure(
         22,
         "FIFO named like a sidecar (bpp-label), FIFO as --task-file",
-        f"bpp-label: the FIFO's episode one line, the other 2 labeled, done in {dt:.1f} s; "
-        f"task-file FIFO refused in {dt2:.1f} s (exit 2); --force replaces the FIFO",
+        f"bpp-label: the FIFO's episode one line, the other 2 labeled, done in {dt:.2f} s; "
+        f"task-file FIFO refused in {dt2:.2f} s (exit 2); --force replaces the FIFO",
     )

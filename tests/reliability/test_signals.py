@@ -111,7 +111,7 @@ def test_row23_a_dead_server_stops_soon_and_names_the_cause(
     attempts = int(err.split("never answered (")[1].split()[0])
     requests = int(cap.out.split("unknown  (")[1].split()[0])
     # without the stop: 32 queries x 3 attempts = 96; with it, what was in flight at most
-    assert attempts <= 3 and requests <= 8 * 3 and took < 30
+    assert attempts <= 3 and requests <= 8 + 2 and took < 30  # one wave + the probe's retries
     record_figure(
         23,
         "dead VLM server (port closed), 8 episodes x 4 queries, --retries 2",

@@ -94,7 +94,7 @@ def test_row21_a_bind_that_cannot_work_fails_at_once(
     record_figure(
         21,
         f"bpp-view --host {host}",
-        f"exit 1 in {took:.1f} s: '{err.strip().splitlines()[-1][:90]}'",
+        f"exit 1 in {took:.2f} s: '{err.strip().splitlines()[-1][:90]}'",
     )
 
 
@@ -120,5 +120,5 @@ def test_row22_a_fifo_sidecar_never_blocks_the_viewer(tmp_path: Path, record_fig
     record_figure(
         22,
         "FIFO named like a sidecar (bpp-view tab)",
-        f"the tab opened in {took:.1f} s and shows '{got[0].sidecar_error.split(': ', 1)[1]}'",
+        f"the tab opened in {took:.2f} s and shows '{got[0].sidecar_error.split(': ', 1)[1]}'",
     )
