@@ -117,6 +117,8 @@ def _episodes_table(root: Path, version: str, stamp: int) -> tuple[dict[str, Any
             lines = path.read_text().splitlines()
             return tuple(json.loads(line) for line in lines if line.strip())
         except (OSError, ValueError) as e:
+            if (hint := placeholder(path)) is not None:
+                raise hint from None
             raise EpisodeError(f"{path}: unreadable ({e}); copy the dataset again") from None
     files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not files:
@@ -124,8 +126,15 @@ def _episodes_table(root: Path, version: str, stamp: int) -> tuple[dict[str, Any
     pq = _pq()
     rows: list[dict[str, Any]] = []
     for f in files:
-        cols = [c for c in pq.read_schema(f).names if not c.startswith("stats/")]
-        rows.extend(pq.read_table(f, columns=cols).to_pylist())
+        try:
+            cols = [c for c in pq.read_schema(f).names if not c.startswith("stats/")]
+            rows.extend(pq.read_table(f, columns=cols).to_pylist())
+        except Exception as e:  # pyarrow raises ArrowInvalid, OSError, ...
+            if (hint := placeholder(f)) is not None:
+                raise hint from None
+            raise EpisodeError(
+                f"{f}: unreadable parquet ({type(e).__name__}); copy the dataset again"
+            ) from None
     return tuple(rows)
 
 

@@ -95,3 +95,28 @@ def test_entry_points_are_read_once_for_a_big_folder(tmp_path: Path) -> None:
     assert discover([tmp_path]) == [tmp_path / "ep.mcap"]
     info = _plugins.cache_info()
     assert info.misses == 1  # not once per file
+
+
+POINTER = (
+    "version https://git-lfs.github.com/spec/v1\n"
+    "oid sha256:4d7a214614ab2935c943f9e0ff69d22eadbb8f32b1258daaa5e2ca24d17e2393\nsize 9000\n"
+)
+
+
+def test_a_lerobot_clone_without_lfs_data_says_git_lfs_pull(tmp_path: Path) -> None:
+    from data_schemas.readers import open_episode
+
+    v3 = write_lerobot(tmp_path / "v3", LeRobotSpec(version="v3.0", episodes=1, duration_s=1.0))
+    for f in (v3 / "meta" / "episodes").rglob("*.parquet"):
+        f.write_text(POINTER)  # what `git clone` leaves without git-lfs
+    v2 = write_lerobot(tmp_path / "v2", LeRobotSpec(version="v2.1", episodes=1, duration_s=1.0))
+    for f in (v2 / "videos").rglob("*.mp4"):
+        f.write_text(POINTER)
+    found = find_episodes([tmp_path])
+    assert found.paths == [v2 / "episode_000000"]
+    (line,) = found.problems
+    assert "git lfs pull" in line and str(v3 / "meta" / "episodes") in line
+    with open_episode(v2 / "episode_000000") as ep:
+        cam = ep.image_topics()[0]
+        with pytest.raises(EpisodeError, match="git lfs pull"):
+            ep.frames(cam, [0])
