@@ -335,7 +335,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, _Terminated) as e:
         sig = signal.SIGTERM if isinstance(e, _Terminated) else signal.SIGINT
         print(
-            f"bpp-label: interrupted by {sig.name} before labeling began; nothing was written",
+            f"bpp-label: interrupted by {sig.name}; finished sidecars and cached answers are "
+            "kept; run the same command again to go on",
             file=sys.stderr,
         )
         return 128 + sig

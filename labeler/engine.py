@@ -143,17 +143,26 @@ class RunStats:
 
 
 def os_error_line(path: Path, e: OSError) -> str:
-    """One line for an OS error met while labeling `path`, with the fix where there is one."""
+    """One line for an OS error met while labeling `path`, with the fix where there is one.
+
+    `e.filename` tells reading the episode (the episode itself) from writing its sidecar.
+    """
     what = e.strerror or type(e).__name__
-    where = f" ({e.filename})" if e.filename and str(e.filename) != str(path) else ""
+    other = e.filename is not None and os.fsdecode(e.filename) != str(path)
+    where = f" ({os.fsdecode(e.filename)})" if other else ""
+    elsewhere = "pass --out DIR to write sidecars elsewhere"
     hint = {
-        errno.ENOSPC: "; the disk is full: free space (or pass --out DIR on another disk)",
-        errno.EDQUOT: "; over the disk quota: free space (or pass --out DIR elsewhere)",
-        errno.EROFS: "; read-only file system: pass --out DIR to write sidecars elsewhere",
-        errno.EACCES: "; check the permissions (or pass --out DIR for sidecars)",
-        errno.EPERM: "; check the permissions (or pass --out DIR for sidecars)",
-    }.get(e.errno or 0, "")
-    return f"{path}: {what}{where}{hint}"
+        errno.ENOSPC: f"the disk is full: free space (or {elsewhere})",
+        errno.EDQUOT: f"over the disk quota: free space (or {elsewhere})",
+        errno.EROFS: f"read-only file system: {elsewhere}",
+        errno.EACCES: f"check its permissions (or {elsewhere})"
+        if other
+        else "check its permissions",
+        errno.EPERM: f"check its permissions (or {elsewhere})"
+        if other
+        else "check its permissions",
+    }.get(e.errno or 0)
+    return f"{path}: {what}{where}" + (f"; {hint}" if hint else "")
 
 
 def _episode_key(path: Path, sha: str) -> str:

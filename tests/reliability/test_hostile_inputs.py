@@ -9,6 +9,7 @@ import stat
 import threading
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import pytest
@@ -128,7 +129,7 @@ def test_row19_rates_are_bounded_up_front_and_by_the_camera(
     eps = make_eps(tmp_path / "eps", 1)
     times = {}
     for rate in ("inf", "nan", "-1", "0"):
-        rc, dt = run_bounded(lambda r=rate: main([str(eps[0]), "--task", TASK, "-q", "--rate", r]))
+        rc, dt = run_bounded(partial(main, [str(eps[0]), "--task", TASK, "-q", "--rate", rate]))
         times[rate] = dt
         assert rc == 2 and dt < 10
         assert "--rate" in capsys.readouterr().err
@@ -138,7 +139,7 @@ def test_row19_rates_are_bounded_up_front_and_by_the_camera(
     assert "rate_hz" in capsys.readouterr().err
     for rate in ("1e9", "60", "7"):  # camera at 5 Hz
         rc, dt = run_bounded(
-            lambda r=rate: main([str(eps[0]), "--task", TASK, "-q", "--rate", r, "--dry-run"])
+            partial(main, [str(eps[0]), "--task", TASK, "-q", "--rate", rate, "--dry-run"])
         )
         times[rate] = dt
         err = capsys.readouterr().err

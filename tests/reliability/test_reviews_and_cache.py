@@ -9,6 +9,7 @@ import multiprocessing
 import sqlite3
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -171,7 +172,7 @@ def test_row15_cache_filling_up_mid_run_stops_cleanly_and_keeps_every_paid_answe
     )
 
 
-def _open_and_put(path: str, barrier, errors) -> None:  # type: ignore[no-untyped-def]
+def _open_and_put(path: str, barrier: Any, errors: Any) -> None:
     barrier.wait(10)
     try:
         c = ResponseCache(Path(path))

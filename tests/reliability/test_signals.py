@@ -8,6 +8,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 from data_schemas import sidecar as sc
@@ -28,7 +30,7 @@ def spawn(args: list[str]) -> subprocess.Popen[str]:
     )
 
 
-def wait_for(cond, limit_s: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+def wait_for(cond: Callable[[], bool], limit_s: float = 30.0) -> None:
     deadline = time.monotonic() + limit_s
     while not cond():
         assert time.monotonic() < deadline, "condition not met in time"
@@ -46,7 +48,7 @@ def test_row18_sigint_and_sigterm_print_one_line_and_the_summary(
         for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
             start = srv.request_count
             proc = spawn(args)
-            wait_for(lambda s=start: srv.request_count >= s + 6)
+            wait_for(partial(lambda s: srv.request_count >= s + 6, start))
             t0 = time.monotonic()
             proc.send_signal(sig)
             out, err = proc.communicate(timeout=30)
