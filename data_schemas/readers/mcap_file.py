@@ -58,8 +58,8 @@ class McapFileReader:
         self._channels: dict[int, Channel] = {}
         self._schemas: dict[int, Schema] = {}
         self._topic_channel: dict[str, Channel] = {}
-        # topic -> (times, chunk number or IN_FILE, offset in the chunk or the file)
-        self._locs: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # topic -> (times, chunk number or IN_FILE, offset in the chunk or the file, channel)
+        self._locs: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._chunks: list[int] = []  # file offset of each chunk record
         self._cached_chunk: tuple[int, bytes] | None = None
         self._size = 0
@@ -134,16 +134,19 @@ class McapFileReader:
         self, per_topic: dict[int, list[tuple[int, int, int]]], metadata: dict[str, dict[str, str]]
     ) -> EpisodeIndex:
         infos: dict[str, TopicInfo] = {}
+        by_topic: dict[str, list[tuple[int, int, int, int]]] = defaultdict(list)
         for cid, ch in sorted(self._channels.items()):
-            if ch.topic in self._topic_channel:
-                continue  # a second channel on one topic: the first one is read
-            self._topic_channel[ch.topic] = ch
-            entries = per_topic.get(cid, [])
-            arr = np.array(sorted(entries), dtype=np.int64).reshape(-1, 3)
-            self._locs[ch.topic] = (arr[:, 0], arr[:, 1], arr[:, 2])
+            # Several channels on one topic (publishers that came and went) are one topic,
+            # typed by its first channel; each message keeps its channel for decoding.
+            self._topic_channel.setdefault(ch.topic, ch)
+            by_topic[ch.topic].extend((t, n, pos, cid) for t, n, pos in per_topic.get(cid, []))
+        for topic, entries in by_topic.items():
+            arr = np.array(sorted(entries), dtype=np.int64).reshape(-1, 4)
+            self._locs[topic] = (arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])
+            ch = self._topic_channel[topic]
             schema = self._schemas.get(ch.schema_id)
-            infos[ch.topic] = TopicInfo(
-                ch.topic, type_name(schema, ch.message_encoding), arr[:, 0].copy()
+            infos[topic] = TopicInfo(
+                topic, type_name(schema, ch.message_encoding), arr[:, 0].copy()
             )
         unknown = set(per_topic) - set(self._channels)
         if unknown:
@@ -254,8 +257,8 @@ class McapFileReader:
         with translated_errors(self.path):
             return self._fetch(topic, times_ns)
 
-    def _decoder(self, topic: str) -> Any:
-        ch = self._topic_channel[topic]
+    def _decoder(self, topic: str, cid: int) -> Any:
+        ch = self._channels[cid]
         schema = self._schemas.get(ch.schema_id)
         try:
             return self._decoders.get(ch.message_encoding, schema)
@@ -270,15 +273,14 @@ class McapFileReader:
     def _fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:
         if topic not in self._locs or not times_ns:
             return {}
-        times, chunks, offsets = self._locs[topic]
-        decode = self._decoder(topic)
+        times, chunks, offsets, cids = self._locs[topic]
         out: dict[int, Any] = {}
         idx = np.searchsorted(times, np.asarray(times_ns, dtype=np.int64))
         for t, i in zip(times_ns, idx, strict=True):
             if i >= len(times) or times[i] != t:
                 continue
             raw = self._message_at(int(chunks[i]), int(offsets[i]), int(t))
-            out[int(t)] = decode(raw)
+            out[int(t)] = self._decoder(topic, int(cids[i]))(raw)
         return out
 
     def _chunk_data(self, n: int) -> bytes:

@@ -155,3 +155,13 @@ def test_depth_streams_and_duplicate_transports_are_not_colour_cameras(tmp_path:
             ep.frames(raw, [0])
         with pytest.raises(EpisodeError, match=r"not colour cameras: .*depth"):
             ep.select_cameras(["top"])
+
+
+def test_two_channels_on_one_topic_are_one_topic(tmp_path: Path) -> None:
+    # A camera node restarted mid-recording: the writer opens a second channel on the topic.
+    cam = F.CAMS[0]
+    path = F.write_mcap_ros2(tmp_path / "ep.mcap", cams=[cam, cam])
+    with open_episode(path) as ep:
+        assert ep.topics[cam].count == 62  # both channels' frames
+        t = 2 * NS
+        assert ep.frames(cam, [t])[t].data in (F.jpeg(t, 0), F.jpeg(t, 1))
