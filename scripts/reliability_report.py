@@ -61,6 +61,41 @@ ROWS = {
         "NaN in loss or batch, lr = 1e6",
         "detected within 1 step; distinct exit code; nothing non-finite saved",
     ),
+    14: (
+        "forced relabel of human-reviewed sidecars",
+        "advice targets the one broken file; a forced relabel keeps each review (the old "
+        "file beside it, its keyframes in review.history); the summary counts replaced reviews",
+    ),
+    15: (
+        "response cache faults",
+        "an unusable cache is refused before any request; a cache failing mid-run stops the "
+        "run with every paid answer written; concurrent creation never 'database is locked'",
+    ),
+    16: ("task names", "only `[a-z][a-z0-9_]*` accepted, up front; no file written"),
+    17: ("sidecar modes", "new sidecars honour the umask; rewrites keep mode and group"),
+    18: (
+        "SIGINT / SIGTERM mid-run",
+        "one line, the summary, exit 130/143, answers kept; the same command resumes",
+    ),
+    19: (
+        "query rate bounds and the dry-run count",
+        "absurd rates refused at once, rates above the camera frame rate refused; the dry "
+        "run's 'to send' equals the requests sent",
+    ),
+    20: (
+        "viewer Host check on a wildcard bind",
+        "a Host that does not name this server gets 403 on any bind",
+    ),
+    21: ("viewer bind errors", "an address that cannot be bound fails at once, naming it"),
+    22: (
+        "FIFOs named like our files",
+        "never block bpp-label, a bpp-view tab or the sidecar reader bpp-train uses",
+    ),
+    23: (
+        "user errors and smaller hostile cases",
+        "one line with the fix, before anything is sent; names printed escaped; nothing "
+        "paid twice; a dead server stops soon and names the cause",
+    ),
 }
 
 

@@ -135,7 +135,7 @@ def test_row23_repeats_and_dangling_links(tmp_path: Path, capsys, record_figure)
     assert "git annex get" in err
     record_figure(
         23,
-        "--camera X twice, the same episode named 3 ways, a dangling *.mcap symlink",
+        "--camera X twice, the same episode named 3 ways, a dangling `*.mcap` symlink",
         f"1 image per request, {sent} requests for 4 queries (labeled once); the dangling "
         "link is one error line naming the fetch command, exit 1",
     )

@@ -94,7 +94,7 @@ def test_row21_a_bind_that_cannot_work_fails_at_once(
     record_figure(
         21,
         f"bpp-view --host {host}",
-        f"exit 1 in {took:.2f} s: '{err.strip().splitlines()[-1][:90]}'",
+        f"exit 1 in {took:.2f} s: {err.strip().splitlines()[-1]!r}",
     )
 
 
