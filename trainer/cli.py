@@ -78,6 +78,30 @@ def parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="read sidecars from DIR, as written by `bpp-label --out DIR` (read-only datasets)",
     )
+    p.add_argument(
+        "--prediction",
+        choices=["sample", "epsilon"],
+        help="what the denoiser predicts: the clean chunk (sample, default) or the noise",
+    )
+    p.add_argument(
+        "--global-cond",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="add the global conditioning vector to every action query (default on)",
+    )
+    p.add_argument("--ptp-weight", type=float, help="weight of PTP's past-action loss")
+    p.add_argument(
+        "--val-fraction",
+        type=float,
+        help="hold out this fraction of the episodes; metrics.jsonl gets their sampled "
+        "chunk error at each checkpoint (small preset: 0.05)",
+    )
+    p.add_argument(
+        "--history-window",
+        choices=["data", "paper"],
+        help="naive/ptp window when --history-horizon is unset: data (covers the episodes, "
+        "default) or paper (the task's table)",
+    )
     p.add_argument("--history-horizon", type=float, dest="history_horizon_s")
     p.add_argument("--history-stride", type=float, dest="history_stride_s")
     # Model size overrides (tests and experiments).
@@ -122,6 +146,11 @@ def main(argv: list[str] | None = None) -> int:
             "sidecar_dir",
             "history_horizon_s",
             "history_stride_s",
+            "prediction",
+            "global_cond",
+            "ptp_weight",
+            "val_fraction",
+            "history_window",
             "backbone",
             "encoder_width",
             "d_model",

@@ -3,10 +3,11 @@
 `PRESETS["paper"]` follows the paper's appendix (ResNet34 per camera, 7-layer 512-wide
 transformer decoder, 8 heads, dropout 0.1, chunk 50, 224 px). `PRESETS["small"]` keeps the
 same structure at a size that trains in minutes on two CPU cores (ResNet10 at 16 channels,
-96 px, 2 layers x 128 wide; ~0.1-0.15 s per step of 32 on 2 cores). The small preset draws
-samples in runs of 8 per episode (`episode_group`) so the keyframes of a batch repeat and
-are encoded once: bpp costs 1.23x current instead of 1.43x (benchmarks/train_step.py).
-The paper preset keeps plain shuffling.
+96 px, 2 layers x 128 wide; ~0.1-0.15 s per step of 32 on 2 cores). For bpp the small
+preset draws samples in runs of 8 per episode (`episode_group`) so the keyframes of a batch
+repeat and are encoded once: bpp costs 1.23x current instead of 1.43x
+(benchmarks/train_step.py); the other methods shuffle plainly. The paper preset keeps
+plain shuffling.
 """
 
 from __future__ import annotations
@@ -20,6 +21,10 @@ METHODS: tuple[Method, ...] = get_args(Method)
 Backbone = Literal["resnet10", "resnet18", "resnet34"]
 BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
 Precision = Literal["auto", "bf16", "fp32"]
+HistoryWindow = Literal["data", "paper"]
+#: What the denoiser outputs (trainer/diffusion.py says why `sample` is the default).
+Prediction = Literal["sample", "epsilon"]
+PREDICTIONS: tuple[Prediction, ...] = get_args(Prediction)
 
 
 @dataclass(frozen=True)
@@ -66,14 +71,23 @@ class TrainConfig:
     grad_clip: float = 1.0
     #: Keyframe detection latency Delta for training, seconds (K_t^Delta, paper eq. 2).
     latency_s: float = 3.0
-    #: Naive/PTP window horizon, seconds; None uses the task's `history_horizon_s`.
+    #: Naive/PTP window horizon, seconds; None sizes it per `history_window`.
     history_horizon_s: float | None = None
+    #: How an unset horizon is sized: `data` (covers the 90th-percentile episode, so the
+    #: window holds every event a policy must remember) or `paper` (the task's table).
+    history_window: HistoryWindow = "data"
     #: Naive/PTP window stride, seconds; None uses the task's `history_stride_s`.
     history_stride_s: float | None = None
     #: Weight of the PTP past-action loss.
     ptp_weight: float = 1.0
     #: DDPM diffusion steps used in training.
     diffusion_steps: int = 100
+    #: What the denoiser predicts: `sample` (the clean chunk x0) or `epsilon` (the noise).
+    #: Both are DDPM; x0 prediction is what made policies read their conditioning.
+    prediction: Prediction = "sample"
+    #: Also feed a global conditioning vector (proprio, task vector, oracle and the
+    #: occupied keyframe/history slots) to every action query, beside the memory tokens.
+    global_cond: bool = True
     #: DDIM steps used by the inference sampler.
     inference_steps: int = 10
     #: EMA decay of the weights kept for inference.
@@ -84,6 +98,9 @@ class TrainConfig:
     device: str = "auto"
     #: Matmul precision: auto (bf16 autocast on CUDA, fp32 on CPU), bf16 or fp32.
     precision: Precision = "auto"
+    #: Fraction of the episodes held out (evenly spread) for the open-loop chunk error
+    #: logged to metrics.jsonl at each checkpoint (`val_chunk_mae`); 0 trains on all.
+    val_fraction: float = 0.0
     #: Log a metrics line every N steps.
     log_every: int = 10
     #: Save a checkpoint every N steps (and at the end).
@@ -110,11 +127,15 @@ class TrainConfig:
     @staticmethod
     def from_json(d: dict[str, Any]) -> TrainConfig:
         known = {f.name for f in dataclasses.fields(TrainConfig)}
-        kw = {k: v for k, v in d.items() if k in known}
+        # Runs saved before a field existed computed what its legacy value computes.
+        kw = {**LEGACY, **{k: v for k, v in d.items() if k in known}}
         if "cameras" in kw:
             kw["cameras"] = tuple(kw["cameras"])
         return TrainConfig(**kw)
 
+
+#: Values of fields added later, for configs saved before them (so old runs still load).
+LEGACY: dict[str, Any] = {"prediction": "epsilon", "global_cond": False, "history_window": "paper"}
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(
@@ -155,11 +176,19 @@ PRESETS: dict[str, TrainConfig] = {
         ckpt_every=500,
         num_workers=0,
         episode_group=8,
+        val_fraction=0.05,
     ),
 }
 
 
 def make_config(preset: str = "small", **overrides: Any) -> TrainConfig:
-    """The preset called `preset` with `overrides` applied (None values are ignored)."""
+    """The preset called `preset` with `overrides` applied (None values are ignored).
+
+    A preset's `episode_group` applies to bpp only, where shared keyframes make it pay;
+    other methods encode nothing shared and would only get more correlated batches."""
     base = PRESETS[preset]
-    return base.replace(**{k: v for k, v in overrides.items() if v is not None})
+    given = {k: v for k, v in overrides.items() if v is not None}
+    cfg = base.replace(**given)
+    if "episode_group" not in given and cfg.method != "bpp":
+        cfg = cfg.replace(episode_group=1)
+    return cfg

@@ -29,6 +29,7 @@ from trainer.config import TrainConfig
 from trainer.episodes import EpisodeArrays
 from trainer.history import (
     NS,
+    data_horizon,
     latency_mask,
     naive_window,
     newest_at_or_before,
@@ -82,6 +83,8 @@ def compute_stats(eps: list[EpisodeArrays], cfg: TrainConfig, task: Task) -> Sta
     acts = np.concatenate([e.actions for e in eps]).astype(np.float64)
     props = np.concatenate([e.proprio for e in eps]).astype(np.float64)
     horizon, stride = task_window(task, cfg.history_horizon_s, cfg.history_stride_s)
+    if cfg.history_horizon_s is None and cfg.history_window == "data":
+        horizon = data_horizon([(e.end_ns - e.start_ns) / NS for e in eps], stride)
     return Stats(
         action_mean=tuple(float(x) for x in acts.mean(0)),
         action_std=tuple(float(max(x, 1e-3)) for x in acts.std(0)),
@@ -124,7 +127,7 @@ class TrainingDataset:
         self._a_std = np.asarray(stats.action_std, np.float32)
         self._p_mean = np.asarray(stats.proprio_mean, np.float32)
         self._p_std = np.asarray(stats.proprio_std, np.float32)
-        horizon, stride = task_window(task, cfg.history_horizon_s, cfg.history_stride_s)
+        horizon, stride = stats.history_horizon_s, stats.history_stride_s
         delta_ns = round(cfg.latency_s * NS)
         T, K = stats.history_len, stats.max_keyframes
         rows: dict[str, list[np.ndarray]] = {

@@ -56,8 +56,8 @@ class DetectorSettings:
     fpr: float = 0.0
     fnr: float = 0.0
     #: Seconds from a query to its answer (stub); extra seconds on top of the measured
-    #: latency (vlm).
-    latency_s: float = 0.0
+    #: latency (vlm). None: the run's training latency Delta (`bpp-eval` resolves it).
+    latency_s: float | None = None
     seed: int = 0
     #: vlm: labeler backend name (gemini, openai, ...), model and server URL.
     vlm: str = "openai"
@@ -66,6 +66,17 @@ class DetectorSettings:
     timeout_s: float = 60.0
     #: vlm: re-asks with the strict instruction after an unparseable reply.
     reasks: int = 2
+
+    @property
+    def delay_s(self) -> float:
+        """The configured latency, s (0 while unresolved)."""
+        return self.latency_s if self.latency_s is not None else 0.0
+
+    def with_run_latency(self, run_latency_s: float) -> DetectorSettings:
+        """These settings with an unset latency taken from the run's training Delta."""
+        if self.latency_s is not None:
+            return self
+        return dataclasses.replace(self, latency_s=run_latency_s)
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -127,10 +138,8 @@ class StubDetector:
         for what, p in (("--detector-fpr", settings.fpr), ("--detector-fnr", settings.fnr)):
             if not 0.0 <= p <= 1.0:
                 raise DetectorError(f"{what} must be within [0, 1], got {p}")
-        if settings.latency_s < 0:
-            raise DetectorError(
-                f"--detector-latency must not be negative, got {settings.latency_s}"
-            )
+        if settings.delay_s < 0:
+            raise DetectorError(f"--detector-latency must not be negative, got {settings.delay_s}")
         if not task.signal:
             raise DetectorError(
                 f"task {task.name} has no ground-truth signal for the stub detector; "
@@ -153,7 +162,7 @@ class StubDetector:
         u = flip_u(s.seed, self._episode_seed, query.t_ns)
         flip = u < (s.fnr if truth else s.fpr)
         yes = truth != flip
-        return DetectorAnswer("yes" if yes else "no", s.latency_s, "YES" if yes else "NO")
+        return DetectorAnswer("yes" if yes else "no", s.delay_s, "YES" if yes else "NO")
 
     def close(self) -> None:
         pass
@@ -247,7 +256,7 @@ class VlmDetector:
             if verdict is not None:
                 answer = verdict
                 break
-        latency = time.monotonic() - t0 + s.latency_s
+        latency = time.monotonic() - t0 + s.delay_s
         return DetectorAnswer(answer, latency, text[:200])
 
     def close(self) -> None:

@@ -1,7 +1,16 @@
 """DDPM training objective, a DDIM sampler for inference, and EMA weights.
 
-Schedule: squared-cosine betas (Nichol & Dhariwal), `steps` training steps, epsilon
-prediction. The sampler runs DDIM (eta = 0) over `n` evenly spaced steps of the schedule.
+Schedule: squared-cosine betas (Nichol & Dhariwal), `steps` training steps. The denoiser
+predicts either the noise (`epsilon`, Ho et al.) or the clean action chunk (`sample`, x0);
+both are the same DDPM, differently parameterized. The sampler runs DDIM (eta = 0) over `n`
+evenly spaced steps of the schedule.
+
+Why `sample` is the default: with epsilon prediction the clean chunk enters the target only
+through sqrt(alpha_bar), which is ~5e-4 at the noisiest step, so the gradient that teaches
+the network to read its conditioning (task vector, keyframes) is weakest exactly where the
+sampler decides which button to go for; measured on variable_password, an epsilon policy's
+x0 moved by 0.024 action-std when the password changed (benchmarks/policy_probes.py).
+Predicting x0 makes every noise level a regression onto the demonstrated chunk.
 """
 
 from __future__ import annotations
@@ -11,6 +20,8 @@ from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
+
+from trainer.config import PREDICTIONS, Prediction
 
 
 def cosine_alpha_bars(steps: int, max_beta: float = 0.999) -> Tensor:
@@ -34,32 +45,40 @@ X0_CLIP = 5.0
 class Diffusion:
     """Noise schedule and the two uses of it: training targets and sampling."""
 
-    def __init__(self, steps: int = 100) -> None:
+    def __init__(self, steps: int = 100, prediction: Prediction = "sample") -> None:
+        if prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, not {prediction!r}")
         self.steps = steps
+        self.prediction = prediction
         self.alpha_bars = cosine_alpha_bars(steps).float()
+
+    def target(self, x0: Tensor, noise: Tensor) -> Tensor:
+        """What the denoiser is trained to output for clean `x0` noised with `noise`."""
+        return x0 if self.prediction == "sample" else noise
 
     def add_noise(self, x0: Tensor, noise: Tensor, k: Tensor) -> Tensor:
         """q(x_k | x_0): x0, noise (B, ...) and integer steps k (B,) -> noisy (B, ...)."""
         ab = self.alpha_bars.to(x0.device)[k].view(-1, *([1] * (x0.dim() - 1)))
         return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
 
-    def loss(self, eps_pred: Tensor, noise: Tensor, mask: Tensor) -> Tensor:
-        """Masked epsilon MSE: preds/noise (B, chunk, A), mask (B, chunk) bool -> scalar."""
-        m = mask.to(eps_pred.dtype)[..., None]
-        se = (eps_pred.float() - noise) ** 2 * m
-        return se.sum() / (m.sum() * noise.shape[-1]).clamp(min=1)
+    def loss(self, pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+        """Masked MSE: pred/target (B, L, A), mask (B, L) bool -> scalar (0 if all masked)."""
+        m = mask.to(pred.dtype)[..., None]
+        se = (pred.float() - target) ** 2 * m
+        return se.sum() / (m.sum() * target.shape[-1]).clamp(min=1)
 
     @torch.no_grad()
     def sample(
         self,
-        eps_fn: Callable[[Tensor, Tensor], Tensor],
+        model_fn: Callable[[Tensor, Tensor], Tensor],
         shape: tuple[int, ...],
         n: int,
         generator: torch.Generator | None = None,
         device: torch.device | str = "cpu",
         clip_x0: float | None = X0_CLIP,
     ) -> Tensor:
-        """DDIM (eta = 0) with `n` steps. `eps_fn(x_k, k (B,)) -> eps`. Returns x_0 (shape).
+        """DDIM (eta = 0) with `n` steps. `model_fn(x_k, k (B,))` returns the denoiser's
+        output (eps or x0, per `prediction`). Returns x_0 (shape).
 
         Each step's x_0 estimate is clamped to +-`clip_x0` (None: no clamp) and eps is
         re-derived from it, as DDIM samplers usually clip samples.
@@ -69,9 +88,14 @@ class Diffusion:
         ks = torch.linspace(self.steps - 1, 0, max(1, n)).round().long().tolist()
         for i, k in enumerate(ks):
             kk = torch.full((shape[0],), k, dtype=torch.long, device=device)
-            eps = eps_fn(x, kk).float()
+            out = model_fn(x, kk).float()
             a = ab[k]
-            x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
+            if self.prediction == "sample":
+                x0 = out
+                eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp(min=1e-8)
+            else:
+                eps = out
+                x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
             if clip_x0 is not None:
                 x0 = x0.clamp(-clip_x0, clip_x0)
                 eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp(min=1e-8)

@@ -44,8 +44,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--detector-latency",
         type=float,
-        default=0.0,
-        help="seconds from a query to its answer (vlm: added to the measured latency)",
+        default=None,
+        help="seconds from a query to its answer (vlm: added to the measured latency); "
+        "default: the run's training latency (bpp-train --latency), the matched setting",
     )
     p.add_argument("--detector-seed", type=int, default=0, help="seed of the stub's noise")
     p.add_argument(

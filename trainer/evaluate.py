@@ -9,9 +9,11 @@ seeded percentile bootstrap for the mean score.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import platform
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,6 +102,19 @@ def _recorded_image_size(run_dir: Path) -> int | None:
     return None
 
 
+def matched_detector(det: DetectorSettings, run_latency_s: float, method: str) -> DetectorSettings:
+    """`det` with its latency defaulted to the run's training Delta (the matched evaluation
+    the latency mask was trained for); a bpp run told otherwise gets a warning on stderr."""
+    if det.latency_s is not None and method == "bpp" and det.latency_s != run_latency_s:
+        print(
+            f"bpp-eval: warning: detector latency {det.latency_s:g} s differs from the "
+            f"{run_latency_s:g} s this run was trained with (--latency); the policy sees "
+            "keyframes at other delays than in training",
+            file=sys.stderr,
+        )
+    return det.with_run_latency(run_latency_s)
+
+
 def summarize(results: list[EpisodeResult], seed: int) -> dict[str, Any]:
     """Score, success rate and their 95% intervals over `results`."""
     n = len(results)
@@ -141,7 +156,9 @@ def evaluate(
             f"{', '.join(sorted(TASKS))}); bpp-eval runs only sim tasks"
         )
     size = settings.image_size or _recorded_image_size(run_dir) or pc.image_size
-    detector = make_detector(settings.detector, task) if pc.method == "bpp" else None
+    det_settings = matched_detector(settings.detector, policy.train_cfg.latency_s, pc.method)
+    settings = dataclasses.replace(settings, detector=det_settings)
+    detector = make_detector(det_settings, task) if pc.method == "bpp" else None
     env = make_env(pc.task, seed=settings.seed, image_size=size)
     results: list[EpisodeResult] = []
     media: list[str] = []

@@ -62,6 +62,20 @@ def task_window(
     )
 
 
+def data_horizon(durations_s: Sequence[float], stride_s: float, quantile: float = 0.9) -> float:
+    """A naive window long enough to remember anything the episodes hold, seconds.
+
+    The `quantile` of the episode durations, rounded up to whole strides. The paper's
+    per-task table (4 s on the password tasks) is sized for its demos; ours press every
+    2.4-3.6 s, so a 4 s window saw at most the last two presses of four and could not
+    represent the optimal policy. `durations_s` must not be empty; `stride_s` > 0.
+    """
+    if stride_s <= 0:
+        raise ValueError("history stride must be positive")
+    q = float(np.quantile(np.asarray(durations_s, np.float64), quantile))
+    return max(1, int(np.ceil(q / stride_s - 1e-9))) * stride_s
+
+
 def newest_at_or_before(times_ns: np.ndarray, t_ns: np.ndarray | int) -> np.ndarray:
     """Index of the newest entry of sorted `times_ns` at or before each `t_ns` (-1: none)."""
     return np.searchsorted(times_ns, t_ns, side="right") - 1

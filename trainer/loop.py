@@ -56,6 +56,7 @@ from trainer.episodes import (
 )
 from trainer.frame_cache import default_cache_dir
 from trainer.model import Policy
+from trainer.validation import chunk_error, ema_copy
 
 EXIT_NONFINITE = 3
 MAX_ABS_WEIGHT = 1e4
@@ -98,7 +99,46 @@ def build_dataset(
     stats: Stats | None = None,
     cameras: tuple[str, ...] | None = None,
 ) -> tuple[TrainingDataset, tuple[str, ...]]:
-    """Episodes under `paths` as a dataset (frames cached under `cache_dir`)."""
+    """Episodes under `paths` as one dataset (frames cached under `cache_dir`)."""
+    eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras)
+    stats = stats or compute_stats(eps, cfg, task)
+    return TrainingDataset(eps, cfg, task, stats), cameras
+
+
+def build_datasets(
+    paths: list[Path],
+    cfg: TrainConfig,
+    task: Task,
+    cache_dir: Path,
+    stats: Stats | None = None,
+    cameras: tuple[str, ...] | None = None,
+) -> tuple[TrainingDataset, TrainingDataset | None, tuple[str, ...]]:
+    """Training and held-out datasets (`cfg.val_fraction` of the episodes, evenly spread;
+    None when that is no episode). Statistics come from the training episodes only."""
+    eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras)
+    val_ix = set(heldout_indices(len(eps), cfg.val_fraction))
+    train_eps = [e for i, e in enumerate(eps) if i not in val_ix]
+    val_eps = [e for i, e in enumerate(eps) if i in val_ix]
+    stats = stats or compute_stats(train_eps, cfg, task)
+    val = TrainingDataset(val_eps, cfg, task, stats) if val_eps else None
+    return TrainingDataset(train_eps, cfg, task, stats), val, cameras
+
+
+def heldout_indices(n: int, fraction: float) -> list[int]:
+    """`floor(n * fraction)` episode indices spread evenly over [0, n); none if n < 2."""
+    k = int(n * fraction) if n >= 2 else 0
+    k = min(k, n - 1)  # always keep one episode to train on
+    return sorted({round(float(x)) for x in np.linspace(0, n - 1, k)}) if k > 0 else []
+
+
+def load_episodes(
+    paths: list[Path],
+    cfg: TrainConfig,
+    task: Task,
+    cache_dir: Path,
+    cameras: tuple[str, ...] | None = None,
+) -> tuple[list[EpisodeArrays], tuple[str, ...]]:
+    """Every readable episode under `paths`, as arrays; bad ones are reported and skipped."""
     # each episode with the PATH it was found under: sidecars under --sidecars mirror it
     roots = {e: (p if p.is_dir() else p.parent) for p in paths for e in discover([p])}
     eps_paths = list(roots)
@@ -127,8 +167,7 @@ def build_dataset(
     if not eps or cameras is None:
         raise DatasetError(f"no usable episodes ({len(errors)} skipped); first: {errors[0]}")
     check_dims(eps)
-    stats = stats or compute_stats(eps, cfg, task)
-    return TrainingDataset(eps, cfg, task, stats), cameras
+    return eps, cameras
 
 
 def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
@@ -156,7 +195,7 @@ class Trainer:
         self.opt = torch.optim.AdamW(
             self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
         )
-        self.diffusion = Diffusion(cfg.diffusion_steps)
+        self.diffusion = Diffusion(cfg.diffusion_steps, cfg.prediction)
         self.bf16 = use_bf16(cfg, device)
         self.net: nn.Module = self.model
         if self.info.enabled:
@@ -171,24 +210,27 @@ class Trainer:
         torch.manual_seed(seed)  # dropout
         gen = torch.Generator().manual_seed(seed)
         bad_batch = next((k for k in _FLOAT_KEYS if not bool(torch.isfinite(batch[k]).all())), None)
-        actions = batch["actions"]
-        B = actions.shape[0]
-        noise = torch.randn(actions.shape, generator=gen).to(self.device)
+        # PTP denoises the past actions at the history slots jointly with the chunk.
+        n_past = self.model.n_past
+        x0, action_mask = batch["actions"], batch["action_mask"]
+        if n_past:
+            x0 = torch.cat([batch["past_actions"], x0], 1)
+        B = x0.shape[0]
+        noise = torch.randn(x0.shape, generator=gen).to(self.device)
         k = torch.randint(0, self.diffusion.steps, (B,), generator=gen).to(self.device)
-        noisy = self.diffusion.add_noise(actions, noise, k)
+        noisy = self.diffusion.add_noise(x0, noise, k)
+        target = self.diffusion.target(x0, noise)
         lr = lr_at(step, cfg)
         for g in self.opt.param_groups:
             g["lr"] = lr
         self.net.train()
         with autocast(self.device, self.bf16):
-            eps, past = self.net(batch, noisy, k)
-        loss_diff = self.diffusion.loss(eps, noise, batch["action_mask"])
+            out = self.net(batch, noisy, k)
+        loss_diff = self.diffusion.loss(out[:, n_past:], target[:, n_past:], action_mask)
         loss = loss_diff
         loss_ptp = torch.zeros((), device=self.device)
-        if past is not None:
-            m = batch["hist_valid"].float()[..., None]
-            se = (past.float() - batch["past_actions"]) ** 2 * m
-            loss_ptp = se.sum() / (m.sum() * past.shape[-1]).clamp(min=1)
+        if n_past:
+            loss_ptp = self.diffusion.loss(out[:, :n_past], target[:, :n_past], batch["hist_valid"])
             loss = loss + cfg.ptp_weight * loss_ptp
         flags = torch.stack(
             [
@@ -290,7 +332,13 @@ def plot_loss(run_dir: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = [
-        json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line
+        r
+        for r in (
+            json.loads(line)
+            for line in (run_dir / "metrics.jsonl").read_text().splitlines()
+            if line
+        )
+        if "loss" in r  # held-out rows ("kind": "val") have no training loss
     ]
     if not rows:
         return
@@ -393,7 +441,7 @@ def _train(
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir(run_dir)
     if not info.is_main:
         ddp.barrier(info)  # rank 0 builds the frame cache first
-    ds, cameras = build_dataset(paths, cfg, task, cache_dir, stats, cameras)
+    ds, val_ds, cameras = build_datasets(paths, cfg, task, cache_dir, stats, cameras)
     if info.is_main:
         ddp.barrier(info)
     stats = ds.stats
@@ -435,9 +483,24 @@ def _train(
         elif metrics_path.exists():
             metrics_path.unlink()
 
+    def validate(step: int, elapsed: float) -> None:
+        """Append the held-out chunk error at `step` to metrics.jsonl (main process)."""
+        if not info.is_main or val_ds is None:
+            return
+        m = ema_copy(trainer.model, trainer.ema)
+        row = {
+            "step": step,
+            "kind": "val",
+            **chunk_error(m, trainer.diffusion, val_ds, cfg.inference_steps, device),
+        }
+        row["time_s"] = round(elapsed, 4)
+        with open(metrics_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
     def checkpoint(step: int, elapsed: float) -> None:
         if not info.is_main:
             return
+        validate(step, elapsed)
         model_sd, ema_sd, opt_t, groups = trainer.state()
         save_checkpoint(
             run_dir,

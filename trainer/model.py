@@ -7,10 +7,21 @@ h*w tokens, each projected to `d_model`, plus learned embeddings for the spatial
 the camera, and the slot (current / history index / keyframe index).
 
 Memory tokens: [diffusion timestep, proprio, task vector?, oracle?, image tokens...].
-Queries: one token per chunk step (the noisy action projected, plus a learned position
+Queries: one token per predicted action (the noisy action projected, plus a learned position
 embedding). A `torch.nn.TransformerDecoder` (pre-norm) lets the action queries self-attend
 and cross-attend to the memory; padded history/keyframe tokens are hidden with a key
-padding mask. Output: predicted noise epsilon, (B, chunk, A).
+padding mask. Output: the denoiser's prediction (x0 or epsilon, `cfg.prediction`) per query.
+
+Global conditioning (`cfg.global_cond`): an MLP of [proprio, task vector, oracle, occupied
+keyframe slots, occupied history slots] plus the timestep embedding is added to every
+query, as DiT/diffusion-policy FiLM conditioning does. Tokens alone gave the decoder one
+task token among dozens it could average away; measured, the policy then ignored the
+password (benchmarks/policy_probes.py). The occupied-slot mask is what the padding mask
+already tells attention, as a plain vector: how many keyframes the policy has been given.
+
+PTP (paper sec. 5, after Torne et al.): the policy head predicts the past actions at the
+history window's times as extra action queries beside the future chunk, denoised jointly;
+the past ones carry their own position embeddings and a loss weight (`ptp_weight`).
 
 Only distinct, real frames are encoded: the batch carries each camera's distinct frames
 once (`frames[c]`: (U_c, S, S, 3) uint8) and index tensors into them; encoded tokens are
@@ -110,6 +121,12 @@ class Policy(nn.Module):
         self.hist_emb = nn.Parameter(torch.randn(max(self.T, 1), d) * 0.02) if self.T else None
         self.kf_emb = nn.Parameter(torch.randn(max(self.K, 1), d) * 0.02) if self.K else None
         self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        n_cond = stats.proprio_dim + stats.task_dim + stats.oracle_dim + self.K + self.T
+        self.cond_mlp = (
+            nn.Sequential(nn.Linear(n_cond, d), nn.SiLU(), nn.Linear(d, d))
+            if cfg.global_cond
+            else None
+        )
         self.proprio_proj = nn.Linear(stats.proprio_dim, d)
         self.task_proj = nn.Linear(stats.task_dim, d) if stats.task_dim else None
         self.oracle_proj = nn.Linear(stats.oracle_dim, d) if stats.oracle_dim else None
@@ -122,12 +139,15 @@ class Policy(nn.Module):
         )
         self.decoder = nn.TransformerDecoder(layer, cfg.n_layers, norm=nn.LayerNorm(d))
         self.action_out = nn.Linear(d, A)
-        # PTP: past actions regressed from each history slot's pooled image tokens.
-        self.ptp_head = (
-            nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, A))
-            if cfg.method == "ptp"
-            else None
+        # PTP: one extra query per history slot, predicting the action at that slot's time.
+        self.past_pos = (
+            nn.Parameter(torch.randn(self.T, d) * 0.02) if cfg.method == "ptp" and self.T else None
         )
+
+    @property
+    def n_past(self) -> int:
+        """Past-action queries before the chunk (PTP's history slots; 0 otherwise)."""
+        return self.T if self.past_pos is not None else 0
 
     # -- observation
     def encode_frames(self, frames: list[Tensor]) -> list[Tensor]:
@@ -142,7 +162,7 @@ class Policy(nn.Module):
 
     def observation(self, batch: dict[str, Any]) -> tuple[Tensor, Tensor, Tensor | None]:
         """Memory tokens without the timestep: (B, M, d), key padding mask (B, M) (True =
-        ignore), and per-history-slot pooled tokens (B, T, d) for PTP (or None)."""
+        ignore), and the global conditioning vector (B, d) (None without `global_cond`)."""
         toks = self.encode_frames(batch["frames"])
         B = batch["proprio"].shape[0]
         d = self.cfg.d_model
@@ -158,43 +178,52 @@ class Policy(nn.Module):
         for c in range(self.n_cams):
             parts.append(toks[c][batch["cur"][:, c]] + self.current_emb)
             masks.append(masks[0].expand(B, hw))
-        pooled = None
         if self.hist_emb is not None:
             valid = batch["hist_valid"]  # (B, T)
-            slots = []
             for c in range(self.n_cams):
                 h = toks[c][batch["hist"][..., c]] + self.hist_emb[:, None]  # (B, T, hw, d)
-                slots.append(h)
                 parts.append(h.reshape(B, -1, d))
                 masks.append((~valid)[..., None].expand(B, self.T, hw).reshape(B, -1))
-            pooled = torch.stack(slots, 2).mean(dim=(2, 3))  # (B, T, d)
         if self.kf_emb is not None:
             valid = batch["kf_valid"]
             for c in range(self.n_cams):
                 k = toks[c][batch["kf"][..., c]] + self.kf_emb[:, None]  # (B, K, hw, d)
                 parts.append(k.reshape(B, -1, d))
                 masks.append((~valid)[..., None].expand(B, self.K, hw).reshape(B, -1))
-        return torch.cat(parts, 1), torch.cat(masks, 1), pooled
+        cond = None
+        if self.cond_mlp is not None:
+            flat = [batch["proprio"]]
+            if self.task_proj is not None:
+                flat.append(batch["task"])
+            if self.oracle_proj is not None:
+                flat.append(batch["oracle"])
+            if self.K:
+                flat.append(batch["kf_valid"].to(batch["proprio"].dtype))
+            if self.T:
+                flat.append(batch["hist_valid"].to(batch["proprio"].dtype))
+            cond = self.cond_mlp(torch.cat(flat, 1))
+        return torch.cat(parts, 1), torch.cat(masks, 1), cond
 
     # -- denoiser
-    def denoise(self, noisy: Tensor, k: Tensor, memory: Tensor, pad: Tensor) -> Tensor:
-        """eps prediction: noisy (B, chunk, A), steps k (B,), memory (B, M, d) -> (B, chunk, A)."""
-        t_tok = self.time_mlp(timestep_embedding(k, self.cfg.d_model))[:, None] + self.type_emb[0]
-        mem = torch.cat([t_tok, memory], 1)
+    def denoise(
+        self, noisy: Tensor, k: Tensor, memory: Tensor, pad: Tensor, cond: Tensor | None = None
+    ) -> Tensor:
+        """Denoiser output for noisy actions (B, n_past + chunk, A) at steps k (B,), given
+        memory (B, M, d), its padding mask and the global conditioning (B, d) -> same shape
+        as `noisy` (x0 or eps per `cfg.prediction`)."""
+        t = self.time_mlp(timestep_embedding(k, self.cfg.d_model))
+        mem = torch.cat([t[:, None] + self.type_emb[0], memory], 1)
         pad = torch.cat([torch.zeros_like(pad[:, :1]), pad], 1)
-        q = self.action_in(noisy) + self.action_pos
+        pos: Tensor = self.action_pos
+        if self.past_pos is not None:
+            pos = torch.cat([self.past_pos, pos], 0)
+        q = self.action_in(noisy) + pos
+        if cond is not None:
+            q = q + (t + cond)[:, None]
         h = self.decoder(q, mem, memory_key_padding_mask=pad)
         return self.action_out(h)
 
-    def ptp(self, pooled: Tensor) -> Tensor:
-        """Past actions (B, T, A) from pooled history tokens (B, T, d)."""
-        assert self.ptp_head is not None
-        return self.ptp_head(pooled)
-
-    def forward(
-        self, batch: dict[str, Any], noisy: Tensor, k: Tensor
-    ) -> tuple[Tensor, Tensor | None]:
-        memory, pad, pooled = self.observation(batch)
-        eps = self.denoise(noisy, k, memory, pad)
-        past = self.ptp(pooled) if self.ptp_head is not None and pooled is not None else None
-        return eps, past
+    def forward(self, batch: dict[str, Any], noisy: Tensor, k: Tensor) -> Tensor:
+        """Denoiser output (B, n_past + chunk, A) for a training batch."""
+        memory, pad, cond = self.observation(batch)
+        return self.denoise(noisy, k, memory, pad, cond)

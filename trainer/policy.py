@@ -80,7 +80,7 @@ class LoadedPolicy:
     ) -> None:
         self.model, self.train_cfg, self.stats, self.config = model, cfg, stats, config
         self.device = device
-        self.diffusion = Diffusion(cfg.diffusion_steps)
+        self.diffusion = Diffusion(cfg.diffusion_steps, cfg.prediction)
         self._a_mean = np.asarray(stats.action_mean, np.float32)
         self._a_std = np.asarray(stats.action_std, np.float32)
         self._p_mean = np.asarray(stats.proprio_mean, np.float32)
@@ -92,6 +92,10 @@ class LoadedPolicy:
         self._gen = torch.Generator().manual_seed(seed)
         self._buffer: list[tuple[int, dict[str, np.ndarray]]] = []
         self._last_t: int | None = None
+
+    def reseed(self, seed: int) -> None:
+        """Reseed the sampler only (the history buffer stays): equal seeds, equal noise."""
+        self._gen = torch.Generator().manual_seed(seed)
 
     def _prep(self, images: Mapping[str, np.ndarray], what: str) -> dict[str, np.ndarray]:
         out = {}
@@ -201,19 +205,20 @@ class LoadedPolicy:
             "oracle": torch.from_numpy(ov[None]),
         }
         batch = {k: v if k == "frames" else v.to(self.device) for k, v in batch.items()}
-        memory, pad, _ = self.model.observation(batch)
+        memory, pad, cond = self.model.observation(batch)
 
-        def eps_fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-            return self.model.denoise(x, k, memory, pad)
+        def model_fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+            return self.model.denoise(x, k, memory, pad, cond)
 
+        n_past = self.model.n_past  # PTP samples its past actions too; only the chunk acts
         x = self.diffusion.sample(
-            eps_fn,
-            (1, c.chunk, c.action_dim),
+            model_fn,
+            (1, n_past + c.chunk, c.action_dim),
             self.train_cfg.inference_steps,
             self._gen,
             self.device,
         )
-        a = x[0].float().cpu().numpy() * self._a_std + self._a_mean
+        a = x[0, n_past:].float().cpu().numpy() * self._a_std + self._a_mean
         return a.astype(np.float32)
 
 

@@ -1,7 +1,8 @@
 """One closed-loop episode of a trained policy in a sim env, with the detector in the loop.
 
 Per 50 Hz control step at sim time t:
-1. if a query is due (the task's rate), the detector is asked about the current frames;
+1. if a query is due (the task's rate), the detector is asked about the current frames
+   (and the ground-truth signals latched since the previous query, for the stub);
    its answer is released `latency` s later on the sim clock (`detector.OnlineKeyframes`);
 2. answers released by t update the rising-edge keyframes; a keyframe's images are the
    frames of its query time;
@@ -17,9 +18,9 @@ through `policy.observe` (the camera rate); oracle policies get `Observation.ora
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -34,12 +35,34 @@ from trainer.detector import (
     OnlineKeyframes,
     next_query_due,
 )
-from trainer.policy import LoadedPolicy
+from trainer.policy import PolicyConfig
 
 #: Default open-loop steps per chunk at 50 Hz (0.4 s, 2.5 re-plans per second): 40% of the
 #: 50-step chunk, so the policy re-plans well before the chunk's far, least certain end,
 #: while a CPU rollout stays cheap (one DDIM sample per 20 steps).
 DEFAULT_EXECUTE_STEPS = 20
+
+
+class ChunkPolicy(Protocol):
+    """What a rollout drives: `trainer.policy.LoadedPolicy`, or `trainer.probes`' expert
+    and handover policies that share its interface."""
+
+    @property
+    def config(self) -> PolicyConfig: ...
+
+    def reset(self, seed: int = 0) -> None: ...
+
+    def observe(self, obs_images: Mapping[str, np.ndarray], t_s: float) -> None: ...
+
+    def act(
+        self,
+        obs_images: Mapping[str, np.ndarray],
+        proprio: Sequence[float] | np.ndarray,
+        task_vector: Sequence[float] | np.ndarray | None = None,
+        keyframe_images: Sequence[Mapping[str, np.ndarray]] = (),
+        oracle: Sequence[float] | np.ndarray | None = None,
+        t_s: float | None = None,
+    ) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -125,7 +148,7 @@ class _Frames:
 
 def run_episode(
     env: SimEnv,
-    policy: LoadedPolicy,
+    policy: ChunkPolicy,
     task: Task,
     seed: int,
     cfg: RolloutConfig,
@@ -151,14 +174,17 @@ def run_episode(
     steps = calls = 0
     policy_s = 0.0
     limit = cfg.max_steps if cfg.max_steps is not None else 1 << 30
+    latched: dict[str, bool] = {}
     while True:
         fresh = frames.update(obs)
         if fresh and cfg.keep_frames:
             kept.append((obs.t_ns, dict(obs.images)))
+        latched = latch(latched, obs.signals)
         if detector is not None and next_query_due(obs.t_ns, len(tracker.query_ns), rate):
             prev = query_images[-1] if query_images else None
             cur = dict(frames.images)
-            ans = detector.ask(DetectorQuery(obs.t_ns, obs.images, prev, obs.signals))
+            ans = detector.ask(DetectorQuery(obs.t_ns, obs.images, prev, latched))
+            latched = {}
             query_images.append(cur)
             tracker.add(obs.t_ns, ans)
         for kf in tracker.advance(obs.t_ns):
@@ -202,5 +228,13 @@ def run_episode(
     )
 
 
-def _cams(images: Mapping[str, np.ndarray], policy: LoadedPolicy) -> dict[str, np.ndarray]:
+def latch(held: Mapping[str, bool], signals: Mapping[str, bool]) -> dict[str, bool]:
+    """Signals OR-ed since the last query: an event that began and ended between two
+    queries is still reported at the next one, as a VLM shown the previous and current
+    frames sees it. Without the latch a 2 Hz stub missed the policy's own short presses
+    (1.15 keyframes per 4-press episode on variable_password)."""
+    return {k: bool(v) or held.get(k, False) for k, v in signals.items()}
+
+
+def _cams(images: Mapping[str, np.ndarray], policy: ChunkPolicy) -> dict[str, np.ndarray]:
     return {c: images[c] for c in policy.config.cameras if c in images}

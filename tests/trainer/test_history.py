@@ -8,7 +8,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from data_schemas.tasks import BUILTIN_TASKS
-from trainer.history import NS, latency_mask, naive_window, task_window, window_size
+from trainer.history import (
+    NS,
+    data_horizon,
+    latency_mask,
+    naive_window,
+    task_window,
+    window_size,
+)
 
 times = st.lists(st.integers(0, 100 * NS), max_size=20).map(sorted)
 
@@ -49,3 +56,20 @@ def test_paper_history_parameters():
     assert sizes["drawer_search"] == 5 and sizes["fixed_password"] == 4
     assert sizes["ingredient_insertion"] == 5 and sizes["stacking_puzzle"] == 5
     assert task_window(BUILTIN_TASKS["drawer_search"], 10.0, None) == (10.0, 5.0)
+
+
+@given(st.lists(st.floats(0.1, 200.0), min_size=1, max_size=30), st.floats(0.1, 10.0))
+def test_data_horizon_is_whole_strides_covering_most_episodes(durations, stride):
+    h = data_horizon(durations, stride)
+    n = h / stride
+    assert abs(n - round(n)) < 1e-6 and round(n) >= 1
+    covered = sum(d <= h + 1e-6 for d in durations) / len(durations)
+    assert covered >= 0.9 or len(durations) < 10
+
+
+def test_data_horizon_covers_the_password_demos_where_the_paper_table_does_not():
+    # variable_password demos last 11-14 s with presses ~3 s apart; the paper's 4 s window
+    # cannot hold the first press when the last digit is chosen.
+    h = data_horizon([11.1, 12.4, 13.6, 12.8], 1.0)
+    assert h >= 13.0 and window_size(h, 1.0) >= 13
+    assert BUILTIN_TASKS["variable_password"].history_horizon_s == 4.0

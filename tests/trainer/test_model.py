@@ -51,10 +51,77 @@ def test_only_distinct_real_frames_reach_the_encoder():
         "task": torch.zeros(B, 0),
         "oracle": torch.zeros(B, 0),
     }
-    eps, past = m(batch, torch.randn(B, 4, 3), torch.randint(0, 100, (B,)))
-    assert seen == [3] and eps.shape == (B, 4, 3) and past is None
-    memory, pad, _ = m.observation(batch)
+    out = m(batch, torch.randn(B, 4, 3), torch.randint(0, 100, (B,)))
+    assert seen == [3] and out.shape == (B, 4, 3)
+    memory, pad, cond = m.observation(batch)
+    assert cond is not None and cond.shape == (B, 32)
     hw = feature_side(32) ** 2
     assert memory.shape == (B, 1 + hw + 3 * hw, 32)
     # Padding slots are hidden from attention: sample 2 sees no keyframe tokens.
     assert pad[2, 1 + hw :].all() and not pad[0, 1 + hw : 1 + 2 * hw].any()
+
+
+def _tiny(method: str, **kw):
+    return make_config(
+        "small",
+        method=method,
+        image_size=32,
+        chunk=4,
+        encoder_width=8,
+        d_model=32,
+        n_layers=1,
+        n_heads=2,
+        **kw,
+    )
+
+
+def _batch(B: int, task: torch.Tensor, kf_valid: torch.Tensor) -> dict:
+    return {
+        "frames": [torch.zeros(2, 32, 32, 3, dtype=torch.uint8)],
+        "cur": torch.zeros(B, 1, dtype=torch.long),
+        "kf": torch.ones(B, 3, 1, dtype=torch.long),
+        "kf_valid": kf_valid,
+        "proprio": torch.zeros(B, 2),
+        "task": task,
+        "oracle": torch.zeros(B, 0),
+    }
+
+
+def test_global_conditioning_reaches_every_query():
+    """With global_cond the task vector and the occupied keyframe slots enter each query's
+    residual stream directly; without it only through one attended memory token."""
+    stats = Stats(**{**_stats(3).__dict__, "task_dim": 4})
+    torch.manual_seed(0)
+    m = Policy(_tiny("bpp"), stats, n_cams=1).eval()
+    noisy, k = torch.zeros(2, 4, 3), torch.tensor([50, 50])
+    none = torch.zeros(2, 3, dtype=torch.bool)
+    two = torch.tensor([[True, True, False]] * 2)
+    base = _batch(2, torch.tensor([[1.0, 0, 0, 0]] * 2), none)
+    other_task = _batch(2, torch.tensor([[0, 0, 0, 1.0]] * 2), none)
+    # Same frames, same (padding) keyframe images: only the occupied-slot count differs.
+    more_kf = _batch(2, torch.tensor([[1.0, 0, 0, 0]] * 2), two)
+    with torch.no_grad():
+        a = m(base, noisy, k)
+        assert not torch.allclose(a, m(other_task, noisy, k))
+        assert not torch.allclose(a, m(more_kf, noisy, k))
+    legacy = Policy(_tiny("bpp", global_cond=False), stats, n_cams=1)
+    assert legacy.cond_mlp is None and legacy.observation(base)[2] is None
+
+
+def test_ptp_predicts_past_actions_as_extra_queries():
+    stats = Stats(**{**_stats(0).__dict__, "history_len": 3})
+    m = Policy(_tiny("ptp"), stats, n_cams=1)
+    assert m.n_past == 3
+    B = 2
+    batch = {
+        "frames": [torch.zeros(2, 32, 32, 3, dtype=torch.uint8)],
+        "cur": torch.zeros(B, 1, dtype=torch.long),
+        "hist": torch.ones(B, 3, 1, dtype=torch.long),
+        "hist_valid": torch.ones(B, 3, dtype=torch.bool),
+        "proprio": torch.zeros(B, 2),
+        "task": torch.zeros(B, 0),
+        "oracle": torch.zeros(B, 0),
+    }
+    out = m(batch, torch.randn(B, 3 + 4, 3), torch.randint(0, 100, (B,)))
+    assert out.shape == (B, 7, 3)
+    assert Policy(_tiny("naive"), stats, n_cams=1).n_past == 0

@@ -1,0 +1,282 @@
+"""Diagnostics that localize a policy failure, run through the real rollout path.
+
+- `ExpertPolicy`: the sim's scripted expert behind the policy interface. Driven by
+  `rollout.run_episode` it must reach the expert's own success rate; if it does not, the
+  env, action or timing path is broken, not the learned policy.
+- `HandoverPolicy` and `probe_handover`: the expert drives an episode of a password task
+  until its k-th press is released (k = 0: just after the start), then the learned policy
+  takes over. Which button it presses next, against the password's k-th digit, says
+  whether it uses its memory and task inputs on states the expert visits. At the handover
+  the policy is also asked for a chunk with one input changed (the task vector's digits
+  shifted, the oracle's count moved on, the newest keyframe dropped) under the same
+  sampler noise: how far the chunk moves, in action standard deviations, says how much the
+  policy reacts to that input.
+
+A held-out seed range keeps these states apart from the demos (seeds 0, 1, ...).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from data_schemas.tasks import Task
+from sim.env import CAMERA_TOPICS, Observation, SimEnv
+from trainer.detector import Detector
+from trainer.policy import LoadedPolicy, PolicyConfig
+from trainer.rollout import RolloutConfig, run_episode
+
+#: Seconds after a press is released before the learned policy takes over.
+HANDOVER_DELAY_S = 0.2
+#: Seconds the learned policy gets to make its next press.
+PRESS_WINDOW_S = 5.0
+
+
+def expert_config(env: SimEnv, chunk: int) -> PolicyConfig:
+    """A `PolicyConfig` for the scripted expert: every camera, no memory inputs."""
+    return PolicyConfig(
+        task=env.spec.name,
+        method="expert",
+        cameras=tuple(CAMERA_TOPICS.values()),
+        image_size=env.image_size,
+        chunk=chunk,
+        action_dim=env.action_dim,
+        proprio_dim=env.proprio_dim,
+        task_dim=env.spec.task_vector_dim,
+        oracle_dim=0,
+        max_keyframes=0,
+        history_len=0,
+        history_horizon_s=0.0,
+        history_stride_s=0.0,
+        control_rate_hz=float(env.control_hz),
+        obs_rate_hz=float(env.camera_hz),
+    )
+
+
+class ExpertPolicy:
+    """The env's scripted expert as a chunking policy: `act` returns its next `chunk`
+    commands (the rollout executes all of them when `execute_steps` equals `chunk`)."""
+
+    def __init__(self, env: SimEnv, chunk: int, config: PolicyConfig | None = None) -> None:
+        self.env, self.chunk = env, chunk
+        self.config = config or expert_config(env, chunk)
+        self._script: Callable[[Observation], np.ndarray] | None = None
+
+    def reset(self, seed: int = 0) -> None:
+        del seed  # the expert's randomness is the env's (seeded by env.reset)
+        self._script = self.env.expert()
+
+    def observe(self, obs_images: Mapping[str, np.ndarray], t_s: float) -> None:
+        del obs_images, t_s
+
+    def act(
+        self,
+        obs_images: Mapping[str, np.ndarray],
+        proprio: Sequence[float] | np.ndarray,
+        task_vector: Sequence[float] | np.ndarray | None = None,
+        keyframe_images: Sequence[Mapping[str, np.ndarray]] = (),
+        oracle: Sequence[float] | np.ndarray | None = None,
+        t_s: float | None = None,
+    ) -> np.ndarray:
+        """(chunk, 4) float32: the script's next commands (it reads the sim state)."""
+        if self._script is None:
+            self.reset()
+        assert self._script is not None
+        obs: Any = None  # the script ignores its argument
+        return np.stack([self._script(obs) for _ in range(self.chunk)]).astype(np.float32)
+
+
+def shifted_password(task_vector: np.ndarray, digits: int = 3) -> np.ndarray:
+    """A password task vector ((L * digits,) one-hot rows) with every digit moved on by one
+    (1 -> 2 -> 3 -> 1): each position then asks for a different button."""
+    rows = np.asarray(task_vector, np.float32).reshape(-1, digits)
+    return np.roll(rows, 1, axis=1).reshape(-1)
+
+
+@dataclass
+class HandoverRecord:
+    """One handover: the expert made `k` presses, then the policy pressed `pressed`."""
+
+    seed: int
+    k: int
+    want: str
+    pressed: str | None = None
+    t_handover_s: float = 0.0
+    #: Mean |chunk change| in action std when an input was changed at the handover.
+    moves: dict[str, float] = field(default_factory=dict)
+
+
+class HandoverPolicy:
+    """The expert until press `k` is released (+ `HANDOVER_DELAY_S`), then `learned`.
+
+    Before the handover the learned policy observes every frame (naive/ptp windows fill as
+    in a rollout of its own); at the handover it is asked for counterfactual chunks."""
+
+    def __init__(self, env: SimEnv, learned: LoadedPolicy, k: int, execute_steps: int) -> None:
+        self.env, self.learned, self.k = env, learned, k
+        self.expert = ExpertPolicy(env, execute_steps, learned.config)
+        self.config = learned.config
+        self.record: HandoverRecord | None = None
+        self._released_at: float | None = None
+
+    def reset(self, seed: int = 0) -> None:
+        self.expert.reset(seed)
+        self.learned.reset(seed)
+        self._released_at = None
+        task = self.env.task_state
+        want = task.target[self.k] if hasattr(task, "target") else ""
+        self.record = HandoverRecord(seed, self.k, want)
+
+    def observe(self, obs_images: Mapping[str, np.ndarray], t_s: float) -> None:
+        self.learned.observe(obs_images, t_s)
+
+    def _ready(self, t_s: float) -> bool:
+        counter = self.env.task_state.counter  # type: ignore[attr-defined]
+        if len(counter.pressed) < self.k or counter.is_down:
+            return False
+        if self.k == 0:
+            return t_s >= 0.6  # after the expert's opening grip
+        if self._released_at is None:
+            self._released_at = t_s
+        return t_s - self._released_at >= HANDOVER_DELAY_S
+
+    def act(
+        self,
+        obs_images: Mapping[str, np.ndarray],
+        proprio: Sequence[float] | np.ndarray,
+        task_vector: Sequence[float] | np.ndarray | None = None,
+        keyframe_images: Sequence[Mapping[str, np.ndarray]] = (),
+        oracle: Sequence[float] | np.ndarray | None = None,
+        t_s: float | None = None,
+    ) -> np.ndarray:
+        assert self.record is not None and t_s is not None
+        rec = self.record
+        if rec.t_handover_s == 0.0 and not self._ready(t_s):
+            if self.config.history_len:
+                self.learned.observe(obs_images, t_s)
+            return self.expert.act(obs_images, proprio)
+        args: dict[str, Any] = {
+            "obs_images": obs_images,
+            "proprio": proprio,
+            "task_vector": task_vector,
+            "keyframe_images": keyframe_images,
+            "oracle": oracle,
+            "t_s": t_s,
+        }
+        if rec.t_handover_s == 0.0:
+            rec.t_handover_s = t_s
+            rec.moves = self._moves(args)
+        return self.learned.act(**args)
+
+    def _moves(self, args: dict[str, Any]) -> dict[str, float]:
+        """Chunk change (mean |delta| / action std) per changed input, same noise."""
+        std = np.asarray(self.learned.stats.action_std, np.float32)
+        changes: dict[str, dict[str, Any]] = {}
+        c = self.config
+        if c.task_dim and c.task_dim % 3 == 0:
+            changes["task_vector"] = {"task_vector": shifted_password(args["task_vector"])}
+        if c.oracle_dim and args["oracle"] is not None:
+            changes["oracle"] = {"oracle": np.roll(np.asarray(args["oracle"]), 1)}
+        if c.max_keyframes and args["keyframe_images"]:
+            changes["keyframes"] = {"keyframe_images": list(args["keyframe_images"])[:-1]}
+        moves = {}
+        for name, change in changes.items():
+            self.learned.reseed(1234)
+            base = self.learned.act(**{**args, "t_s": args["t_s"]})
+            self.learned.reseed(1234)
+            alt = self.learned.act(**{**args, **change})
+            moves[name] = float(np.mean(np.abs(alt - base) / std))
+        self.learned.reseed(int(args["t_s"] * 1000))
+        return moves
+
+
+def probe_handover(
+    env: SimEnv,
+    learned: LoadedPolicy,
+    task: Task,
+    seeds: Sequence[int],
+    detector: Detector | None,
+    execute_steps: int,
+    presses: Sequence[int] | None = None,
+) -> list[HandoverRecord]:
+    """Handover records for each seed and each k in `presses` (default 0..L-1)."""
+    out: list[HandoverRecord] = []
+    for seed in seeds:
+        env.reset(seed=seed)
+        n = len(env.task_state.target)  # type: ignore[attr-defined]
+        for k in presses if presses is not None else range(n):
+            pol = HandoverPolicy(env, learned, k, execute_steps)
+            stop = _StopAfterPress(env, pol, k)
+            cfg = RolloutConfig(execute_steps=execute_steps)
+            run_episode(env, stop, task, seed, cfg, detector)
+            assert pol.record is not None
+            out.append(pol.record)
+    return out
+
+
+class _StopAfterPress:
+    """Wraps a handover policy; records the policy's first press and ends the episode then
+    (or `PRESS_WINDOW_S` after the handover) by capping the env's horizon."""
+
+    def __init__(self, env: SimEnv, pol: HandoverPolicy, k: int) -> None:
+        self.env, self.pol, self.k = env, pol, k
+        self.config = pol.config
+
+    def reset(self, seed: int = 0) -> None:
+        self.pol.reset(seed)
+
+    def observe(self, obs_images: Mapping[str, np.ndarray], t_s: float) -> None:
+        self.pol.observe(obs_images, t_s)
+
+    def act(
+        self,
+        obs_images: Mapping[str, np.ndarray],
+        proprio: Sequence[float] | np.ndarray,
+        task_vector: Sequence[float] | np.ndarray | None = None,
+        keyframe_images: Sequence[Mapping[str, np.ndarray]] = (),
+        oracle: Sequence[float] | np.ndarray | None = None,
+        t_s: float | None = None,
+    ) -> np.ndarray:
+        rec = self.pol.record
+        assert rec is not None and t_s is not None
+        pressed = self.env.task_state.counter.pressed  # type: ignore[attr-defined]
+        late = t_s > rec.t_handover_s + PRESS_WINDOW_S
+        if rec.t_handover_s and (len(pressed) > self.k or late):
+            if len(pressed) > self.k:
+                rec.pressed = pressed[self.k]
+            # Nothing more to learn from this episode: end it at the next step.
+            self.env.task_state.done = True
+            return np.asarray(proprio, np.float32)[None, :4]
+        return self.pol.act(obs_images, proprio, task_vector, keyframe_images, oracle, t_s)
+
+
+@dataclass(frozen=True)
+class HandoverSummary:
+    """Per-run aggregate of handover records."""
+
+    n: int
+    next_press_correct: float
+    no_press: float
+    moves: dict[str, float]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "n": self.n,
+            "next_press_correct": self.next_press_correct,
+            "no_press": self.no_press,
+            "moves": self.moves,
+        }
+
+
+def summarize_handover(records: Sequence[HandoverRecord]) -> HandoverSummary:
+    n = len(records)
+    keys = sorted({k for r in records for k in r.moves})
+    return HandoverSummary(
+        n=n,
+        next_press_correct=sum(r.pressed == r.want for r in records) / max(1, n),
+        no_press=sum(r.pressed is None for r in records) / max(1, n),
+        moves={k: float(np.mean([r.moves[k] for r in records if k in r.moves])) for k in keys},
+    )
