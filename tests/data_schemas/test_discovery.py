@@ -79,6 +79,11 @@ def test_bpp_label_and_bpp_view_label_the_valid_episodes_beside_a_bad_info_json(
         "other_tool/ep_b.mcap",
     }
     assert len(cat.skipped) == 3
+    dest = mixed.parent / "exported"
+    rc = label_main(["export", str(mixed), "--task", TASK, "--to", "mcap", "--dest", str(dest)])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("meta/info.json") >= 3  # the three folders, one line each
+    assert (dest / "ep_a.mcap").is_file() and (dest / "other_tool" / "ep_b.mcap").is_file()
 
 
 def test_an_episode_named_twice_is_listed_once(mixed: Path) -> None:
