@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 DISTROS = {s.value.removeprefix("ros2_"): s for s in Stores if s.value.startswith("ros2_")}
 DEFAULT_DISTRO = "humble"
 METADATA_NAME = "bpp.reader"
+_WARNED: set[Path] = set()
 
 
 def load_metadata(folder: Path) -> dict[str, Any]:
@@ -284,13 +285,15 @@ class Bag2FolderReader:
         assumed = sorted(
             {p.assumed for p in self._parts if isinstance(p, Sqlite3FileReader) and p.assumed}
         )
-        if assumed:
+        if assumed and self.path not in _WARNED:
+            _WARNED.add(self.path)  # once per bag and process, however often it is opened
             log.warning(
                 "%s: the bag stores no message definitions (a Foxy–Humble sqlite3 bag); "
                 "assumed ROS 2 %s's",
                 self.path,
                 assumed[0],
             )
+        if assumed:
             metadata[METADATA_NAME] = {"assumed_definitions": f"ros2_{assumed[0]}"}
         infos = {
             t: TopicInfo(t, types[t], np.sort(np.concatenate(arrs)).astype(np.int64))
