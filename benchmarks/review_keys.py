@@ -12,11 +12,12 @@ with Playwright through every episode, as a reviewer would:
   "Delete keyframe", a click on the track 0.2 s later, "Add keyframe", "Accept episode",
   "Next unreviewed".
 
-Each step waits for its effect (slider value, sidecar revision on disk, next episode), so
-the UI time per episode is the time the page and server take for the whole flow; it leaves
-out the reviewer's own time. For that, the table adds the Keystroke-Level Model's
-operator time (Card, Moran & Newell: K 0.28 s a key, P 1.1 s to point, B 0.1 s a button
-press, H 0.4 s to move a hand between keyboard and mouse).
+Each step waits for its effect (the slider value in the page and the server's draw of the
+frames for it, the sidecar revision on disk, the next episode), so the UI time per episode is
+the time the page and server take for the whole flow; it leaves out the reviewer's own time.
+For that, the table adds the Keystroke-Level Model's operator time (Card, Moran & Newell:
+K 0.28 s a key, P 1.1 s to point, B 0.1 s a button press, H 0.4 s to move a hand between
+keyboard and mouse).
 
     python benchmarks/review_keys.py [--episodes 20]
 """
@@ -60,17 +61,31 @@ def wait(cond: Callable[[], Any], what: str, timeout: float = 20.0) -> None:
 
 
 class Review:
-    def __init__(self, page: Page, root: Path) -> None:
+    def __init__(self, page: Page, root: Path, app: ReviewApp) -> None:
         self.page = page
         self.root = root
+        self.app = app
         self.box = page.locator("input.mantine-NumberInput-input").first
         self.track = page.locator(".mantine-Slider-root").first
+        self._draws = 0
 
     def value(self) -> float:
         return float(self.box.input_value() or -1)
 
+    def drawn(self) -> bool:
+        """The server drew (and sent) the frames for the slider value the page shows."""
+        (view,) = self.app.views.values()
+        s = view.session
+        if len(view.latencies_ms) <= self._draws:
+            return False
+        if abs(s.t_ns - s.start_ns - round(self.value() * 1e9)) > 1_000_000:
+            return False
+        self._draws = len(view.latencies_ms)
+        return True
+
     def at(self, seconds: float, tol: float = 1e-6) -> None:
         wait(lambda: abs(self.value() - seconds) <= tol, f"slider at {seconds}")
+        wait(self.drawn, f"frames at {seconds} drawn")
 
     def episode(self) -> str:
         return self.page.get_by_role("combobox").first.input_value().split(" · ")[0]
@@ -94,7 +109,7 @@ class Review:
         k = self.page.keyboard
         for i in range(3):
             k.press("ArrowRight")
-            self.at(0.1 * (i + 1))
+            self.at(round(0.1 * (i + 1), 2))
         k.press("Shift+ArrowRight")
         self.at(2.0)
         k.press("Delete")
@@ -114,6 +129,7 @@ class Review:
             before = self.value()
             self.click_track(s)
             wait(lambda b=before: self.value() != b, "the slider to move")  # type: ignore[misc]
+            wait(self.drawn, "the frames drawn")
         self.click_track(2.0)
         self.at(2.0, 0.15)
         self.page.get_by_role("button", name="Delete keyframe").click()
@@ -140,13 +156,14 @@ def run(flow: str, n: int, tmp: Path, browser: Any) -> list[float]:
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         page.get_by_role("button", name="Add keyframe").wait_for(timeout=30_000)
         page.get_by_text("query 1/9").wait_for()
-        r = Review(page, root)
+        r = Review(page, root, app)
         times = []
         for i in range(n):
             name = f"ep_{i:02d}.mcap"
             wait(lambda nm=name: r.episode() == nm, name)  # type: ignore[misc]
-            r.at(0.0)
             page.get_by_text("query 1/9").wait_for()
+            wait(lambda: r.value() == 0.0, "the slider at the start")
+            r._draws = len(next(iter(app.views.values())).latencies_ms)
             t0 = time.perf_counter()
             (r.by_keys if flow == "keys" else r.by_mouse)(name)
             times.append(time.perf_counter() - t0)
