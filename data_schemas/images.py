@@ -8,7 +8,7 @@ Supports `sensor_msgs/msg/CompressedImage` (jpeg, png) and `sensor_msgs/msg/Imag
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import cv2
@@ -35,6 +35,7 @@ class ImageFrame:
 
     `data` is the compressed bytes for jpeg/png, or the pixel rows for raw images (then
     `width`, `height`, `step` and `pixel_format` describe them). `t_ns` is the log time, ns.
+    `source` ("<file>: <topic>") names where it came from in decoding errors.
     """
 
     t_ns: int
@@ -44,6 +45,7 @@ class ImageFrame:
     height: int = 0
     step: int = 0
     pixel_format: str = ""
+    source: str = field(default="", compare=False)
 
     def rgb(self, reduce: int = 1) -> np.ndarray:
         """Decoded pixels, (H, W, 3) uint8 RGB. `reduce` in {1, 2, 4, 8} decodes JPEG smaller."""
@@ -57,7 +59,10 @@ class ImageFrame:
         }[reduce]
         bgr = cv2.imdecode(np.frombuffer(self.data, np.uint8), flag)
         if bgr is None:
-            raise EpisodeError(f"{self.codec} frame at t={self.t_ns} ns does not decode")
+            raise EpisodeError(
+                f"{_where(self)}{self.codec} frame at t={self.t_ns} ns does not decode; the "
+                "recording is damaged there, or pick another camera with --camera"
+            )
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
     def jpeg(self, max_side: int | None = None, quality: int = 90) -> bytes:
@@ -77,14 +82,18 @@ class ImageFrame:
         return encode_jpeg(img, quality)
 
 
+def _where(f: ImageFrame) -> str:
+    return f"{f.source}: " if f.source else ""
+
+
 def _raw_to_rgb(f: ImageFrame) -> np.ndarray:
     ch = RAW_ENCODINGS[f.pixel_format]
     row = f.width * ch
     step = f.step or row
     if f.height * step > len(f.data) or step < row:
         raise EpisodeError(
-            f"raw {f.pixel_format} frame at t={f.t_ns} ns: {len(f.data)} bytes, expected "
-            f"{f.height}x{step}"
+            f"{_where(f)}raw {f.pixel_format} frame at t={f.t_ns} ns: {len(f.data)} bytes, "
+            f"expected {f.height}x{step}"
         )
     arr = np.frombuffer(f.data, np.uint8)[: f.height * step].reshape(f.height, step)[:, :row]
     img = arr.reshape(f.height, f.width, ch)
@@ -109,9 +118,9 @@ def frame_from_msg(msgtype: str, msg: Any, t_ns: int, where: str) -> ImageFrame:
             )
         data = bytes(msg.data)
         if "jpeg" in fmt or "jpg" in fmt or data[:2] == b"\xff\xd8":
-            return ImageFrame(t_ns, "jpeg", data)
+            return ImageFrame(t_ns, "jpeg", data, source=where)
         if "png" in fmt or data[:4] == b"\x89PNG":
-            return ImageFrame(t_ns, "png", data)
+            return ImageFrame(t_ns, "png", data, source=where)
         raise EpisodeError(
             f"{where}: unsupported CompressedImage format {msg.format!r}; supported: jpeg, png"
         )
@@ -128,7 +137,14 @@ def frame_from_msg(msgtype: str, msg: Any, t_ns: int, where: str) -> ImageFrame:
                 f"supported: {', '.join(RAW_ENCODINGS)}"
             )
         return ImageFrame(
-            t_ns, "raw", bytes(msg.data), int(msg.width), int(msg.height), int(msg.step), enc
+            t_ns,
+            "raw",
+            bytes(msg.data),
+            int(msg.width),
+            int(msg.height),
+            int(msg.step),
+            enc,
+            source=where,
         )
     raise EpisodeError(f"{where}: {msgtype} is not an image type")
 

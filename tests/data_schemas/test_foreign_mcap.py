@@ -165,3 +165,23 @@ def test_two_channels_on_one_topic_are_one_topic(tmp_path: Path) -> None:
         assert ep.topics[cam].count == 62  # both channels' frames
         t = 2 * NS
         assert ep.frames(cam, [t])[t].data in (F.jpeg(t, 0), F.jpeg(t, 1))
+
+
+def test_a_frame_that_does_not_decode_names_file_and_topic(tmp_path: Path) -> None:
+    T = F.STORE.types
+    msg = T["sensor_msgs/msg/CompressedImage"](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="c"
+        ),
+        format="png",
+        data=np.frombuffer(b"\x89PNG\r\n\x1a\n-cut-short", np.uint8),
+    )
+    cdr = bytes(F.STORE.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
+    schema = F.ros2_msgdef("sensor_msgs/msg/CompressedImage")
+    extra = {"/cam_top/image/compressed": ("sensor_msgs/msg/CompressedImage", schema, cdr)}
+    path = F.write_mcap_ros2(tmp_path / "ep.mcap", extra=extra)
+    with open_episode(path) as ep:
+        frame = ep.frames("/cam_top/image/compressed", [0])[0]
+        with pytest.raises(EpisodeError) as err:
+            frame.rgb()
+    assert f"{path}: /cam_top/image/compressed: png frame at t=0 ns" in str(err.value)
