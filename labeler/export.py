@@ -9,8 +9,10 @@
   frame_index, timestamp s, t_ns, source, review status). LeRobot readers load the column
   like any other feature. When the dataset has `meta/stats.json`, the column gets its entry
   there (the statistics the other features have: min, max, mean, std, count, quantiles).
-  None of the codebase versions read here (v2.0, v2.1, v3.0) defines language or event
-  annotation columns, so there is nothing else to fill.
+  A dataset that declares LeRobot's language columns (v3.0 annotated with
+  `lerobot-annotate`: `language_events`, dtype "language") also gets each keyframe as a row
+  of `language_events` on its frame, in LeRobot's row schema (role, content, style, camera,
+  tool_calls; style `bpp_keyframe`).
 - MCAP (`export_mcap`): a copy of the episode as ROS 2 MCAP with a `/bpp/keyframes` channel
   (std_msgs/msg/String, one JSON message per keyframe at its time: task, t_ns, step, source),
   a `/bpp/keyframes/events` channel of `foxglove.Event` (JSON; start = end = the keyframe's
@@ -50,6 +52,14 @@ KEYFRAME_TOPIC = "/bpp/keyframes"
 #: `foxglove.Event` per keyframe (start = end = its time), shown on Foxglove's timeline.
 EVENT_TOPIC = "/bpp/keyframes/events"
 KEYFRAME_METADATA = "bpp.keyframes"
+
+
+#: LeRobot's per-frame event annotation column (`lerobot.datasets.language`, declared in
+#: `meta/info.json` features with dtype "language") and the style of the rows written there.
+#: LeRobot's recipes bind rows by style; register it to use it (`EXTENDED_STYLES` and
+#: `EVENT_ONLY_STYLES` in `lerobot.datasets.language`).
+LANGUAGE_EVENTS = "language_events"
+KEYFRAME_STYLE = "bpp_keyframe"
 
 
 class ExportError(BppError):
@@ -188,6 +198,8 @@ def export_lerobot(
                 count=len(ep_idx),
             )
             table = table.append_column(col, pa.array(flags, pa.bool_()))
+            if LANGUAGE_EVENTS in table.column_names and _declares_language(info):
+                table = _with_language_events(table, task, events, pa)
             table = table.replace_schema_metadata(_hf_metadata(table.schema.metadata, col))
             sink = pa.BufferOutputStream()
             pq.write_table(table, sink)
@@ -224,6 +236,60 @@ def export_lerobot(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out, len(events)
+
+
+def _declares_language(info: dict[str, Any]) -> bool:
+    feat = info.get("features", {}).get(LANGUAGE_EVENTS)
+    return isinstance(feat, dict) and feat.get("dtype") == "language"
+
+
+def keyframe_language_row(task: str, source: str, review_status: str) -> dict[str, Any]:
+    """A keyframe as a row of LeRobot's `language_events` column (role, content, style,
+    camera, tool_calls), style `KEYFRAME_STYLE`."""
+    return {
+        "role": "assistant",
+        "content": f"keyframe: {task} ({source}, {review_status})",
+        "style": KEYFRAME_STYLE,
+        "camera": None,
+        "tool_calls": None,
+    }
+
+
+def _with_language_events(table: Any, task: str, events: Sequence[dict[str, Any]], pa: Any) -> Any:
+    """`table` with each keyframe's row appended to `language_events` on its frame; rows
+    this export wrote for the same task before are replaced, other rows kept as they are."""
+    at: dict[tuple[int, int], list[dict[str, Any]]] = {}
+    for e in events:
+        row = keyframe_language_row(task, e["source"], e["review_status"])
+        at.setdefault((e["episode_index"], e["frame_index"]), []).append(row)
+    mine = f"keyframe: {task} ("
+    column = table.column(LANGUAGE_EVENTS)
+    cells = column.to_pylist()
+    eps = table.column("episode_index").to_pylist()
+    frames = table.column("frame_index").to_pylist()
+    new = []
+    for cell, e, i in zip(cells, eps, frames, strict=True):
+        kept = [
+            r
+            for r in cell or []
+            if not (r.get("style") == KEYFRAME_STYLE and str(r.get("content", "")).startswith(mine))
+        ]
+        new.append(kept + at.get((int(e), int(i)), []))
+    index = table.column_names.index(LANGUAGE_EVENTS)
+    # Built with extension types (JSON tool calls) as their storage, then cast back.
+    values = pa.array(new, type=_storage_type(column.type, pa)).cast(column.type)
+    return table.set_column(index, LANGUAGE_EVENTS, values)
+
+
+def _storage_type(t: Any, pa: Any) -> Any:
+    """`t` with every extension type (e.g. `pa.json_()`) replaced by its storage type."""
+    if isinstance(t, pa.BaseExtensionType):
+        return _storage_type(t.storage_type, pa)
+    if pa.types.is_list(t):
+        return pa.list_(t.value_field.with_type(_storage_type(t.value_type, pa)))
+    if pa.types.is_struct(t):
+        return pa.struct([f.with_type(_storage_type(f.type, pa)) for f in t])
+    return t
 
 
 def _stat_keys(stats: dict[str, Any]) -> list[str]:

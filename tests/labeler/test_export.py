@@ -332,3 +332,78 @@ def test_lerobot_video_exports_as_compressed_video_packets(
     decoded.extend(dec.decode(None))
     assert len(decoded) == len(rows)
     assert (decoded[0].to_ndarray(format="rgb24") == first).all()
+
+
+def _language_events_type() -> Any:
+    """LeRobot's `language_events` Arrow type (lerobot.datasets.language, as of v3.0)."""
+    import pyarrow as pa
+
+    json_t = pa.json_() if hasattr(pa, "json_") else pa.string()
+    return pa.list_(
+        pa.struct(
+            [
+                pa.field("role", pa.string(), nullable=False),
+                pa.field("content", pa.string()),
+                pa.field("style", pa.string()),
+                pa.field("camera", pa.string()),
+                pa.field("tool_calls", pa.list_(json_t)),
+            ]
+        )
+    )
+
+
+def test_keyframes_land_in_lerobots_language_events_column_when_declared(tmp_path: Path) -> None:
+    import pyarrow as pa
+
+    root = write_lerobot(tmp_path / "src" / "ds", LeRobotSpec(version="v3.0"))
+    # Annotate the dataset as lerobot-annotate does: the column on every row, one user
+    # interjection on episode 0 frame 3, the feature declared with dtype "language".
+    (data,) = sorted((root / "data").rglob("*.parquet"))
+    table = pq.read_table(data)
+    speech = {"role": "user", "content": "wait", "style": "interjection", "camera": None,
+              "tool_calls": None}  # fmt: skip
+    cells = [
+        [speech] if (e, i) == (0, 3) else []
+        for e, i in zip(
+            table.column("episode_index").to_pylist(),
+            table.column("frame_index").to_pylist(),
+            strict=True,
+        )
+    ]
+    storage = pa.list_(
+        pa.struct([f if f.name != "tool_calls" else f.with_type(pa.list_(pa.string()))
+                   for f in _language_events_type().value_type])
+    )  # fmt: skip
+    events = pa.array(cells, storage).cast(_language_events_type())
+    table = table.append_column("language_events", events)
+    pq.write_table(table, data)
+    info = json.loads((root / "meta/info.json").read_text())
+    info["features"]["language_events"] = {"dtype": "language", "shape": [1], "names": None}
+    (root / "meta/info.json").write_text(json.dumps(info))
+    out = tmp_path / "sidecars"
+    write_keyframes(root / "episode_000000", TASK, (300_000_000, NS), out, root)
+    dest = tmp_path / "export"
+    args = ["export", str(root), "--task", TASK, "--to", "lerobot", "--dest", str(dest)]
+    assert label_main([*args, "--out", str(out)]) == 1  # episode 1 has no sidecar
+    (copy,) = sorted((dest / "ds" / "data").rglob("*.parquet"))
+    got = pq.read_table(copy)
+    assert got.schema.field("language_events").type == _language_events_type()
+    by_frame = {
+        (r["episode_index"], r["frame_index"]): r["language_events"] for r in got.to_pylist()
+    }
+    ours = {k: v for k, v in by_frame.items() if v}
+    assert sorted(ours) == [(0, 3), (0, 10)]
+    assert ours[(0, 3)][0] == speech  # the interjection kept, the keyframe after it
+    for rows in (ours[(0, 3)][1:], ours[(0, 10)]):
+        (row,) = rows
+        assert row["style"] == "bpp_keyframe" and row["role"] == "assistant"
+        assert row["content"] == f"keyframe: {TASK} (vlm, unreviewed)"
+        assert row["camera"] is None
+    # Exporting that copy again replaces our rows instead of doubling them.
+    again = tmp_path / "again"
+    write_keyframes(dest / "ds" / "episode_000000", TASK, (NS,), out / "copy", dest / "ds")
+    args2 = ["export", str(dest / "ds"), "--task", TASK, "--to", "lerobot", "--dest", str(again)]
+    assert label_main([*args2, "--out", str(out / "copy")]) == 1
+    rows2 = pq.read_table(sorted((again / "ds" / "data").rglob("*.parquet"))[0]).to_pylist()
+    ours2 = {(r["episode_index"], r["frame_index"]): r["language_events"] for r in rows2}
+    assert ours2[(0, 3)] == [speech] and len(ours2[(0, 10)]) == 1
