@@ -530,24 +530,33 @@ class EpisodeLeases:
     def _offset(sidecar: Path) -> int:
         return int.from_bytes(hashlib.sha256(os.fsencode(sidecar.name)).digest()[:7], "big")
 
-    def _fd(self, folder: Path) -> int:
-        fd = self._fds.get(folder)
-        if fd is None:
+    def _fd(self, folder: Path) -> int | None:
+        """The folder's lease file, or None where leases cannot be taken (a lease file this
+        user may not write, a file system without record locks): labeling goes on unleased,
+        as before leases existed, rather than failing."""
+        if folder not in self._fds:
             folder.mkdir(parents=True, exist_ok=True)
-            fd = os.open(folder / self.NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            try:
+                fd = os.open(folder / self.NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+            except PermissionError:
+                return None
             self._fds[folder] = fd
-        return fd
+        return self._fds[folder]
 
     def try_acquire(self, sidecar: Path) -> bool:
         """Take the lease of the episode whose sidecar is `sidecar`; False if another run has it."""
         if sidecar in self._held:
             return True
         fd = self._fd(sidecar.parent)
+        if fd is None:
+            return True
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB, 1, self._offset(sidecar))
         except OSError as e:
             if e.errno in (errno.EAGAIN, errno.EACCES):
                 return False
+            if e.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL, errno.EBADF):
+                return True  # no record locks here: go on unleased
             raise
         self._held.add(sidecar)
         return True
@@ -556,7 +565,8 @@ class EpisodeLeases:
         if sidecar in self._held:
             self._held.discard(sidecar)
             fd = self._fds[sidecar.parent]
-            fcntl.lockf(fd, fcntl.LOCK_UN, 1, self._offset(sidecar))
+            with contextlib.suppress(OSError):
+                fcntl.lockf(fd, fcntl.LOCK_UN, 1, self._offset(sidecar))
 
     def close(self) -> None:
         for fd in self._fds.values():

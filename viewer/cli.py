@@ -113,14 +113,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         got.append(signum)
         stop.set()
 
-    previous = signal.signal(signal.SIGTERM, on_signal)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, on_signal) if main_thread else None
     try:
         while not stop.wait(0.5):  # a timed wait, so SIGINT is seen at once
             pass
     except KeyboardInterrupt:
         got.append(signal.SIGINT)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         app.stop()
         server.stop()
     name = signal.Signals(got[0]).name if got else "signal"
