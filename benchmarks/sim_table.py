@@ -1,22 +1,27 @@
 """The paper's simulation comparison at CPU scale: current, naive, ptp, bpp, oracle per task.
 
-For each task: record expert demos (sim.record), label them with the stub VLM (bpp-label),
-train every method with one preset (bpp-train), evaluate each closed-loop (bpp-eval, stub
-detector), then write docs/sim_table.md, docs/sim_table.json and a grouped bar plot
-docs/sim_table.png. Ratios are each method's score over `current` measured in the same run.
+For each task: record expert demos (bpp-sim), label them with the stub VLM (bpp-label),
+train the oracle first and evaluate it as a gate (a policy with perfect memory that cannot
+do the task says the trainer, not memory, is what limits every method), then train and
+evaluate the others closed-loop (bpp-eval with its defaults: the run's own latency, the
+measured execution horizon), and write docs/sim_table.md, docs/sim_table.json and a bar
+plot docs/sim_table.png.
 
     python benchmarks/sim_table.py --budget cpu --tasks variable_password
 
-Budgets (demos, preset, steps, eval episodes):
-- tiny: 3 demos at 48 px, a tiny model, 5 steps, 2 short episodes (a smoke test, ~2 min);
-- cpu:  60 demos, small preset, 300 steps, 20 episodes (variable_password took ~25 min
-        on two cores shared with other work, load 5-10: naive/ptp train steps ~2.3 s,
-        current/bpp/oracle ~0.3-0.6 s, an episode 2-7 s, one torch thread each);
-- full: 200 demos, small preset, its 2000 steps, 50 episodes.
+The headline is the success rate with its Wilson 95% interval; the score (the task's
+metric) is second. The latency ablation (the paper's reason for the mask) rides along:
+bpp trained with Delta = 3 s is evaluated at detector latency 3 s (matched) and 0 s, and
+`bpp_d0` (Delta = 0) at 0 s (matched) and 3 s. Step cost per method is the trainer's own
+clock (metrics.jsonl), so `bpp/current` and `naive/bpp` are measured in the same run.
 
-Work files (demos, runs, logs) go under --work/BUDGET (default runs/sim_table); finished
-(train + eval) runs are reused when their eval.json matches the settings; a run trained to
-the budget's step but without a matching eval.json is only re-evaluated.
+Budgets (demos, model, steps, evaluation episodes):
+- tiny: 3 demos, a tiny model, 5 steps, 2 short episodes (a smoke test, ~2 min);
+- cpu:  150 demos at 32 px, preset `cpu`, its steps, 50 episodes per evaluation;
+- full: 200 demos at 96 px, preset `small` with 6000 steps, 50 episodes.
+
+Work files go under --work/BUDGET (default runs/sim_table); finished runs are reused when
+their evaluation matches the settings.
 """
 
 from __future__ import annotations
@@ -37,44 +42,69 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("current", "naive", "ptp", "bpp", "oracle")
-#: Slowest first, so parallel jobs finish together (naive/ptp encode 4 history frames).
-ORDER = ("naive", "ptp", "bpp", "current", "oracle")
 SIM_TASKS = ("fixed_password", "variable_password", "ingredient_insertion", "drawer_search")
 TINY_MODEL = [
     "--image-size", "48", "--chunk", "16", "--encoder-width", "8", "--d-model", "32",
     "--layers", "1", "--heads", "2", "--batch-size", "8", "--warmup-steps", "2",
 ]  # fmt: skip
+#: Oracle success below this stops the table: the other methods cannot be judged.
+GATE = 0.5
 
 
 @dataclass(frozen=True)
 class Budget:
     demos: int
     image_size: int
-    steps: int
     episodes: int
-    preset: str = "small"
+    preset: str = "cpu"
+    steps: int | None = None
     train_flags: tuple[str, ...] = ()
     eval_flags: tuple[str, ...] = ()
+    gate: bool = True
 
 
 BUDGETS = {
-    "tiny": Budget(3, 48, 5, 2, train_flags=tuple(TINY_MODEL), eval_flags=("--max-steps", "100")),
-    "cpu": Budget(60, 96, 300, 20),
-    "full": Budget(200, 96, 2000, 50),
+    "tiny": Budget(3, 48, 2, "small", 5, tuple(TINY_MODEL), ("--max-steps", "100"), gate=False),
+    "cpu": Budget(150, 32, 50),
+    "full": Budget(200, 96, 50, "small", 6000),
 }
 
 
-@dataclass
-class MethodResult:
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: a method with extra flags, and the detector latencies (s) it is
+    evaluated at (None: bpp-eval's default, the run's own Delta)."""
+
+    name: str
     method: str
-    run_dir: str
-    score: float = float("nan")
-    score_ci95: list[float] = field(default_factory=list)
+    flags: tuple[str, ...] = ()
+    latencies: tuple[float | None, ...] = (None,)
+
+
+RUNS = (
+    RunSpec("oracle", "oracle"),
+    RunSpec("current", "current"),
+    RunSpec("naive", "naive"),
+    RunSpec("ptp", "ptp"),
+    RunSpec("bpp", "bpp", latencies=(None, 0.0)),
+    RunSpec("bpp_d0", "bpp", ("--latency", "0"), latencies=(None, 3.0)),
+)
+
+
+@dataclass
+class EvalRow:
+    """One (run, evaluation) row of the table."""
+
+    run: str
+    method: str
+    latency: str
     success_rate: float = float("nan")
     success_ci95: list[float] = field(default_factory=list)
+    score: float = float("nan")
+    score_ci95: list[float] = field(default_factory=list)
     train_s: float = 0.0
+    step_ms: float = float("nan")
     eval_s: float = 0.0
-    final_loss: float | None = None
     error: str | None = None
 
 
@@ -110,13 +140,9 @@ def record_demos(task: str, b: Budget, work: Path) -> Path:
     return demos
 
 
-def _reusable(run: Path, b: Budget) -> dict[str, Any] | None:
-    try:
-        doc = json.loads((run / "eval.json").read_text())
-    except (OSError, ValueError):
-        return None
-    ok = doc.get("policy_step") == b.steps and doc.get("episodes") == b.episodes
-    return doc if ok else None
+def _training_rows(run: Path) -> list[dict[str, Any]]:
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x]
+    return [r for r in rows if "loss" in r]
 
 
 def _trained_step(run: Path) -> int | None:
@@ -127,116 +153,150 @@ def _trained_step(run: Path) -> int | None:
     return step if isinstance(step, int) else None
 
 
-def train_and_eval(task: str, method: str, demos: Path, b: Budget, work: Path) -> MethodResult:
-    run = work / task / method
-    res = MethodResult(method, str(run.relative_to(ROOT) if run.is_relative_to(ROOT) else run))
-    log = work / task / f"{method}.log"
+def _target_steps(spec: RunSpec, b: Budget) -> int:
+    if b.steps is not None:
+        return b.steps
+    from trainer.config import PRESETS
+
+    return PRESETS[b.preset].steps
+
+
+def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
+    """Train `spec` (reused when already trained to the budget's step)."""
+    run = work / task / spec.name
+    steps = _target_steps(spec, b)
+    if _trained_step(run) == steps:
+        return run
+    if run.exists():
+        shutil.rmtree(run)
+    args = ["--task", task, "--method", spec.method, "--out", str(run), "--preset", b.preset]
+    args += ["--steps", str(steps), "--threads", "1", *spec.flags, *b.train_flags]
+    _run(_py("trainer.cli", str(demos), *args), work / task / f"{spec.name}.log")
+    return run
+
+
+def evaluate(run: Path, spec: RunSpec, latency: float | None, b: Budget) -> EvalRow:
+    """Evaluate `run` at detector `latency` (reused when its eval JSON matches)."""
+    tag = "default" if latency is None else f"{latency:g}"
+    out = run / f"eval_latency_{tag}.json"
+    step = _trained_step(run)
+    doc: dict[str, Any] | None = None
     try:
-        doc = _reusable(run, b)
-        if doc is None:
-            times_path = run / "bench_times.json"
-            if _trained_step(run) == b.steps and times_path.exists():
-                res.train_s = json.loads(times_path.read_text())["train_s"]  # re-evaluate only
-            else:
-                if run.exists():
-                    shutil.rmtree(run)
-                t0 = time.perf_counter()
-                train = ["--task", task, "--method", method, "--out", str(run)]
-                train += ["--preset", b.preset, "--steps", str(b.steps), "--threads", "1"]
-                _run(_py("trainer.cli", str(demos), *train, *b.train_flags), log)
-                res.train_s = time.perf_counter() - t0
-                times_path.write_text(json.dumps({"train_s": res.train_s, "eval_s": 0.0}))
-            t0 = time.perf_counter()
-            ev = [str(run), "--episodes", str(b.episodes), "--threads", "1", "--videos", "1"]
-            _run(_py("trainer.eval_cli", *ev, *b.eval_flags), log)
-            res.eval_s = time.perf_counter() - t0
-            doc = json.loads((run / "eval.json").read_text())
-            (run / "bench_times.json").write_text(
-                json.dumps({"train_s": res.train_s, "eval_s": res.eval_s})
-            )
-        else:
-            times = json.loads((run / "bench_times.json").read_text())
-            res.train_s, res.eval_s = times["train_s"], times["eval_s"]
-        res.score, res.score_ci95 = doc["score"], doc["score_ci95"]
-        res.success_rate, res.success_ci95 = doc["success_rate"], doc["success_ci95"]
-        lines = (run / "metrics.jsonl").read_text().splitlines()
-        if lines:  # the trainer's own clock: the same measure for every method
-            last = json.loads(lines[-1])
-            res.final_loss, res.train_s = last["loss"], float(last["time_s"])
-    except Exception as e:  # one method failing must not lose the others' results
-        res.error = str(e)
-    print(
-        f"{task:20s} {method:8s} score {res.score:.3f} success {res.success_rate:.2f} "
-        f"train {res.train_s:.0f} s eval {res.eval_s:.0f} s {res.error or ''}",
-        flush=True,
+        doc = json.loads(out.read_text())
+        if doc.get("policy_step") != step or doc.get("episodes") != b.episodes:
+            doc = None
+    except (OSError, ValueError):
+        doc = None
+    t0 = time.perf_counter()
+    if doc is None:
+        ev = [str(run), "--episodes", str(b.episodes), "--out", str(out), "--videos", "1"]
+        if latency is not None:
+            ev += ["--detector-latency", f"{latency:g}"]
+        _run(_py("trainer.eval_cli", *ev, *b.eval_flags), run.parent / f"{spec.name}.log")
+        doc = json.loads(out.read_text())
+    det = doc.get("detector") or {}
+    row = EvalRow(
+        spec.name,
+        spec.method,
+        f"{det['latency_s']:g} s" if "latency_s" in det else "",
+        doc["success_rate"],
+        doc["success_ci95"],
+        doc["score"],
+        doc["score_ci95"],
+        eval_s=float(doc.get("wall_s", time.perf_counter() - t0)),
     )
-    return res
+    rows = _training_rows(run)
+    if rows:
+        row.train_s = float(rows[-1]["time_s"])
+        row.step_ms = 1000 * row.train_s / max(1, rows[-1]["step"] + 1)
+    return row
 
 
-def markdown(results: dict[str, dict[str, MethodResult]], b: Budget, cmd: str) -> str:
+def train_and_eval(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> list[EvalRow]:
+    """Train one run and evaluate it at each of its latencies; errors become rows."""
+    try:
+        run = train(task, spec, demos, b, work)
+        rows = [evaluate(run, spec, lat, b) for lat in spec.latencies]
+    except Exception as e:  # one run failing must not lose the others' results
+        return [EvalRow(spec.name, spec.method, "", error=str(e))]
+    for r in rows:
+        print(
+            f"{task:18s} {r.run:8s} latency {r.latency or '-':6s} success {r.success_rate:.2f} "
+            f"[{r.success_ci95[0]:.2f}, {r.success_ci95[1]:.2f}] score {r.score:.3f} "
+            f"train {r.train_s:.0f} s ({r.step_ms:.0f} ms/step) eval {r.eval_s:.0f} s",
+            flush=True,
+        )
+    return rows
+
+
+def step_ratios(rows: list[EvalRow]) -> dict[str, float]:
+    """Per-step training cost ratios from the runs' own clocks (nan where missing)."""
+    ms = {r.run: r.step_ms for r in rows if not r.error}
+    nan = float("nan")
+
+    def ratio(a: str, b: str) -> float:
+        return ms[a] / ms[b] if a in ms and b in ms and ms[b] > 0 else nan
+
+    return {"bpp/current": ratio("bpp", "current"), "naive/bpp": ratio("naive", "bpp")}
+
+
+def markdown(results: dict[str, list[EvalRow]], b: Budget, cmd: str, wall_s: float) -> str:
     lines = [
         "# Simulation comparison at CPU scale",
         "",
-        f"Reproduce: `{cmd}`",
+        f"Reproduce: `{cmd}` ({wall_s / 60:.0f} min wall on this machine, end to end).",
         "",
-        f"{b.demos} expert demos per task (stub-labeled keyframes), preset `{b.preset}`, "
-        f"{b.steps} training steps, {b.episodes} evaluation episodes per method (seeds from "
-        "100000), stub detector without noise or latency for bpp. Score = the task's metric "
-        "(`env.score`); 95% intervals: bootstrap (score), Wilson (success). Ratio = score / "
-        "`current` score in the same run.",
+        f"{b.demos} expert demos per task at {b.image_size} px (stub-labeled keyframes), "
+        f"preset `{b.preset}`, {b.episodes} evaluation episodes per row (seeds from 100000, "
+        "never trained on), stub detector. **Success** with its Wilson 95% interval is the "
+        "headline; score = the task's metric (bootstrap 95% interval). Latency: the "
+        "detector's at evaluation (bpp-eval defaults it to the run's training Delta).",
         "",
-        "| task | method | score [95% CI] | ratio vs current | success [95% CI] | "
-        "final loss | train s | eval s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | run | method | detector latency | success [95% CI] | score [95% CI] | "
+        "train s | ms/step | eval s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for task, row in results.items():
-        base = row.get("current")
-        for m in METHODS:
-            if m not in row:
-                continue
-            r = row[m]
+    for task, rows in results.items():
+        for r in rows:
             if r.error:
-                lines.append(f"| {task} | {m} | error: {r.error} | | | | | |")
+                lines.append(f"| {task} | {r.run} | {r.method} | | error: {r.error} | | | | |")
                 continue
-            ratio = (
-                f"{r.score / base.score:.2f}x"
-                if base and not base.error and base.score > 0
-                else "n/a"
-            )
-            loss = f"{r.final_loss:.3f}" if r.final_loss is not None else ""
             lines.append(
-                f"| {task} | {m} | {r.score:.3f} [{r.score_ci95[0]:.2f}, {r.score_ci95[1]:.2f}]"
-                f" | {ratio} | {r.success_rate:.2f} [{r.success_ci95[0]:.2f}, "
-                f"{r.success_ci95[1]:.2f}] | {loss} | {r.train_s:.0f} | {r.eval_s:.0f} |"
+                f"| {task} | {r.run} | {r.method} | {r.latency} | **{r.success_rate:.2f}** "
+                f"[{r.success_ci95[0]:.2f}, {r.success_ci95[1]:.2f}] | {r.score:.3f} "
+                f"[{r.score_ci95[0]:.2f}, {r.score_ci95[1]:.2f}] | {r.train_s:.0f} | "
+                f"{r.step_ms:.0f} | {r.eval_s:.0f} |"
             )
+        ratios = step_ratios(rows)
+        lines.append("")
+        lines.append(
+            f"{task}: step cost bpp/current {ratios['bpp/current']:.2f}x, "
+            f"naive/bpp {ratios['naive/bpp']:.2f}x (paper: 1.29x and 2.18x training hours)."
+        )
+        lines.append("")
     return "\n".join(lines) + "\n"
 
 
-def plot(results: dict[str, dict[str, MethodResult]], path: Path) -> None:
+def plot(results: dict[str, list[EvalRow]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    tasks = list(results)
-    w = 0.8 / len(METHODS)
-    fig, ax = plt.subplots(figsize=(max(5, 2.6 * len(tasks) + 1.5), 3.6))
-    for i, m in enumerate(METHODS):
-        xs, ys, err = [], [], []
-        for j, t in enumerate(tasks):
-            r = results[t].get(m)
-            if r is None or r.error:
-                continue
-            xs.append(j + (i - (len(METHODS) - 1) / 2) * w)
-            ys.append(r.score)
-            err.append([r.score - r.score_ci95[0], r.score_ci95[1] - r.score])
-        e = np.asarray(err).T if err else None
-        ax.bar(xs, ys, w, yerr=e, capsize=2, label=m)
-    ax.set_xticks(range(len(tasks)), tasks)
-    ax.set_ylabel("score (95% CI)")
-    ax.set_ylim(0, 1.05)
-    ax.legend(ncol=5, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 1.15))
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.6), squeeze=False)
+    for ax, (task, rows) in zip(axes[0], results.items(), strict=True):
+        ok = [r for r in rows if not r.error]
+        labels = [f"{r.run}\n@{r.latency}" if r.latency else r.run for r in ok]
+        ys = [r.success_rate for r in ok]
+        err = np.asarray(
+            [[y - r.success_ci95[0], r.success_ci95[1] - y] for y, r in zip(ys, ok, strict=True)]
+        ).T
+        ax.bar(range(len(ok)), ys, yerr=err if ok else None, capsize=3, color="tab:blue")
+        ax.set_xticks(range(len(ok)), labels, fontsize=7)
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("success (Wilson 95% CI)")
+        ax.set_title(task, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -246,12 +306,13 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--budget", choices=sorted(BUDGETS), default="cpu")
     p.add_argument("--tasks", default="variable_password", help="comma-separated sim tasks")
-    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--runs", default=",".join(s.name for s in RUNS), help="runs to include")
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "sim_table")
     p.add_argument("--docs", type=Path, default=ROOT / "docs", help="where tables/plots go")
-    p.add_argument("--jobs", type=int, default=2, help="methods trained/evaluated at once")
+    p.add_argument("--jobs", type=int, default=2, help="runs trained/evaluated at once")
     p.add_argument("--steps", type=int, help="override the budget's training steps")
     p.add_argument("--episodes", type=int, help="override the budget's evaluation episodes")
+    p.add_argument("--no-gate", action="store_true", help="go on when the oracle fails")
     args = p.parse_args(argv)
     b = BUDGETS[args.budget]
     if args.steps:
@@ -259,31 +320,54 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes:
         b = Budget(**{**asdict(b), "episodes": args.episodes})
     tasks = [t for t in args.tasks.split(",") if t]
-    methods = [m for m in ORDER if m in args.methods.split(",")]
     bad = [t for t in tasks if t not in SIM_TASKS]
     if bad:
         print(f"sim_table: unknown sim task {bad[0]}; known: {', '.join(SIM_TASKS)}")
         return 2
+    wanted = set(args.runs.split(","))
+    specs = [s for s in RUNS if s.name in wanted]
     t_start = time.perf_counter()
-    results: dict[str, dict[str, MethodResult]] = {}
+    results: dict[str, list[EvalRow]] = {}
     work = args.work / args.budget
+    gate_failed = False
     for task in tasks:
         demos = record_demos(task, b, work)
+        rows: list[EvalRow] = []
+        first = [s for s in specs if s.name in ("oracle", "current")]
+        rest = [s for s in specs if s not in first]
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
-            futs = {m: pool.submit(train_and_eval, task, m, demos, b, work) for m in methods}
-            results[task] = {m: futs[m].result() for m in METHODS if m in futs}
+            for part in (first, rest):
+                futs = [pool.submit(train_and_eval, task, s, demos, b, work) for s in part]
+                rows += [r for f in futs for r in f.result()]
+                oracle = next((r for r in rows if r.run == "oracle" and not r.error), None)
+                gate = part is first and b.gate and not args.no_gate and oracle is not None
+                if gate and oracle is not None and oracle.success_rate < GATE:
+                    print(
+                        f"{task}: gate failed: oracle success {oracle.success_rate:.2f} < "
+                        f"{GATE}; the trainer, not memory, limits every method here "
+                        "(pass --no-gate to go on)",
+                        flush=True,
+                    )
+                    gate_failed = True
+                    break
+        results[task] = rows
+    wall = time.perf_counter() - t_start
     cmd = "python benchmarks/sim_table.py " + " ".join(argv if argv is not None else sys.argv[1:])
     args.docs.mkdir(parents=True, exist_ok=True)
-    md = markdown(results, b, cmd.strip())
+    md = markdown(results, b, cmd.strip(), wall)
     (args.docs / "sim_table.md").write_text(md)
     doc = {
         "budget": args.budget,
         "settings": asdict(b),
         "command": cmd.strip(),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
-        "wall_s": round(time.perf_counter() - t_start, 1),
+        "wall_s": round(wall, 1),
+        "gate_failed": gate_failed,
         "host": {"python": platform.python_version(), "cpus": os.cpu_count()},
-        "tasks": {t: {m: asdict(r) for m, r in row.items()} for t, row in results.items()},
+        "tasks": {
+            t: {"rows": [asdict(r) for r in rows], "step_ratios": step_ratios(rows)}
+            for t, rows in results.items()
+        },
     }
     (args.docs / "sim_table.json").write_text(json.dumps(doc, indent=1) + "\n")
     plot(results, args.docs / "sim_table.png")
@@ -292,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         for png in sorted(strip.glob("filmstrip_*.png"))[:1]:
             shutil.copy(png, args.docs / f"filmstrip_{task}_bpp.png")
     print(md)
-    print(f"total wall time {time.perf_counter() - t_start:.0f} s")
+    print(f"total wall time {wall:.0f} s")
     return 0
 
 

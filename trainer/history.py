@@ -72,7 +72,7 @@ def data_horizon(durations_s: Sequence[float], stride_s: float, quantile: float 
     """
     if stride_s <= 0:
         raise ValueError("history stride must be positive")
-    q = float(np.quantile(np.asarray(durations_s, np.float64), quantile))
+    q = float(np.quantile(np.asarray(durations_s, np.float64), quantile, method="higher"))
     return max(1, int(np.ceil(q / stride_s - 1e-9))) * stride_s
 
 

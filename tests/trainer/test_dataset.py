@@ -31,7 +31,8 @@ def _ds(d: Path, tmp: Path, method: str, **kw):
 def test_sample_shapes_and_masks_per_method(dataset_dir, tmp_path, method):
     ds, cams = _ds(dataset_dir, tmp_path, method)
     assert len(cams) == 2
-    T = {"naive": 4, "ptp": 4}.get(method, 0)
+    # The window is sized from the data: 3 s episodes at the task's 1 s stride.
+    T = {"naive": 3, "ptp": 3}.get(method, 0)
     K = 3 if method == "bpp" else 0
     assert (ds.stats.history_len, ds.stats.max_keyframes) == (T, K)
     assert ds.stats.oracle_dim == (3 if method == "oracle" else 0)
@@ -156,3 +157,8 @@ def test_a_truncated_episode_is_reported_and_skipped(tmp_path, capsys):
     assert [e.path.name for e in ds.eps] == ["good.mcap"]
     err = capsys.readouterr().err
     assert "skipping" in err and "bad.mcap" in err
+
+
+def test_paper_window_keeps_the_tasks_table(dataset_dir, tmp_path):
+    ds, _ = _ds(dataset_dir, tmp_path, "naive", history_window="paper")
+    assert (ds.stats.history_len, ds.stats.history_horizon_s) == (4, 4.0)

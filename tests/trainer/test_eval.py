@@ -223,3 +223,26 @@ def test_detector_rate_override_sets_the_query_times(env):
     res = run_episode(env, pol, VP, 2, cfg, det)  # type: ignore[arg-type]
     assert res.queries == 9  # t = 0, 0.1, ..., 0.8 s (the final observation is asked too)
     assert res.answers == {"yes": 0, "no": 9, "unknown": 0}  # the arm held still
+
+
+def test_eval_defaults_the_detector_latency_to_the_runs_delta_and_warns_otherwise(capsys):
+    """A bpp run trained with Delta = 3 s is evaluated at 3 s unless told otherwise; a
+    different latency is allowed (the ablation) but said on stderr."""
+    from trainer.evaluate import matched_detector
+
+    assert matched_detector(DetectorSettings(), 3.0, "bpp").latency_s == 3.0
+    assert capsys.readouterr().err == ""
+    assert matched_detector(DetectorSettings(latency_s=0.0), 3.0, "bpp").latency_s == 0.0
+    assert "differs from the 3 s this run was trained with" in capsys.readouterr().err
+    assert matched_detector(DetectorSettings(latency_s=3.0), 3.0, "bpp").latency_s == 3.0
+    assert capsys.readouterr().err == ""
+
+
+def test_the_stub_sees_an_event_that_began_and_ended_between_two_queries():
+    from trainer.rollout import latch
+
+    held: dict[str, bool] = {}
+    for down in (False, True, True, False, False):  # a press between two 2 Hz queries
+        held = latch(held, {"button_pressed": down})
+    assert held == {"button_pressed": True}
+    assert latch({}, {"button_pressed": False}) == {"button_pressed": False}

@@ -64,7 +64,7 @@ def test_data_horizon_is_whole_strides_covering_most_episodes(durations, stride)
     n = h / stride
     assert abs(n - round(n)) < 1e-6 and round(n) >= 1
     covered = sum(d <= h + 1e-6 for d in durations) / len(durations)
-    assert covered >= 0.9 or len(durations) < 10
+    assert covered >= 0.9
 
 
 def test_data_horizon_covers_the_password_demos_where_the_paper_table_does_not():

@@ -74,7 +74,7 @@ def test_naive_policy_buffers_history_and_oracle_needs_its_vector(runs):
     from trainer.policy import PolicyInputError
 
     p = trainer.load_policy(runs["naive"])
-    assert p.config.history_len == 4
+    assert p.config.history_len == 3  # the 3 s episodes at a 1 s stride
     for i in range(6):
         p.observe(_imgs(p.config.cameras, i), t_s=i * 0.5)
     a = p.act(_imgs(p.config.cameras), [0, 0, 0], [1, 0], t_s=3.0)
