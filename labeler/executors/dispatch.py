@@ -20,7 +20,7 @@ from labeler.cache import ResponseCache, default_cache_path
 from labeler.engine import LabelConfig, Labeler, RunStopped
 from labeler.executors.gate import LocalGate
 from labeler.quota import DailyQuota
-from labeler.report import summary
+from labeler.report import printable, summary
 from labeler.vlm import BackendConfig
 from labeler.vlm.base import VlmBackend
 
@@ -28,7 +28,7 @@ Items = list[tuple[Path, Path]]
 
 
 def _error(msg: str, code: int = 2) -> int:
-    print(f"bpp-label: error: {msg}", file=sys.stderr)
+    print(f"bpp-label: error: {printable(msg)}", file=sys.stderr)
     return code
 
 
@@ -192,7 +192,7 @@ def _run_ray(
     for r in out.results:
         if r.status in ("failed", "conflict", "incomplete") and r.message:
             kind = "warning" if r.status == "incomplete" else "error"
-            print(f"{kind}: {r.message}", file=sys.stderr)
+            print(f"{kind}: {printable(r.message)}", file=sys.stderr)
     print(summary(out.results, wall, [root for _, root in items], False, out.requests, out.retries))
     if out.stopped is not None:
         print(f"error: stopped early: {out.stopped}", file=sys.stderr)
