@@ -38,7 +38,7 @@ class Hotkey:
 
     action: Action
     label: str
-    key: Literal["space", "arrowleft", "arrowright", "K", "delete", "A", "N"]
+    key: Literal["space", "arrowleft", "arrowright", "K", "delete", "backspace", "A", "N"]
     modifier: Literal["shift"] | None
     shown: str
 
@@ -51,6 +51,8 @@ HOTKEYS: tuple[Hotkey, ...] = (
     Hotkey("next_keyframe", "Next keyframe", "arrowright", "shift", "Shift+→"),
     Hotkey("add", "Add keyframe at the slider", "K", None, "K"),
     Hotkey("delete", "Delete the nearest keyframe", "delete", None, "Delete"),
+    # Mac laptops have no Delete key (fn+Backspace is one): Backspace does the same.
+    Hotkey("delete", "Delete the nearest keyframe", "backspace", None, "Backspace"),
     Hotkey("accept", "Accept the episode", "A", None, "A"),
     Hotkey("next_unreviewed", "Next unreviewed episode", "N", None, "N"),
 )

@@ -270,3 +270,11 @@ def test_hotkeys_review_an_episode_without_the_mouse(browser: Browser, review):
     before = box.input_value()
     time.sleep(0.5)
     assert box.input_value() == before  # paused
+    # Backspace deletes too (Mac laptops have no Delete key): ep_b's keyframes are 1 s and 5 s.
+    v = float(box.input_value())
+    for key in ["Shift+ArrowRight"] if v < 1.0 else ["Shift+ArrowLeft"] * (1 + (v > 5.0)):
+        keys.press(key)
+    _wait_for(at(1.0), "ep_b's first keyframe")
+    keys.press("Backspace")
+    sc_b = _wait_for(_revision(root / f"ep_b.mcap.{TASK}.keyframes.json", 1), "ep_b's deletion")
+    assert [k.t_ns for k in sc_b.keyframes] == [SEC + 5 * SEC]

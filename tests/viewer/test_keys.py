@@ -14,7 +14,7 @@ START = 7 * SEC
 
 def test_every_design_hotkey_is_bound_once() -> None:
     bound = {(h.key, h.modifier) for h in keys.HOTKEYS}
-    assert len(bound) == len(keys.HOTKEYS) == 9
+    assert len(bound) == len(keys.HOTKEYS) == 10
     assert {h.shown for h in keys.HOTKEYS} == {
         "Space",
         "←",
@@ -23,9 +23,11 @@ def test_every_design_hotkey_is_bound_once() -> None:
         "Shift+→",
         "K",
         "Delete",
+        "Backspace",
         "A",
         "N",
     }
+    assert {h.action for h in keys.HOTKEYS if h.shown in ("Delete", "Backspace")} == {"delete"}
     html = keys.help_html()
     assert all(f"<kbd>{h.shown}</kbd>" in html for h in keys.HOTKEYS)
 
