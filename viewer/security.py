@@ -138,7 +138,10 @@ class OriginPolicy:
             return "missing or repeated Host header"
         host_parts = _split_netloc("http://" + host)
         if host_parts is None or not self._host_ok(host_parts[0]) or host_parts[1] != local_port:
-            return f"Host {host[:80]!r} is not this server"
+            return (
+                f"Host {host[:80]!r} is not this server (a name it is reached by can be "
+                "allowed with bpp-view --allow-host NAME)"
+            )
         upgrade = (_one(headers, "Upgrade") or "").lower()
         if upgrade != "websocket":
             return None
