@@ -7,7 +7,8 @@ it the images that query sent (previous and current frame per detector camera).
 
 Every action has a hotkey (`viewer.keys.HOTKEYS`, registered with viser's command palette and
 listed in the "Keys" folder): Space play/pause, ←/→ one frame, Shift+←/→ previous/next
-keyframe, K add, Delete remove the nearest keyframe, A accept, N next unreviewed.
+keyframe, K add, Delete (or Backspace) remove the nearest keyframe, A accept, N next
+unreviewed.
 
 Slider moves are coalesced: while a frame set is being sent, newer slider values replace
 older pending ones, so a fast scrub never queues stale work.
