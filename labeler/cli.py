@@ -332,6 +332,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with _sigterm_raises():
             return _main(argv)
+    except BrokenPipeError:  # `bpp-label ... | head`: the reader left; say nothing more
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except (KeyboardInterrupt, _Terminated) as e:
         sig = signal.SIGTERM if isinstance(e, _Terminated) else signal.SIGINT
         print(

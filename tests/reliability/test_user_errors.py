@@ -145,3 +145,19 @@ def test_row23_repeats_and_dangling_links(tmp_path: Path, capsys, record_figure)
 def test_small_rpm_values_are_accepted(tmp_path: Path, rpm: str) -> None:
     eps = make_eps(tmp_path / "eps", 1)
     assert main([str(eps[0]), "--task", TASK, "-q", "--rpm", rpm, "--dry-run"]) == 0
+
+
+def test_a_closed_stdout_pipe_is_no_traceback(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    make_eps(tmp_path / "eps", 12)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    cmd = [sys.executable, "-m", "labeler.cli", str(tmp_path / "eps"), "--task", TASK]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # like `| head -0`
+    err = proc.stderr.read().decode()
+    proc.wait(60)
+    assert "Traceback" not in err and "BrokenPipe" not in err
+    assert proc.returncode == 1
