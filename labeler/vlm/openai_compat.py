@@ -13,6 +13,8 @@ RequestRejected), so use a chat model there.
 Cost settings (both enter `params()`, so the cache key, and are sent only when set):
 `--media-resolution` as each image's `detail` (low, auto for medium, high) and
 `--reasoning-effort` as `reasoning_effort` (servers that do not reason ignore or refuse it).
+A reasoning model thinks before it answers and refuses `max_tokens` and a temperature other
+than its own, so with `--reasoning-effort` neither is sent (the answer is not capped).
 """
 
 from __future__ import annotations
@@ -90,12 +92,13 @@ class OpenAIBackend:
         )
 
     def params(self) -> dict[str, str]:
-        out = {"temperature": f"{TEMPERATURE:g}", "max_tokens": str(MAX_TOKENS)}
         # Only when set, so that the default settings keep the cache keys they always had.
+        if self._effort is not None:
+            out = {"reasoning_effort": self._effort}
+        else:
+            out = {"temperature": f"{TEMPERATURE:g}", "max_tokens": str(MAX_TOKENS)}
         if self._detail is not None:
             out["detail"] = self._detail
-        if self._effort is not None:
-            out["reasoning_effort"] = self._effort
         return out
 
     def prepare(self, episode: Episode, episode_key: str) -> None:
@@ -124,9 +127,11 @@ class OpenAIBackend:
         import openai
 
         messages = self.messages(request, self._detail)
-        extra: dict[str, Any] = {}
-        if self._effort is not None:
-            extra["reasoning_effort"] = self._effort
+        extra: dict[str, Any] = (
+            {"temperature": TEMPERATURE, "max_tokens": MAX_TOKENS}
+            if self._effort is None
+            else {"reasoning_effort": self._effort}
+        )
         self._session = session = session_for_loop(self._session, self._make_client)
         try:
             # asyncio.timeout is the hard cut: httpx timeouts restart with every byte a slow
@@ -135,8 +140,6 @@ class OpenAIBackend:
                 completion = await session.sdk.chat.completions.create(
                     model=self.model,
                     messages=messages,
-                    temperature=TEMPERATURE,
-                    max_tokens=MAX_TOKENS,
                     timeout=timeout_s,
                     **extra,
                 )

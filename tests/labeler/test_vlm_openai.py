@@ -250,15 +250,12 @@ def test_detail_and_reasoning_effort_reach_the_server_and_the_cache_key(
     params = asyncio.run(run())
     (got,) = server.requests
     assert got.body is not None and got.body["reasoning_effort"] == "minimal"
+    # A reasoning model refuses max_tokens and temperature 0: neither is sent.
+    assert "max_tokens" not in got.body and "temperature" not in got.body
     parts = got.body["messages"][0]["content"]
     details = [p["image_url"]["detail"] for p in parts if p["type"] == "image_url"]
     assert details and set(details) == {"low"}
-    assert params == {
-        "temperature": "0",
-        "max_tokens": str(MAX_TOKENS),
-        "detail": "low",
-        "reasoning_effort": "minimal",
-    }
+    assert params == {"detail": "low", "reasoning_effort": "minimal"}
     ask_all(server, [sample_request(seed=9)])  # defaults: neither is sent
     body = server.requests[-1].body
     assert body is not None and "reasoning_effort" not in body
