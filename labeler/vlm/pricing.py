@@ -288,6 +288,12 @@ class RunCost:
             f"estimated cost of {requests} queries to send ({images} images, {w}x{h} assumed "
             f"where the size matters; output tokens per query assumed by thinking setting):\n"
             + _table(header, rows)
+            + (
+                f"\n? no price known for {self.model!r}: pass --price-in and --price-out (USD "
+                "per million tokens)"
+                if self.backend in ("gemini", "openai") and self.price() is None
+                else ""
+            )
         )
 
     def reported(self, usage: Usage) -> str:

@@ -77,14 +77,15 @@ def test_dry_run_shows_tokens_and_cost_per_backend(make_episode, tmp_path, capsy
     with FakeOpenAIServer() as srv:
         assert main([str(ep), *_args(srv, tmp_path / "c.sqlite", "--dry-run")]) == 0
         out = capsys.readouterr().out
-        assert "no price" not in out
         row = next(line for line in out.splitlines() if "(this run)" in line)
         assert "fake-vl" in row and row.split()[-2:] == ["?", "?"]  # no price for fake-vl
+        assert "no price known for 'fake-vl': pass --price-in and --price-out" in out
         args = _args(
             srv, tmp_path / "c.sqlite", "--dry-run", "--price-in", "1000", "--price-out", "0"
         )
         assert main([str(ep), *args, "--media-resolution", "low"]) == 0
         out = capsys.readouterr().out
+        assert "no price known" not in out
         row = next(line for line in out.splitlines() if "(this run)" in line).split()
         assert row[:6] == ["openai", "(this", "run)", "fake-vl", "low", "default"]
         tokens_in = int(row[6].replace(",", ""))
