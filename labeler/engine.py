@@ -201,6 +201,7 @@ class Labeler:
         self._stop_event: asyncio.Event | None = None  # any stop: send nothing more
         self._drop_event: asyncio.Event | None = None  # a signal: drop requests in flight
         self.leases = sc.EpisodeLeases()
+        self._told_waiting = False
         #: True when the run stopped because no connection to the server ever worked.
         self.server_unreachable = False
         #: The query probing a server that has not answered yet (see `_send`).
@@ -219,10 +220,9 @@ class Labeler:
         """Label `items` = (episode path, root it was found under). Results keep the order.
 
         Raises `RunStopped` on an authentication error, after cancelling what is in flight.
-        `done` (when given) receives each result as its episode finishes, so a caller that
-        is cancelled still knows what was done.
         """
         self._stop_event, self._drop_event = asyncio.Event(), asyncio.Event()
+        self._probe, self._probe_done = None, asyncio.Event()
         if self.stopped is not None:
             self._stop_event.set()
             if self.interrupted:
@@ -305,6 +305,13 @@ class Labeler:
             return await self._label_leased(path, out_path)
         self._check_writable(path, out_path)
         while not self.leases.try_acquire(out_path):  # another run is labeling it: wait
+            if not self._told_waiting:
+                self._told_waiting = True
+                log.warning(
+                    "another bpp-label run is labeling episodes here (%s); waiting for those "
+                    "instead of paying for them twice",
+                    path.name,
+                )
             try:
                 await self._until(self._stop_event, asyncio.sleep(LEASE_POLL_S))
             except _Stopped:
