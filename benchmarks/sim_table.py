@@ -17,7 +17,8 @@ clock (metrics.jsonl), so `bpp/current` and `naive/bpp` are measured in the same
 
 Budgets (demos, model, steps, evaluation episodes):
 - tiny: 3 demos, a tiny model, 5 steps, 2 short episodes (a smoke test, ~2 min);
-- cpu:  150 demos at 32 px, preset `cpu`, its steps, 50 episodes per evaluation;
+- cpu:  150 demos at 32 px, preset `cpu` (its steps), the top camera, 50 episodes per
+        evaluation;
 - full: 200 demos at 96 px, preset `small` with 6000 steps, 50 episodes.
 
 Work files go under --work/BUDGET (default runs/sim_table); finished runs are reused when
@@ -65,7 +66,7 @@ class Budget:
 
 BUDGETS = {
     "tiny": Budget(3, 48, 2, "small", 5, tuple(TINY_MODEL), ("--max-steps", "100"), gate=False),
-    "cpu": Budget(150, 32, 50),
+    "cpu": Budget(150, 32, 50, train_flags=("--cameras", "/cam_top/image/compressed")),
     "full": Budget(200, 96, 50, "small", 6000),
 }
 

@@ -1,7 +1,9 @@
 """Training configuration: one frozen dataclass, named presets in Python (no YAML).
 
 `PRESETS["paper"]` follows the paper's appendix (ResNet34 per camera, 7-layer 512-wide
-transformer decoder, 8 heads, dropout 0.1, chunk 50, 224 px). `PRESETS["small"]` keeps the
+transformer decoder, 8 heads, dropout 0.1, chunk 50, 224 px). `PRESETS["cpu"]` is the
+smallest that learns the sim memory tasks on two cores (32 px, ResNet10 at width 8,
+64 wide, lr 1e-3; benchmarks/sim_table.py --budget cpu). `PRESETS["small"]` keeps the
 same structure at a size that trains in minutes on two CPU cores (ResNet10 at 16 channels,
 96 px, 2 layers x 128 wide; ~0.1-0.15 s per step of 32 on 2 cores). For bpp the small
 preset draws samples in runs of 8 per episode (`episode_group`) so the keyframes of a batch
@@ -174,6 +176,30 @@ PRESETS: dict[str, TrainConfig] = {
         ema_decay=0.995,
         log_every=10,
         ckpt_every=500,
+        num_workers=0,
+        episode_group=8,
+        val_fraction=0.05,
+    ),
+    # Measured to learn the sim memory tasks end to end on a 2-core CPU within an hour
+    # (benchmarks/sim_table.py --budget cpu): 32 px frames give one image token per
+    # camera, and lr 1e-3 reached in 4k steps what 3e-4 reached in 8k.
+    "cpu": TrainConfig(
+        preset="cpu",
+        image_size=32,
+        backbone="resnet10",
+        encoder_width=8,
+        d_model=64,
+        n_layers=2,
+        n_heads=4,
+        dropout=0.0,
+        chunk=50,
+        steps=6000,
+        batch_size=32,
+        lr=1e-3,
+        warmup_steps=100,
+        ema_decay=0.995,
+        log_every=10,
+        ckpt_every=1000,
         num_workers=0,
         episode_group=8,
         val_fraction=0.05,
