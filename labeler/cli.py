@@ -12,7 +12,6 @@ import argparse
 import asyncio
 import contextlib
 import logging
-import math
 import os
 import signal
 import sys
@@ -29,6 +28,7 @@ from data_schemas.tasks import get_task
 from labeler.cache import ResponseCache, default_cache_path
 from labeler.engine import EpisodeResult, LabelConfig, Labeler, RunStopped
 from labeler.executors.gate import Gate
+from labeler.guards import check_flags, connect_cause, dangling_episode_links, finite
 from labeler.report import printable, summary
 from labeler.vlm import BackendConfig, api_key_from_env, backend_names, make_backend
 from labeler.vlm.pricing import EFFORTS, MEDIA_RESOLUTIONS, Metered, RunCost, Usage
@@ -233,74 +233,10 @@ def _sigterm_raises() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _finite(v: float | None) -> bool:
-    return v is None or math.isfinite(v)
-
-
-#: Suffixes of episode files; a symlink so named whose target is missing is reported.
-EPISODE_SUFFIXES = (".mcap", ".bag", ".hdf5", ".db3")
-
-
-def dangling_episode_links(root: Path) -> list[str]:
-    """One line per symlink under `root` named like an episode whose target is missing (an
-    un-fetched git-annex or DVC file): discovery cannot list it, and silence would read as
-    "done"."""
-    if not root.is_dir():
-        return []
-    out = []
-    for folder, dirs, files in os.walk(root):
-        dirs[:] = [d for d in dirs if not d.startswith(".")]
-        for name in files + [d for d in dirs if d.endswith(EPISODE_SUFFIXES)]:
-            p = Path(folder) / name
-            if name.endswith(EPISODE_SUFFIXES) and p.is_symlink() and not p.exists():
-                out.append(
-                    f"{p}: a symlink to a missing file ({os.readlink(p)}); fetch it "
-                    "(git annex get, dvc pull) or remove the link"
-                )
-    return out
-
-
-def check_flags(args: argparse.Namespace) -> str | None:
-    """The first flag value that cannot work, as a message naming the fix; None if all can.
-
-    Checked before anything is read or sent, so a typo never costs a request.
-    """
-    for name, v in (("--concurrency", args.concurrency), ("--retries", args.retries + 1)):
-        if v < 1:
-            return f"{name} must be positive"
-    if args.rate is not None and not (_finite(args.rate) and args.rate > 0):
-        return f"--rate {args.rate}: must be positive (queries per second)"
-    if args.rpm is not None and not (_finite(args.rpm) and args.rpm >= 1):
-        return (
-            f"--rpm {args.rpm}: must be at least 1 request per minute (leave it out for no "
-            "limit; --rpd N caps requests per day)"
-        )
-    if not (_finite(args.timeout) and args.timeout > 0):
-        return f"--timeout {args.timeout}: must be positive (seconds)"
-    if not (_finite(args.poll_interval) and args.poll_interval > 0):
-        return f"--poll-interval {args.poll_interval}: must be positive (seconds)"
-    if args.max_image_side is not None and args.max_image_side < 16:
-        return f"--max-image-side {args.max_image_side}: must be at least 16 pixels"
-    for name, v in (("--stub-fpr", args.stub_fpr), ("--stub-fnr", args.stub_fnr)):
-        if not (_finite(v) and 0.0 <= v <= 1.0):
-            return f"{name} {v}: must be a probability between 0 and 1"
-    if not (_finite(args.stub_latency) and args.stub_latency >= 0):
-        return f"--stub-latency {args.stub_latency}: must be a non-negative number of seconds"
-    if args.out is not None and not args.dry_run:
-        folder = args.out
-        while not folder.exists() and folder != folder.parent:
-            folder = folder.parent
-        if not folder.is_dir():
-            return f"--out {args.out}: {folder} is a file, not a folder; pass a folder"
-        if not os.access(folder, os.W_OK | os.X_OK):
-            return f"--out {args.out}: {folder} is read-only; pass a folder you can write"
-    return None
-
-
 def _cost_flags(args: argparse.Namespace) -> str | None:
     """The cost flags' problem, if any (batch jobs build their own requests)."""
     for name, v in (("--price-in", args.price_in), ("--price-out", args.price_out)):
-        if v is not None and not (_finite(v) and v >= 0):
+        if v is not None and not (finite(v) and v >= 0):
             return f"{name} {v}: must be a non-negative price in USD per million tokens"
     if args.batch and (args.media_resolution or args.reasoning_effort):
         return (
@@ -520,7 +456,7 @@ async def _run(
     if cost is not None:
         print(_cost_report(cost, results, backend, cfg.dry_run))
     if labeler.stopped is not None:  # quota, cache fault, dead server: the rest waits
-        cause = _connect_cause(base_url) if labeler.server_unreachable else None
+        cause = connect_cause(base_url) if labeler.server_unreachable else None
         print(
             f"error: stopped early: {printable(labeler.stopped)}"
             + (f" ({printable(cause)})" if cause else ""),
@@ -558,30 +494,6 @@ def _signals_stop(labeler: Labeler, got: list[int]) -> Iterator[None]:
             loop.remove_signal_handler(sig)
         if signal.SIGTERM in installed:
             signal.signal(signal.SIGTERM, _on_sigterm)
-
-
-def _connect_cause(url: str | None) -> str | None:
-    """Why a TCP connection to `url`'s host and port fails ("Connection refused"), or None."""
-    import socket
-    from urllib.parse import urlsplit
-
-    if not url:
-        return None
-    try:
-        parts = urlsplit(url)
-        host = parts.hostname
-        port = parts.port or (443 if parts.scheme == "https" else 80)
-    except ValueError:
-        return None
-    if host is None:
-        return None
-    try:
-        with socket.create_connection((host, port), timeout=3.0):
-            return None
-    except socket.gaierror as e:
-        return f"{host}: cannot resolve the name ({e.strerror})"
-    except OSError as e:
-        return f"{host}:{port}: {e.strerror or type(e).__name__}"
 
 
 def _report_interrupted(

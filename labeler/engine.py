@@ -20,9 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import errno
 import logging
-import math
 import os
 import random
 import time
@@ -33,13 +31,13 @@ from pathlib import Path
 from typing import Literal, TypeVar
 
 from data_schemas import sidecar as sc
-from data_schemas.episode import Episode
 from data_schemas.errors import BppError, EpisodeError, SidecarConflict, SidecarError
 from data_schemas.hashing import episode_sha256
 from data_schemas.readers import open_episode
 from data_schemas.tasks import Task
 from labeler.cache import CachedReply, CacheError, ResponseCache, request_key
 from labeler.executors.gate import Gate, LocalGate
+from labeler.guards import MIN_FREE_BYTES, cannot_connect, check_rate, os_error_line
 from labeler.limits import backoff_s
 from labeler.parse import parse_answer
 from labeler.plan import EpisodePlan, plan_episode
@@ -60,11 +58,6 @@ T = TypeVar("T")
 Status = Literal["labeled", "incomplete", "skipped", "failed", "conflict"]
 #: Tokens an image of <= 384 px per side costs on Gemini-class models (PERF_NOTES.md).
 TOKENS_PER_IMAGE = 258
-#: A query rate may exceed the fastest selected camera's mean frame rate by this factor
-#: (frame-time jitter); beyond it every query would repeat the previous one's frames.
-RATE_SLACK = 1.25
-#: Free space a sidecar's disk must have before an episode's requests are sent, bytes.
-MIN_FREE_BYTES = 1 << 20
 #: Seconds between tries for the lease of an episode another run is labeling.
 LEASE_POLL_S = 0.2
 
@@ -140,29 +133,6 @@ class RunStats:
     #: Replies received (any parseable or not); 0 means the server never answered.
     replies: int = 0
     started: float = field(default_factory=time.monotonic)
-
-
-def os_error_line(path: Path, e: OSError) -> str:
-    """One line for an OS error met while labeling `path`, with the fix where there is one.
-
-    `e.filename` tells reading the episode (the episode itself) from writing its sidecar.
-    """
-    what = e.strerror or type(e).__name__
-    other = e.filename is not None and os.fsdecode(e.filename) != str(path)
-    where = f" ({os.fsdecode(e.filename)})" if other else ""
-    elsewhere = "pass --out DIR to write sidecars elsewhere"
-    hint = {
-        errno.ENOSPC: f"the disk is full: free space (or {elsewhere})",
-        errno.EDQUOT: f"over the disk quota: free space (or {elsewhere})",
-        errno.EROFS: f"read-only file system: {elsewhere}",
-        errno.EACCES: f"check its permissions (or {elsewhere})"
-        if other
-        else "check its permissions",
-        errno.EPERM: f"check its permissions (or {elsewhere})"
-        if other
-        else "check its permissions",
-    }.get(e.errno or 0)
-    return f"{path}: {what}{where}" + (f"; {hint}" if hint else "")
 
 
 def _episode_key(path: Path, sha: str) -> str:
@@ -653,7 +623,7 @@ class Labeler:
                     self._release_probe()
                 return got
             last = got
-            if self.stats.replies == 0 and _cannot_connect(last):
+            if self.stats.replies == 0 and cannot_connect(last):
                 if self._probe is None:
                     self._probe = me
             elif self._probe is me:  # the server is there (it answered HTTP)
@@ -668,7 +638,7 @@ class Labeler:
             else:
                 failures += 1
                 if failures > cfg.retries:
-                    if self.stats.replies == 0 and _cannot_connect(last):
+                    if self.stats.replies == 0 and cannot_connect(last):
                         # not one reply and no connection: the server is not there
                         self.server_unreachable = True
                         self.stop(
@@ -721,38 +691,6 @@ class Labeler:
                 return e
             except RequestRejected as e:
                 raise _QueryFailed(f"rejected: {e}") from None
-
-
-def _cannot_connect(e: RetryableError) -> bool:
-    """A failure to connect at all (refused, unreachable, no route), not an HTTP error."""
-    return e.status is None and "Connect" in str(e)
-
-
-def check_rate(episode: Episode, cameras: Sequence[str], rate_hz: float) -> None:
-    """Refuse a query rate the episode cannot use, before any query is planned.
-
-    Above the fastest selected camera's frame rate (with `RATE_SLACK`) every query would
-    repeat frames; a plan longer than a sidecar may hold (`sidecar.MAX_QUERIES`) could
-    never be read back. Raises `EpisodeError` naming the rate to use.
-    """
-    if not 0 < rate_hz < math.inf:
-        raise EpisodeError(f"{episode.path}: query rate {rate_hz!r} Hz; pass a positive --rate")
-    fps = 0.0
-    for c in cameras:
-        t = episode.topics[c].times_ns
-        if len(t) >= 2 and int(t[-1]) > int(t[0]):
-            fps = max(fps, (len(t) - 1) / ((int(t[-1]) - int(t[0])) / 1e9))
-    if fps > 0 and rate_hz > fps * RATE_SLACK:
-        raise EpisodeError(
-            f"{episode.path}: query rate {rate_hz:g} Hz is above the camera frame rate "
-            f"(~{fps:.3g} Hz): queries would repeat frames; pass --rate {fps:.3g} or less"
-        )
-    n = (episode.end_ns - episode.start_ns) / 1e9 * rate_hz + 1
-    if n > sc.MAX_QUERIES:
-        raise EpisodeError(
-            f"{episode.path}: {n:.0f} queries at {rate_hz:g} Hz, more than a sidecar holds "
-            f"({sc.MAX_QUERIES}); pass a lower --rate"
-        )
 
 
 def _relabeled(new: sc.Sidecar, current: sc.Sidecar | None) -> sc.Sidecar:

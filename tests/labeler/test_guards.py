@@ -1,5 +1,5 @@
-"""The engine's guards: OS errors as one line with the fix, the query-rate bound, leases,
-answers kept from an incomplete sidecar, and the printable summary names."""
+"""labeler.guards and the engine pieces they protect: OS errors as one line with the fix,
+the query-rate bound, leases, answers kept from an incomplete sidecar, printable names."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from data_schemas import sidecar as sc
 from data_schemas.errors import EpisodeError
 from data_schemas.readers import open_episode
 from labeler.cli import main
-from labeler.engine import check_rate, os_error_line
+from labeler.guards import check_rate, os_error_line
 from labeler.report import printable
 from tests.episode_factory import EpisodeSpec, episode_path, write_episode
 
