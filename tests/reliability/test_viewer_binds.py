@@ -17,7 +17,7 @@ from tests.reliability.helpers import TASK, make_eps
 from viewer.catalog import Catalog
 from viewer.cli import main as view_main
 from viewer.frames import EpisodePool
-from viewer.security import start_server
+from viewer.security import GuardStats, OriginPolicy, origin_guarded
 from viewer.session import Session
 
 
@@ -35,8 +35,15 @@ def status_for(port: int, host_header: str) -> int:
 def test_row20_wildcard_bind_still_refuses_hosts_that_are_not_this_server(
     record_figure,
 ) -> None:
+    import viser
+
     refused, served = [], []
-    server, stats = start_server("0.0.0.0", 0, allow_hosts=["robot.lab"])
+    # The policy of `--host 0.0.0.0 --allow-host robot.lab`, installed by the same guard
+    # start_server uses, on a loopback bind (tests expose nothing beyond this machine).
+    stats = GuardStats()
+    with origin_guarded(OriginPolicy.for_bind("0.0.0.0", ["robot.lab"]), stats):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    assert stats.installed >= 1
     try:
         port = server.get_port()
         for host in ("evil.example", "203.0.113.7", "localhost.evil.example", "robot.lab.evil"):
@@ -53,7 +60,7 @@ def test_row20_wildcard_bind_still_refuses_hosts_that_are_not_this_server(
     assert stats.refused == len(refused) + 1
     record_figure(
         20,
-        "bpp-view --host 0.0.0.0 --allow-host robot.lab, HTTP requests by Host",
+        "the policy of bpp-view --host 0.0.0.0 --allow-host robot.lab, HTTP requests by Host",
         f"{len(refused) + 1}/{len(refused) + 1} foreign Hosts refused with 403 "
         f"({', '.join(refused)}, another port); {len(served)}/{len(served)} of this "
         "server's names served (127.0.0.1, localhost, the host name, the --allow-host name)",
