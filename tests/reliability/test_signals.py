@@ -117,7 +117,7 @@ def test_row23_a_dead_server_stops_soon_and_names_the_cause(
     record_figure(
         23,
         "dead VLM server (port closed), 8 episodes x 4 queries, --retries 2",
-        f"stopped after {requests} attempts in all (was 96; one query gave up after "
-        f"{attempts}) in {took:.1f} s; the message names 'Connection refused'; no empty "
-        "sidecars",
+        f"stopped after {requests} attempts in all (every query retrying: up to 96; the "
+        f"probe gave up after {attempts}) in {took:.1f} s; the message names 'Connection "
+        "refused'; no empty sidecars",
     )
