@@ -12,6 +12,7 @@ from data_schemas.hashing import episode_sha256
 from data_schemas.images import encode_jpeg
 from data_schemas.messages import COMPRESSED_IMAGE, JOINT_STATE, compressed_image, joint_state
 from data_schemas.sidecar import (
+    Answer,
     DetectorInfo,
     EpisodeRef,
     Keyframe,
@@ -92,7 +93,8 @@ def make_sidecar(
         t = start_ns + k * SEC
         if t > end_ns:
             break
-        ans = {"y": "yes", "n": "no", "u": "unknown"}[a]
+        names: dict[str, Answer] = {"y": "yes", "n": "no", "u": "unknown"}
+        ans = names[a]
         queries.append(
             Query(t_ns=t, answer=ans, raw=ans.upper(), latency_ms=100.0 + k, cached=k % 2 == 1)
         )
