@@ -206,7 +206,11 @@ def _check_safetensors(path: Path) -> None:
     with open(path, "rb") as f:
         head = f.read(9)
     size = path.stat().st_size
-    if head[:1] == b"\x80" or head[:2] == b"PK":
+    # A safetensors file starts with its header length (8 bytes, little-endian) and then
+    # '{'. Its first byte can be 0x80 (a header of 0x..80 bytes), so that byte alone does
+    # not mean pickle: only a file that is not a plausible safetensors file is called one.
+    plausible = len(head) == 9 and head[8:9] == b"{"
+    if not plausible and (head[:1] == b"\x80" or head[:2] == b"PK"):
         raise CheckpointError(
             f"{path}: is a pickle/torch.save file, not safetensors; refusing "
             "to load it (pickles can run code). Re-train or convert it"

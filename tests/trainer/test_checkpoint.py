@@ -152,3 +152,20 @@ def test_a_save_killed_midway_leaves_the_previous_checkpoint_loadable(tmp_path):
     assert load_checkpoint(tmp_path).step == 10
     assert not (tmp_path / "model-00000005.safetensors").exists()
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_safetensors_header_whose_length_starts_with_0x80_is_not_called_a_pickle(tmp_path):
+    """A header of 0x..80 bytes makes a valid file start with the pickle marker byte; such a
+    file (an 8000-step cpu-preset run wrote one) must load."""
+    from safetensors.torch import save
+
+    for pad in range(0, 2048):
+        data = save({"w": torch.ones(2)}, metadata={"pad": "x" * pad})
+        if data[:1] == b"\x80":
+            break
+    else:
+        pytest.fail("no padding gave a 0x80 first byte")
+    _save(tmp_path)
+    _retarget(tmp_path, "model", data)
+    ck = load_checkpoint(tmp_path, kinds=("model",))
+    assert torch.equal(ck.model["w"], torch.ones(2))
