@@ -11,6 +11,7 @@ other jobs on a shared machine skew all methods alike and as little as possible.
 
     .venv/bin/python benchmarks/train_step.py [--rounds 20] [--groups 1,8] [--bf16]
         [--precision fp32|bf16] [--threads N] [--episodes 12]
+        [--data DEMOS --task variable_password --preset cpu --camera TOPIC]
 """
 
 from __future__ import annotations
@@ -54,12 +55,25 @@ def make_episodes(root: Path, n: int) -> Path:
 
 
 def setup(
-    data: Path, cache: Path, method: str, steps: int, precision: str, group: int
+    data: Path,
+    cache: Path,
+    method: str,
+    steps: int,
+    precision: str,
+    group: int,
+    task_name: str = "drawer_search",
+    preset: str = "small",
+    cameras: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """Dataset, trainer and pre-collated batches for one method; loader time measured."""
-    task = get_task("drawer_search")
+    task = get_task(task_name)
     cfg = make_config(
-        "small", task=task.name, method=method, precision=precision, episode_group=group
+        preset,
+        task=task.name,
+        method=method,
+        precision=precision,
+        episode_group=group,
+        cameras=cameras,
     )
     ds, cams = build_dataset([data], cfg, task, cache)
     plan = BatchPlan(len(ds), cfg.batch_size, cfg.seed, episode_of=ds.index["ep"], group=group)
@@ -96,6 +110,10 @@ def main() -> int:
         "--bf16", action="store_true", help="also time current and bpp under bf16 autocast"
     )
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch CPU threads")
+    ap.add_argument("--data", type=Path, help="recorded, labeled episodes instead of synthetic")
+    ap.add_argument("--task", default="drawer_search", help="task of --data")
+    ap.add_argument("--preset", default="small")
+    ap.add_argument("--camera", action="append", help="image topic (repeatable; default all)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)  # the test fixtures imported above pin 1 thread
     groups = [int(g) for g in args.groups.split(",")]
@@ -103,20 +121,26 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         t = time.perf_counter()
-        data = make_episodes(root, args.episodes)
+        data = args.data or make_episodes(root, args.episodes)
+        task = args.task if args.data else "drawer_search"
+        cams = tuple(args.camera) if args.camera else None
         print(
-            f"{args.episodes} episodes written in {time.perf_counter() - t:.1f} s; "
+            f"{data}: ready in {time.perf_counter() - t:.1f} s; "
             f"torch threads={torch.get_num_threads()} precision={args.precision} "
-            f"batch=32 preset=small, {args.rounds} interleaved rounds"
+            f"batch=32 preset={args.preset} task={task}, {args.rounds} interleaved rounds"
         )
         runs = {
-            (g, m): setup(data, root / "cache", m, args.steps, args.precision, g)
+            (g, m): setup(
+                data, root / "cache", m, args.steps, args.precision, g, task, args.preset, cams
+            )
             for g in groups
             for m in methods
         }
         bf16 = [m for m in ("current", "bpp") if args.bf16 and m in methods]
         for m in bf16:  # the same batches under bf16 autocast, for the CPU precision choice
-            runs[(-1, m)] = setup(data, root / "cache", m, args.steps, "bf16", groups[-1])
+            runs[(-1, m)] = setup(
+                data, root / "cache", m, args.steps, "bf16", groups[-1], task, args.preset, cams
+            )
         t = time.perf_counter()
         measure(runs, args.rounds)
         print(f"measured in {time.perf_counter() - t:.1f} s")
