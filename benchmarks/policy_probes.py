@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from trainer.probes import ExpertPolicy, probe_handover, summarize_handover
     from trainer.rollout import DEFAULT_EXECUTE_STEPS, RolloutConfig, run_episode
 
-    execute = args.execute_steps or DEFAULT_EXECUTE_STEPS
+    execute = args.execute_steps or DEFAULT_EXECUTE_STEPS  # None: whole chunks
     seeds = list(range(args.seed, args.seed + args.seeds))
     rows: list[dict[str, Any]] = []
     for run in args.runs:
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         if not rows:  # the expert through the same path, once
             ok = 0
             for s in seeds:
-                expert = ExpertPolicy(env, execute)
+                expert = ExpertPolicy(env, execute or pol.config.chunk)
                 cfg = RolloutConfig(execute_steps=execute)
                 ok += run_episode(env, expert, task, s, cfg, None).success
             rows.append(

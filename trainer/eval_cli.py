@@ -63,8 +63,8 @@ def parser() -> argparse.ArgumentParser:
         "--execute-steps",
         type=int,
         default=DEFAULT_EXECUTE_STEPS,
-        help=f"actions of each chunk run open-loop before re-planning "
-        f"(default {DEFAULT_EXECUTE_STEPS} = 0.4 s at 50 Hz)",
+        help="actions of each chunk run open-loop before re-planning "
+        "(default: the whole chunk, the measured best; see trainer/rollout.py)",
     )
     p.add_argument("--image-size", type=int, help="render size, px (default: the demos')")
     p.add_argument("--videos", type=int, default=0, help="save MP4 + filmstrip of K episodes")
@@ -83,7 +83,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     for name in ("episodes", "execute_steps"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             print(f"bpp-eval: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
             return 2
     if args.detector_rate is not None and args.detector_rate <= 0:

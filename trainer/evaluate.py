@@ -198,7 +198,7 @@ def evaluate(
         "seed": settings.seed,
         "detector": settings.detector.to_json() if pc.method == "bpp" else None,
         "rollout": {
-            "execute_steps": settings.rollout.execute_steps,
+            "execute_steps": settings.rollout.execute_steps or pc.chunk,
             "chunk": pc.chunk,
             "max_steps": settings.rollout.max_steps,
             "jpeg_quality": settings.rollout.jpeg_quality,

@@ -115,9 +115,12 @@ class HandoverPolicy:
     Before the handover the learned policy observes every frame (naive/ptp windows fill as
     in a rollout of its own); at the handover it is asked for counterfactual chunks."""
 
-    def __init__(self, env: SimEnv, learned: LoadedPolicy, k: int, execute_steps: int) -> None:
+    def __init__(
+        self, env: SimEnv, learned: LoadedPolicy, k: int, execute_steps: int | None
+    ) -> None:
         self.env, self.learned, self.k = env, learned, k
-        self.expert = ExpertPolicy(env, execute_steps, learned.config)
+        # The expert hands over chunks as long as the rollout executes (none lost).
+        self.expert = ExpertPolicy(env, execute_steps or learned.config.chunk, learned.config)
         self.config = learned.config
         self.record: HandoverRecord | None = None
         self._released_at: float | None = None
@@ -199,7 +202,7 @@ def probe_handover(
     task: Task,
     seeds: Sequence[int],
     detector: Detector | None,
-    execute_steps: int,
+    execute_steps: int | None,
     presses: Sequence[int] | None = None,
 ) -> list[HandoverRecord]:
     """Handover records for each seed and each k in `presses` (default 0..L-1)."""

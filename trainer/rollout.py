@@ -6,7 +6,8 @@ Per 50 Hz control step at sim time t:
    its answer is released `latency` s later on the sim clock (`detector.OnlineKeyframes`);
 2. answers released by t update the rising-edge keyframes; a keyframe's images are the
    frames of its query time;
-3. every `execute_steps` steps the policy plans a new chunk from the current observation
+3. every `execute_steps` steps (default: once the whole chunk has run) the policy plans a
+   new chunk from the current observation
    and *all* keyframes detected so far (paper sec. 4: no latency mask at inference); the
    chunk's first `execute_steps` actions run open-loop.
 
@@ -37,10 +38,13 @@ from trainer.detector import (
 )
 from trainer.policy import PolicyConfig
 
-#: Default open-loop steps per chunk at 50 Hz (0.4 s, 2.5 re-plans per second): 40% of the
-#: 50-step chunk, so the policy re-plans well before the chunk's far, least certain end,
-#: while a CPU rollout stays cheap (one DDIM sample per 20 steps).
-DEFAULT_EXECUTE_STEPS = 20
+#: Default open-loop steps per chunk: None, the whole chunk (50 steps = 1 s at 50 Hz).
+#: Measured on variable_password (cpu preset, 8000 steps, 50 held-out episodes): the oracle
+#: succeeded 0.96 [0.87, 0.99] executing whole chunks against 0.58 [0.44, 0.71] re-planning
+#: every 20 steps. Without velocity in proprio, a re-plan at the bottom of a press or
+#: halfway up re-samples the phase ("hold longer", "press again") and the button registers
+#: a second press; a whole chunk carries the press through.
+DEFAULT_EXECUTE_STEPS: int | None = None
 
 
 class ChunkPolicy(Protocol):
@@ -69,7 +73,8 @@ class ChunkPolicy(Protocol):
 class RolloutConfig:
     """How one episode runs. `max_steps` None: the task's horizon (env.done)."""
 
-    execute_steps: int = DEFAULT_EXECUTE_STEPS
+    #: Actions of each chunk run open-loop before re-planning; None: the whole chunk.
+    execute_steps: int | None = DEFAULT_EXECUTE_STEPS
     max_steps: int | None = None
     #: JPEG quality for the round trip of policy frames (0: feed raw renders).
     jpeg_quality: int = 90
@@ -192,7 +197,7 @@ def run_episode(
         if env.done or steps >= limit:
             break
         t_s = obs.t_ns / 1e9
-        if chunk is None or in_chunk >= min(cfg.execute_steps, len(chunk)):
+        if chunk is None or in_chunk >= min(cfg.execute_steps or len(chunk), len(chunk)):
             t0 = time.perf_counter()
             chunk = policy.act(
                 _cams(frames.images, policy),
