@@ -69,14 +69,15 @@ def markdown(points: list[dict[str, Any]], run: Path, episodes: int, cmd: str) -
         "",
         f"Run `{run.relative_to(ROOT) if run.is_relative_to(ROOT) else run}`, {episodes} "
         "episodes per setting (seeds from 100000, the same for every setting), stub "
-        "detector; one setting varied at a time from the noise-free baseline. Ratio = score "
-        "/ baseline score (measured in this sweep).",
+        "detector; one setting varied at a time from the noise-free baseline, whose "
+        "latency is bpp-eval's default (the run's training Delta). Ratio = score / "
+        "baseline score (measured in this sweep).",
         "",
-        "| setting | score [95% CI] | ratio vs baseline | success | keyframes / episode |",
+        "| setting | success [95% CI] | score [95% CI] | ratio vs baseline | keyframes / episode |",
         "|---|---|---|---|---|",
     ]
     for p in points:
-        name = "baseline (no noise, no latency)" if p["axis"] == "baseline" else (
+        name = "baseline (no noise, the run's latency)" if p["axis"] == "baseline" else (
             f"{p['axis']} = {p['value']:g}" + (" s" if p["axis"] == "latency" else "")
         )  # fmt: skip
         if "error" in p:
@@ -84,9 +85,10 @@ def markdown(points: list[dict[str, Any]], run: Path, episodes: int, cmd: str) -
             continue
         ratio = f"{p['score'] / base['score']:.2f}x" if base.get("score") else "n/a"
         lo, hi = p["score_ci95"]
+        slo, shi = p["success_ci95"]
         lines.append(
-            f"| {name} | {p['score']:.3f} [{lo:.2f}, {hi:.2f}] | {ratio} | "
-            f"{p['success_rate']:.2f} | {p['keyframes_per_episode']:.2f} |"
+            f"| {name} | {p['success_rate']:.2f} [{slo:.2f}, {shi:.2f}] | {p['score']:.3f} "
+            f"[{lo:.2f}, {hi:.2f}] | {ratio} | {p['keyframes_per_episode']:.2f} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -129,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--fnr", type=_floats, default=[0.1, 0.3])
     p.add_argument("--fpr", type=_floats, default=[0.05, 0.2])
-    p.add_argument("--latency", type=_floats, default=[1.0, 3.0, 6.0])
+    p.add_argument("--latency", type=_floats, default=[0.0, 1.0, 3.0, 6.0])
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--max-steps", type=int, help="control steps per episode (smoke runs)")
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
