@@ -11,9 +11,11 @@ plot docs/sim_table.png.
 
 The headline is the success rate with its Wilson 95% interval; the score (the task's
 metric) is second. The latency ablation (the paper's reason for the mask) rides along:
-bpp trained with Delta = 3 s is evaluated at detector latency 3 s (matched) and 0 s, and
-`bpp_d0` (Delta = 0) at 0 s (matched) and 3 s. Step cost per method is the trainer's own
-clock (metrics.jsonl), so `bpp/current` and `naive/bpp` are measured in the same run.
+`bpp` (its default Delta: 0 s, the stub labeled the demos) is evaluated at detector latency
+0 s (matched) and 3 s, and `bpp_d3` (Delta = 3 s, a remote VLM's) at 3 s (matched) and 0 s.
+Step cost per method is each run's own clock (metrics.jsonl); runs trained at different
+times share the machine with different jobs, so benchmarks/train_step.py (interleaved
+steps in one process) is the clean measure of `bpp/current` and `naive/bpp`.
 
 Budgets (demos, model, steps, evaluation episodes):
 - tiny: 3 demos, a tiny model, 5 steps, 2 short episodes (a smoke test, ~2 min);
@@ -87,8 +89,9 @@ RUNS = (
     RunSpec("current", "current"),
     RunSpec("naive", "naive"),
     RunSpec("ptp", "ptp"),
-    RunSpec("bpp", "bpp", latencies=(None, 0.0)),
-    RunSpec("bpp_d0", "bpp", ("--latency", "0"), latencies=(None, 3.0)),
+    # bpp's default Delta follows the labeling detector: 0 s for the stub's sim labels.
+    RunSpec("bpp", "bpp", latencies=(None, 3.0)),
+    RunSpec("bpp_d3", "bpp", ("--latency", "3"), latencies=(None, 0.0)),
 )
 
 
@@ -220,13 +223,13 @@ def train_and_eval(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path)
         rows = [evaluate(run, spec, lat, b) for lat in spec.latencies]
     except Exception as e:  # one run failing must not lose the others' results
         return [EvalRow(spec.name, spec.method, "", error=str(e))]
-    for r in rows:
-        print(
+    for r in rows:  # one write per line: runs finish on several threads
+        sys.stdout.write(
             f"{task:18s} {r.run:8s} latency {r.latency or '-':6s} success {r.success_rate:.2f} "
             f"[{r.success_ci95[0]:.2f}, {r.success_ci95[1]:.2f}] score {r.score:.3f} "
-            f"train {r.train_s:.0f} s ({r.step_ms:.0f} ms/step) eval {r.eval_s:.0f} s",
-            flush=True,
+            f"train {r.train_s:.0f} s ({r.step_ms:.0f} ms/step) eval {r.eval_s:.0f} s\n"
         )
+        sys.stdout.flush()
     return rows
 
 
@@ -245,7 +248,8 @@ def markdown(results: dict[str, list[EvalRow]], b: Budget, cmd: str, wall_s: flo
     lines = [
         "# Simulation comparison at CPU scale",
         "",
-        f"Reproduce: `{cmd}` ({wall_s / 60:.0f} min wall on this machine, end to end).",
+        f"Reproduce: `{cmd}` (this invocation: {wall_s / 60:.0f} min wall; runs already "
+        "trained and evaluated to these settings are reused).",
         "",
         f"{b.demos} expert demos per task at {b.image_size} px (stub-labeled keyframes), "
         f"preset `{b.preset}`, {b.episodes} evaluation episodes per row (seeds from 100000, "
@@ -271,8 +275,10 @@ def markdown(results: dict[str, list[EvalRow]], b: Budget, cmd: str, wall_s: flo
         ratios = step_ratios(rows)
         lines.append("")
         lines.append(
-            f"{task}: step cost bpp/current {ratios['bpp/current']:.2f}x, "
-            f"naive/bpp {ratios['naive/bpp']:.2f}x (paper: 1.29x and 2.18x training hours)."
+            f"{task}: step cost from the runs' own clocks (other jobs share the machine, so "
+            f"`benchmarks/train_step.py` is the clean measure): bpp/current "
+            f"{ratios['bpp/current']:.2f}x, naive/bpp {ratios['naive/bpp']:.2f}x (paper: "
+            "1.29x and 2.18x training hours)."
         )
         lines.append("")
     return "\n".join(lines) + "\n"

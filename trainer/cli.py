@@ -41,7 +41,8 @@ def parser() -> argparse.ArgumentParser:
         "--latency",
         type=float,
         dest="latency_s",
-        help="keyframe latency Delta for bpp, seconds (default 3)",
+        help="keyframe latency Delta for bpp, seconds (default: 3 for data labeled by a "
+        "remote VLM, 0 when a local detector labeled it: the stub or a distilled detector)",
     )
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR's last checkpoint")
     p.add_argument(

@@ -72,7 +72,9 @@ class TrainConfig:
     #: Gradient-norm clip (0 disables).
     grad_clip: float = 1.0
     #: Keyframe detection latency Delta for training, seconds (K_t^Delta, paper eq. 2).
-    latency_s: float = 3.0
+    #: None: 3 s (a remote VLM, the paper's), or 0 s when every sidecar was labeled by a
+    #: local detector (stub, distilled) - `trainer.history.default_latency`.
+    latency_s: float | None = None
     #: Naive/PTP window horizon, seconds; None sizes it per `history_window`.
     history_horizon_s: float | None = None
     #: How an unset horizon is sized: `data` (covers the 90th-percentile episode, so the
@@ -117,6 +119,12 @@ class TrainConfig:
     #: Folder the sidecars were written to with `bpp-label --out` (mirroring paths relative
     #: to each PATH); None reads them beside the episodes.
     sidecar_dir: str | None = None
+
+    @property
+    def delta_s(self) -> float:
+        """The training latency Delta, s (a saved run always has it resolved; 3 s, the
+        paper's VLM latency, for a config that never met its sidecars)."""
+        return self.latency_s if self.latency_s is not None else 3.0
 
     def replace(self, **kw: Any) -> TrainConfig:
         return dataclasses.replace(self, **kw)
@@ -193,7 +201,7 @@ PRESETS: dict[str, TrainConfig] = {
         n_heads=4,
         dropout=0.0,
         chunk=50,
-        steps=6000,
+        steps=8000,
         batch_size=32,
         lr=1e-3,
         warmup_steps=100,

@@ -128,7 +128,7 @@ class TrainingDataset:
         self._p_mean = np.asarray(stats.proprio_mean, np.float32)
         self._p_std = np.asarray(stats.proprio_std, np.float32)
         horizon, stride = stats.history_horizon_s, stats.history_stride_s
-        delta_ns = round(cfg.latency_s * NS)
+        delta_ns = round(cfg.delta_s * NS)  # resolved by trainer.loop.with_latency
         T, K = stats.history_len, stats.max_keyframes
         rows: dict[str, list[np.ndarray]] = {
             k: []

@@ -54,6 +54,8 @@ class EpisodeArrays:
     keyframes_ns: np.ndarray
     oracle_times: np.ndarray
     oracle: np.ndarray
+    #: The VLM backend that labeled the keyframes (the sidecar's `detector.backend`; bpp).
+    label_backend: str = ""
 
 
 def _vectors(ep: Episode, topic: str) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +108,8 @@ def _task_vector(ep: Episode) -> np.ndarray:
 
 def _keyframes(
     path: Path, sha256: str, task: Task, sidecar_dir: Path | None = None, root: Path | None = None
-) -> np.ndarray:
+) -> tuple[np.ndarray, str]:
+    """Keyframe times (K,) int64 ns from the episode's sidecar, and its labeling backend."""
     sc_path = sidecar_path(path, task.name, sidecar_dir, root)
     if not sc_path.exists():
         raise DatasetError(
@@ -125,7 +128,7 @@ def _keyframes(
             file=sys.stderr,
         )
     # Human-reviewed keyframes are taken as they are: no cap or re-derivation here.
-    return np.asarray([k.t_ns for k in sc.keyframes], dtype=np.int64)
+    return np.asarray([k.t_ns for k in sc.keyframes], dtype=np.int64), sc.detector.backend
 
 
 def _oracle(ep: Episode) -> tuple[np.ndarray, np.ndarray]:
@@ -179,10 +182,10 @@ def load_episode(
         a_t, a = _vectors(ep, a_topic)
         p_t, p = _vectors(ep, _proprio_topic(ep, a_topic))
         cams = tuple(cached_frames(ep, sha, c, size, cache_dir) for c in cameras)
-        kf = (
+        kf, backend = (
             _keyframes(path, sha, task, sidecar_dir, root)
             if method == "bpp"
-            else np.zeros(0, np.int64)
+            else (np.zeros(0, np.int64), "")
         )
         if method == "oracle":
             o_t, o = _oracle(ep)
@@ -202,6 +205,7 @@ def load_episode(
             keyframes_ns=kf,
             oracle_times=o_t,
             oracle=o,
+            label_backend=backend,
         )
 
 

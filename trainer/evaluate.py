@@ -156,7 +156,7 @@ def evaluate(
             f"{', '.join(sorted(TASKS))}); bpp-eval runs only sim tasks"
         )
     size = settings.image_size or _recorded_image_size(run_dir) or pc.image_size
-    det_settings = matched_detector(settings.detector, policy.train_cfg.latency_s, pc.method)
+    det_settings = matched_detector(settings.detector, policy.train_cfg.delta_s, pc.method)
     settings = dataclasses.replace(settings, detector=det_settings)
     detector = make_detector(det_settings, task) if pc.method == "bpp" else None
     env = make_env(pc.task, seed=settings.seed, image_size=size)

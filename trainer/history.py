@@ -27,6 +27,27 @@ def latency_mask(keyframe_times_ns: Sequence[int], t_ns: int, delta_ns: int) -> 
     return [int(k) for k in keyframe_times_ns if k <= limit]
 
 
+#: Detection latency Delta of a remote VLM, s: the paper's (Gemini 3 Pro answers in 3-5 s).
+VLM_LATENCY_S = 3.0
+#: Labeling backends that answer in milliseconds, on this machine: the sim's ground-truth
+#: stub and the distilled detector (`bpp-distill`).
+LOCAL_BACKENDS = frozenset({"stub", "detector"})
+
+
+def default_latency(backends: Sequence[str]) -> float:
+    """Delta for a bpp run whose `--latency` was not given, from the backends that labeled
+    its sidecars: 0 s when every one is a local detector (its online twin answers within a
+    control step), else the paper's 3 s for a remote VLM.
+
+    Measured on variable_password (presses 2.4-3.6 s apart): trained and evaluated at 3 s,
+    bpp succeeded 0.12; at 0 s, 0.68 (benchmarks/sim_table.py). A 3 s mask there hides the
+    newest press at exactly the moment the next button is chosen.
+    """
+    if backends and all(b in LOCAL_BACKENDS for b in backends):
+        return 0.0
+    return VLM_LATENCY_S
+
+
 def window_size(horizon_s: float, stride_s: float) -> int:
     """Past frames in a naive window: horizon / stride, rounded (paper table: 25 s / 5 s = 5)."""
     if horizon_s <= 0 or stride_s <= 0:

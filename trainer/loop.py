@@ -55,6 +55,7 @@ from trainer.episodes import (
     load_episode,
 )
 from trainer.frame_cache import default_cache_dir
+from trainer.history import default_latency
 from trainer.model import Policy
 from trainer.validation import chunk_error, ema_copy
 
@@ -101,6 +102,7 @@ def build_dataset(
 ) -> tuple[TrainingDataset, tuple[str, ...]]:
     """Episodes under `paths` as one dataset (frames cached under `cache_dir`)."""
     eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras)
+    cfg = with_latency(cfg, eps)
     stats = stats or compute_stats(eps, cfg, task)
     return TrainingDataset(eps, cfg, task, stats), cameras
 
@@ -116,12 +118,30 @@ def build_datasets(
     """Training and held-out datasets (`cfg.val_fraction` of the episodes, evenly spread;
     None when that is no episode). Statistics come from the training episodes only."""
     eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras)
+    cfg = with_latency(cfg, eps)
     val_ix = set(heldout_indices(len(eps), cfg.val_fraction))
     train_eps = [e for i, e in enumerate(eps) if i not in val_ix]
     val_eps = [e for i, e in enumerate(eps) if i in val_ix]
     stats = stats or compute_stats(train_eps, cfg, task)
     val = TrainingDataset(val_eps, cfg, task, stats) if val_eps else None
     return TrainingDataset(train_eps, cfg, task, stats), val, cameras
+
+
+def with_latency(cfg: TrainConfig, eps: list[EpisodeArrays]) -> TrainConfig:
+    """`cfg` with an unset `latency_s` resolved from the episodes' labeling backends (said
+    on stderr for bpp, where it matters); a given latency is kept."""
+    if cfg.latency_s is not None:
+        return cfg
+    backends = sorted({e.label_backend for e in eps if e.label_backend})
+    delta = default_latency(backends)
+    if cfg.method == "bpp":
+        print(
+            f"bpp-train: keyframe latency {delta:g} s (labeled by {', '.join(backends) or '?'}"
+            f"{'; local detectors answer in ms' if delta == 0 else '; a remote VLM'}); "
+            "pass --latency S to train for another detector",
+            file=sys.stderr,
+        )
+    return cfg.replace(latency_s=delta)
 
 
 def heldout_indices(n: int, fraction: float) -> list[int]:
@@ -444,7 +464,7 @@ def _train(
     ds, val_ds, cameras = build_datasets(paths, cfg, task, cache_dir, stats, cameras)
     if info.is_main:
         ddp.barrier(info)
-    stats = ds.stats
+    cfg, stats = ds.cfg, ds.stats  # latency resolved from the sidecars when not given
     trainer = Trainer(cfg, stats, len(cameras), device, info)
     start, time_offset = 0, 0.0
     if resume:

@@ -162,3 +162,14 @@ def test_a_truncated_episode_is_reported_and_skipped(tmp_path, capsys):
 def test_paper_window_keeps_the_tasks_table(dataset_dir, tmp_path):
     ds, _ = _ds(dataset_dir, tmp_path, "naive", history_window="paper")
     assert (ds.stats.history_len, ds.stats.history_horizon_s) == (4, 4.0)
+
+
+def test_an_unset_latency_is_resolved_from_the_sidecars_and_saved(dataset_dir, tmp_path, capsys):
+    """The fixture's sidecars name the stub: Delta 0, said on stderr; --latency wins."""
+    cfg = make_config("small", task=TASK.name, method="bpp", image_size=32, chunk=8)
+    assert cfg.latency_s is None
+    ds, _ = build_dataset([dataset_dir], cfg, TASK, tmp_path / "cache")
+    assert ds.cfg.latency_s == 0.0 and "keyframe latency 0 s" in capsys.readouterr().err
+    given = cfg.replace(latency_s=2.0)
+    ds2, _ = build_dataset([dataset_dir], given, TASK, tmp_path / "cache")
+    assert ds2.cfg.latency_s == 2.0 and capsys.readouterr().err == ""

@@ -73,3 +73,15 @@ def test_data_horizon_covers_the_password_demos_where_the_paper_table_does_not()
     h = data_horizon([11.1, 12.4, 13.6, 12.8], 1.0)
     assert h >= 13.0 and window_size(h, 1.0) >= 13
     assert BUILTIN_TASKS["variable_password"].history_horizon_s == 4.0
+
+
+def test_default_latency_follows_the_labeling_detector():
+    """Local detectors answer in milliseconds, so their labels train with no mask; any
+    remote VLM (or an unknown backend) gets the paper's 3 s."""
+    from trainer.history import default_latency
+
+    assert default_latency(["stub"]) == 0.0
+    assert default_latency(["stub", "detector"]) == 0.0
+    assert default_latency(["gemini"]) == 3.0
+    assert default_latency(["stub", "openai"]) == 3.0
+    assert default_latency([]) == 3.0
