@@ -101,10 +101,10 @@ def build_dataset(
     cameras: tuple[str, ...] | None = None,
 ) -> tuple[TrainingDataset, tuple[str, ...]]:
     """Episodes under `paths` as one dataset (frames cached under `cache_dir`)."""
-    eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras)
-    cfg = with_latency(cfg, eps)
-    stats = stats or compute_stats(eps, cfg, task)
-    return TrainingDataset(eps, cfg, task, stats), cameras
+    ds, _, cameras = build_datasets(
+        paths, cfg.replace(val_fraction=0.0), task, cache_dir, stats, cameras
+    )
+    return ds, cameras
 
 
 def build_datasets(
