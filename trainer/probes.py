@@ -104,7 +104,8 @@ class HandoverRecord:
     k: int
     want: str
     pressed: str | None = None
-    t_handover_s: float = 0.0
+    #: Episode time of the handover, s (None until the policy has taken over).
+    t_handover_s: float | None = None
     #: Mean |chunk change| in action std when an input was changed at the handover.
     moves: dict[str, float] = field(default_factory=dict)
 
@@ -157,7 +158,7 @@ class HandoverPolicy:
     ) -> np.ndarray:
         assert self.record is not None and t_s is not None
         rec = self.record
-        if rec.t_handover_s == 0.0 and not self._ready(t_s):
+        if rec.t_handover_s is None and not self._ready(t_s):
             if self.config.history_len:
                 self.learned.observe(obs_images, t_s)
             return self.expert.act(obs_images, proprio)
@@ -169,7 +170,7 @@ class HandoverPolicy:
             "oracle": oracle,
             "t_s": t_s,
         }
-        if rec.t_handover_s == 0.0:
+        if rec.t_handover_s is None:
             rec.t_handover_s = t_s
             rec.moves = self._moves(args)
         return self.learned.act(**args)
@@ -188,7 +189,7 @@ class HandoverPolicy:
         moves = {}
         for name, change in changes.items():
             self.learned.reseed(1234)
-            base = self.learned.act(**{**args, "t_s": args["t_s"]})
+            base = self.learned.act(**args)
             self.learned.reseed(1234)
             alt = self.learned.act(**{**args, **change})
             moves[name] = float(np.mean(np.abs(alt - base) / std))
@@ -246,8 +247,9 @@ class _StopAfterPress:
         rec = self.pol.record
         assert rec is not None and t_s is not None
         pressed = self.env.task_state.counter.pressed  # type: ignore[attr-defined]
-        late = t_s > rec.t_handover_s + PRESS_WINDOW_S
-        if rec.t_handover_s and (len(pressed) > self.k or late):
+        handed = rec.t_handover_s is not None
+        late = handed and t_s > (rec.t_handover_s or 0.0) + PRESS_WINDOW_S
+        if handed and (len(pressed) > self.k or late):
             if len(pressed) > self.k:
                 rec.pressed = pressed[self.k]
             # Nothing more to learn from this episode: end it at the next step.
