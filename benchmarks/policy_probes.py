@@ -65,17 +65,11 @@ def main(argv: list[str] | None = None) -> int:
                 {"run": "expert (scripted)", "method": "expert", "success": ok / len(seeds)}
             )
         recs = probe_handover(env, pol, task, seeds, detector, execute)
-        summ = summarize_handover(recs)
-        by_k = {}
-        for k in sorted({r.k for r in recs}):
-            sel = [r for r in recs if r.k == k]
-            by_k[k] = sum(r.pressed == r.want for r in sel) / len(sel)
         rows.append(
             {
                 "run": str(run),
                 "method": pol.config.method,
-                **summ.to_json(),
-                "by_k": by_k,
+                **summarize_handover(recs).to_json(),
                 "wall_s": round(time.perf_counter() - t0, 1),
             }
         )

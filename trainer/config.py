@@ -18,6 +18,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
+from trainer.history import VLM_LATENCY_S
+
 Method = Literal["current", "naive", "ptp", "bpp", "oracle"]
 METHODS: tuple[Method, ...] = get_args(Method)
 Backbone = Literal["resnet10", "resnet18", "resnet34"]
@@ -124,7 +126,7 @@ class TrainConfig:
     def delta_s(self) -> float:
         """The training latency Delta, s (a saved run always has it resolved; 3 s, the
         paper's VLM latency, for a config that never met its sidecars)."""
-        return self.latency_s if self.latency_s is not None else 3.0
+        return self.latency_s if self.latency_s is not None else VLM_LATENCY_S
 
     def replace(self, **kw: Any) -> TrainConfig:
         return dataclasses.replace(self, **kw)

@@ -90,15 +90,12 @@ class Diffusion:
             kk = torch.full((shape[0],), k, dtype=torch.long, device=device)
             out = model_fn(x, kk).float()
             a = ab[k]
-            if self.prediction == "sample":
-                x0 = out
-                eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp(min=1e-8)
-            else:
-                eps = out
-                x0 = (x - (1 - a).sqrt() * eps) / a.sqrt()
+            exact_eps = self.prediction == "epsilon" and clip_x0 is None
+            x0 = out if self.prediction == "sample" else (x - (1 - a).sqrt() * out) / a.sqrt()
             if clip_x0 is not None:
                 x0 = x0.clamp(-clip_x0, clip_x0)
-                eps = (x - a.sqrt() * x0) / (1 - a).sqrt().clamp(min=1e-8)
+            # eps consistent with the (clamped) x0; an unclamped eps prediction is used as is.
+            eps = out if exact_eps else (x - a.sqrt() * x0) / (1 - a).sqrt().clamp(min=1e-8)
             a_prev = ab[ks[i + 1]] if i + 1 < len(ks) else torch.tensor(1.0, device=device)
             x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
         return x

@@ -17,6 +17,7 @@ A held-out seed range keeps these states apart from the demos (seeds 0, 1, ...).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,6 +32,8 @@ from trainer.rollout import RolloutConfig, run_episode
 
 #: Seconds after a press is released before the learned policy takes over.
 HANDOVER_DELAY_S = 0.2
+#: Control steps per expert chunk before the handover (0.1 s at 50 Hz).
+EXPERT_CHUNK = 5
 #: Seconds the learned policy gets to make its next press.
 PRESS_WINDOW_S = 5.0
 
@@ -111,7 +114,8 @@ class HandoverRecord:
 
 
 class HandoverPolicy:
-    """The expert until press `k` is released (+ `HANDOVER_DELAY_S`), then `learned`.
+    """The expert until press `k` is released (+ `HANDOVER_DELAY_S`), then `learned` until
+    its first press (recorded) or `PRESS_WINDOW_S`, when the episode is ended.
 
     Before the handover the learned policy observes every frame (naive/ptp windows fill as
     in a rollout of its own); at the handover it is asked for counterfactual chunks."""
@@ -120,8 +124,12 @@ class HandoverPolicy:
         self, env: SimEnv, learned: LoadedPolicy, k: int, execute_steps: int | None
     ) -> None:
         self.env, self.learned, self.k = env, learned, k
-        # The expert hands over chunks as long as the rollout executes (none lost).
-        self.expert = ExpertPolicy(env, execute_steps or learned.config.chunk, learned.config)
+        # The expert drives in short chunks (the rollout runs a chunk whole, or its first
+        # `execute_steps`), so the handover comes within 0.1 s of its moment and never
+        # after the expert's next press.
+        self.expert = ExpertPolicy(
+            env, min(EXPERT_CHUNK, execute_steps or EXPERT_CHUNK), learned.config
+        )
         self.config = learned.config
         self.record: HandoverRecord | None = None
         self._released_at: float | None = None
@@ -139,7 +147,7 @@ class HandoverPolicy:
 
     def _ready(self, t_s: float) -> bool:
         counter = self.env.task_state.counter  # type: ignore[attr-defined]
-        if len(counter.pressed) < self.k or counter.is_down:
+        if len(counter.pressed) != self.k or counter.is_down:
             return False
         if self.k == 0:
             return t_s >= 0.6  # after the expert's opening grip
@@ -162,6 +170,13 @@ class HandoverPolicy:
             if self.config.history_len:
                 self.learned.observe(obs_images, t_s)
             return self.expert.act(obs_images, proprio)
+        pressed = self.env.task_state.counter.pressed  # type: ignore[attr-defined]
+        late = rec.t_handover_s is not None and t_s > rec.t_handover_s + PRESS_WINDOW_S
+        if len(pressed) > self.k or late:
+            rec.pressed = pressed[self.k] if len(pressed) > self.k else None
+            # Nothing more to learn from this episode: end it at the next step.
+            self.env.task_state.done = True
+            return np.asarray(proprio, np.float32)[None, :4]
         args: dict[str, Any] = {
             "obs_images": obs_images,
             "proprio": proprio,
@@ -186,11 +201,13 @@ class HandoverPolicy:
             changes["oracle"] = {"oracle": np.roll(np.asarray(args["oracle"]), 1)}
         if c.max_keyframes and args["keyframe_images"]:
             changes["keyframes"] = {"keyframe_images": list(args["keyframe_images"])[:-1]}
-        moves = {}
+        moves: dict[str, float] = {}
+        if not changes:
+            return moves
+        self.learned.reseed(1234)
+        base = self.learned.act(**args)
         for name, change in changes.items():
-            self.learned.reseed(1234)
-            base = self.learned.act(**args)
-            self.learned.reseed(1234)
+            self.learned.reseed(1234)  # the same sampler noise as `base`
             alt = self.learned.act(**{**args, **change})
             moves[name] = float(np.mean(np.abs(alt - base) / std))
         self.learned.reseed(int(args["t_s"] * 1000))
@@ -213,49 +230,10 @@ def probe_handover(
         n = len(env.task_state.target)  # type: ignore[attr-defined]
         for k in presses if presses is not None else range(n):
             pol = HandoverPolicy(env, learned, k, execute_steps)
-            stop = _StopAfterPress(env, pol, k)
-            cfg = RolloutConfig(execute_steps=execute_steps)
-            run_episode(env, stop, task, seed, cfg, detector)
+            run_episode(env, pol, task, seed, RolloutConfig(execute_steps), detector)
             assert pol.record is not None
             out.append(pol.record)
     return out
-
-
-class _StopAfterPress:
-    """Wraps a handover policy; records the policy's first press and ends the episode then
-    (or `PRESS_WINDOW_S` after the handover) by capping the env's horizon."""
-
-    def __init__(self, env: SimEnv, pol: HandoverPolicy, k: int) -> None:
-        self.env, self.pol, self.k = env, pol, k
-        self.config = pol.config
-
-    def reset(self, seed: int = 0) -> None:
-        self.pol.reset(seed)
-
-    def observe(self, obs_images: Mapping[str, np.ndarray], t_s: float) -> None:
-        self.pol.observe(obs_images, t_s)
-
-    def act(
-        self,
-        obs_images: Mapping[str, np.ndarray],
-        proprio: Sequence[float] | np.ndarray,
-        task_vector: Sequence[float] | np.ndarray | None = None,
-        keyframe_images: Sequence[Mapping[str, np.ndarray]] = (),
-        oracle: Sequence[float] | np.ndarray | None = None,
-        t_s: float | None = None,
-    ) -> np.ndarray:
-        rec = self.pol.record
-        assert rec is not None and t_s is not None
-        pressed = self.env.task_state.counter.pressed  # type: ignore[attr-defined]
-        handed = rec.t_handover_s is not None
-        late = handed and t_s > (rec.t_handover_s or 0.0) + PRESS_WINDOW_S
-        if handed and (len(pressed) > self.k or late):
-            if len(pressed) > self.k:
-                rec.pressed = pressed[self.k]
-            # Nothing more to learn from this episode: end it at the next step.
-            self.env.task_state.done = True
-            return np.asarray(proprio, np.float32)[None, :4]
-        return self.pol.act(obs_images, proprio, task_vector, keyframe_images, oracle, t_s)
 
 
 @dataclass(frozen=True)
@@ -264,24 +242,26 @@ class HandoverSummary:
 
     n: int
     next_press_correct: float
+    #: The same per handover point: presses the expert made before it (k) -> rate.
+    by_k: dict[int, float]
     no_press: float
     moves: dict[str, float]
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "n": self.n,
-            "next_press_correct": self.next_press_correct,
-            "no_press": self.no_press,
-            "moves": self.moves,
-        }
+        return dataclasses.asdict(self)
+
+
+def _correct(records: Sequence[HandoverRecord]) -> float:
+    return sum(r.pressed == r.want for r in records) / max(1, len(records))
 
 
 def summarize_handover(records: Sequence[HandoverRecord]) -> HandoverSummary:
-    n = len(records)
     keys = sorted({k for r in records for k in r.moves})
+    ks = sorted({r.k for r in records})
     return HandoverSummary(
-        n=n,
-        next_press_correct=sum(r.pressed == r.want for r in records) / max(1, n),
-        no_press=sum(r.pressed is None for r in records) / max(1, n),
+        n=len(records),
+        next_press_correct=_correct(records),
+        by_k={k: _correct([r for r in records if r.k == k]) for k in ks},
+        no_press=sum(r.pressed is None for r in records) / max(1, len(records)),
         moves={k: float(np.mean([r.moves[k] for r in records if k in r.moves])) for k in keys},
     )
