@@ -82,6 +82,9 @@ class RunSpec:
     method: str
     flags: tuple[str, ...] = ()
     latencies: tuple[float | None, ...] = (None,)
+    #: Run (of the same task, trained in the first phase) whose image encoders this one
+    #: starts from, frozen: the paper's frozen-encoder ablation (its appendix Table 3).
+    frozen_from: str | None = None
 
 
 RUNS = (
@@ -92,7 +95,10 @@ RUNS = (
     # bpp's default Delta follows the labeling detector: 0 s for the stub's sim labels.
     RunSpec("bpp", "bpp", latencies=(None, 3.0)),
     RunSpec("bpp_d3", "bpp", ("--latency", "3"), latencies=(None, 0.0)),
+    RunSpec("naive_frozen", "naive", frozen_from="current"),
 )
+#: Ablations run only when --runs names them.
+OPTIONAL = ("naive_frozen",)
 
 
 @dataclass
@@ -175,6 +181,8 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
         shutil.rmtree(run)
     args = ["--task", task, "--method", spec.method, "--out", str(run), "--preset", b.preset]
     args += ["--steps", str(steps), "--threads", "1", *spec.flags, *b.train_flags]
+    if spec.frozen_from:
+        args += ["--init-encoder", str(work / task / spec.frozen_from), "--freeze-encoder"]
     _run(_py("trainer.cli", str(demos), *args), work / task / f"{spec.name}.log")
     return run
 
@@ -313,7 +321,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--budget", choices=sorted(BUDGETS), default="cpu")
     p.add_argument("--tasks", default="variable_password", help="comma-separated sim tasks")
-    p.add_argument("--runs", default=",".join(s.name for s in RUNS), help="runs to include")
+    default_runs = ",".join(s.name for s in RUNS if s.name not in OPTIONAL)
+    p.add_argument(
+        "--runs", default=default_runs, help=f"runs to include (also: {', '.join(OPTIONAL)})"
+    )
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "sim_table")
     p.add_argument("--docs", type=Path, default=ROOT / "docs", help="where tables/plots go")
     p.add_argument("--jobs", type=int, default=2, help="runs trained/evaluated at once")

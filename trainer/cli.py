@@ -103,6 +103,20 @@ def parser() -> argparse.ArgumentParser:
         help="naive/ptp window when --history-horizon is unset: data (covers the episodes, "
         "default) or paper (the task's table)",
     )
+    p.add_argument(
+        "--init-encoder",
+        dest="encoder_init",
+        metavar="RUN_DIR",
+        help="initialise the image encoders from RUN_DIR's trained policy (same cameras, "
+        "backbone, width and image size)",
+    )
+    p.add_argument(
+        "--freeze-encoder",
+        action="store_true",
+        default=None,
+        help="keep the image encoders fixed (with --init-encoder: the paper's frozen-encoder "
+        "ablation)",
+    )
     p.add_argument("--history-horizon", type=float, dest="history_horizon_s")
     p.add_argument("--history-stride", type=float, dest="history_stride_s")
     # Model size overrides (tests and experiments).
@@ -152,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             "ptp_weight",
             "val_fraction",
             "history_window",
+            "freeze_encoder",
             "backbone",
             "encoder_width",
             "d_model",
@@ -170,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
             task=task.name,
             method=args.method,
             cameras=tuple(args.cameras) if args.cameras else None,
+            encoder_init=str(Path(args.encoder_init).resolve()) if args.encoder_init else None,
             **overrides,
         )
         for name in ("steps", "batch_size", "image_size", "chunk", "log_every", "ckpt_every"):

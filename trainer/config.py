@@ -94,6 +94,12 @@ class TrainConfig:
     #: Also feed a global conditioning vector (proprio, task vector, oracle and the
     #: occupied keyframe/history slots) to every action query, beside the memory tokens.
     global_cond: bool = True
+    #: Run folder whose policy's image encoders (its EMA weights) initialise this run's;
+    #: backbone, width, resolution and cameras must match. None: random initialisation.
+    encoder_init: str | None = None
+    #: Keep the image encoders fixed (not trained; the paper's frozen-encoder ablation,
+    #: appendix Table 3, freezes encoders taken from a current-observation policy).
+    freeze_encoder: bool = False
     #: DDIM steps used by the inference sampler.
     inference_steps: int = 10
     #: EMA decay of the weights kept for inference.

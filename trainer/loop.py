@@ -47,6 +47,7 @@ from trainer.checkpoint import (
 from trainer.config import TrainConfig
 from trainer.dataset import BatchPlan, Stats, TrainingDataset, compute_stats
 from trainer.diffusion import Diffusion, Ema
+from trainer.encoder_init import apply_encoder_init, trainable
 from trainer.episodes import (
     DatasetError,
     EpisodeArrays,
@@ -206,14 +207,16 @@ class Trainer:
         n_cams: int,
         device: torch.device,
         info: ddp.DistInfo | None = None,
+        cameras: tuple[str, ...] = (),
     ) -> None:
         self.cfg, self.stats, self.device = cfg, stats, device
         self.info = info or ddp.DistInfo()
         torch.manual_seed(cfg.seed)
         self.model = Policy(cfg, stats, n_cams).to(device)
+        apply_encoder_init(self.model, cfg, cameras)
         self.ema = Ema(self.model, cfg.ema_decay)
         self.opt = torch.optim.AdamW(
-            self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay
+            trainable(self.model), lr=cfg.lr, weight_decay=cfg.weight_decay
         )
         self.diffusion = Diffusion(cfg.diffusion_steps, cfg.prediction)
         self.bf16 = use_bf16(cfg, device)
@@ -465,7 +468,7 @@ def _train(
     if info.is_main:
         ddp.barrier(info)
     cfg, stats = ds.cfg, ds.stats  # latency resolved from the sidecars when not given
-    trainer = Trainer(cfg, stats, len(cameras), device, info)
+    trainer = Trainer(cfg, stats, len(cameras), device, info, cameras)
     start, time_offset = 0, 0.0
     if resume:
         meta = trainer.restore(run_dir)

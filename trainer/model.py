@@ -31,6 +31,7 @@ gathered back per slot (encode once, scatter to every use).
 from __future__ import annotations
 
 import math
+from contextlib import nullcontext
 from typing import Any
 
 import torch
@@ -155,7 +156,8 @@ class Policy(nn.Module):
         out = []
         for c, (enc, f) in enumerate(zip(self.encoders, frames, strict=True)):
             x = f.permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
-            fm = enc(x)  # (U, C, h, w)
+            with torch.no_grad() if self.cfg.freeze_encoder else nullcontext():
+                fm = enc(x)  # (U, C, h, w); a frozen encoder needs no backward pass
             tok = self.img_proj(fm.flatten(2).transpose(1, 2))  # (U, hw, d)
             out.append(tok + self.spatial_emb + self.camera_emb[c])
         return out
