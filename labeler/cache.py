@@ -25,17 +25,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
-from data_schemas.errors import BppError
+from labeler.errors import CacheError
 from labeler.vlm.base import VlmRequest
 
 T = TypeVar("T")
 #: Opening a new cache while another process creates it can meet a lock SQLite does not
 #: wait for (switching to WAL); opening retries for this long.
 OPEN_RETRY_S = 30.0
-
-
-class CacheError(BppError):
-    """The response cache cannot be used; the message names the file and the fix."""
 
 
 def default_cache_path() -> Path:

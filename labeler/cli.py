@@ -26,7 +26,8 @@ from data_schemas.placement import shared_sidecars
 from data_schemas.readers import find_episodes
 from data_schemas.tasks import get_task
 from labeler.cache import ResponseCache, default_cache_path
-from labeler.engine import EpisodeResult, LabelConfig, Labeler, RunStopped
+from labeler.engine import EpisodeResult, LabelConfig, Labeler
+from labeler.errors import RunStopped
 from labeler.executors.gate import Gate
 from labeler.guards import check_flags, connect_cause, dangling_episode_links, finite
 from labeler.report import printable, summary

@@ -35,13 +35,14 @@ from data_schemas.errors import BppError, EpisodeError, SidecarConflict, Sidecar
 from data_schemas.hashing import episode_sha256
 from data_schemas.readers import open_episode
 from data_schemas.tasks import Task
-from labeler.cache import CachedReply, CacheError, ResponseCache, request_key
+from labeler.cache import CachedReply, ResponseCache, request_key
+from labeler.errors import CacheError, QuotaExhausted, RunStopped
 from labeler.executors.gate import Gate, LocalGate
 from labeler.guards import MIN_FREE_BYTES, cannot_connect, check_rate, os_error_line
 from labeler.limits import backoff_s
 from labeler.parse import parse_answer
 from labeler.plan import EpisodePlan, plan_episode
-from labeler.quota import QuotaExhausted, daily_quota_reason
+from labeler.quota import daily_quota_reason
 from labeler.schedule import rising_edges
 from labeler.vlm.base import (
     AuthError,
@@ -105,10 +106,6 @@ class EpisodeResult:
     #: A forced relabel replaced a human review; the old file was kept at `backup`.
     replaced_review: bool = False
     backup: str = ""
-
-
-class RunStopped(BppError):
-    """The run cannot go on (bad credentials); finished sidecars are kept."""
 
 
 class _QueryFailed(Exception):

@@ -42,11 +42,11 @@ from typing import Any
 import numpy as np
 
 from data_schemas import messages as M
-from data_schemas.errors import BppError
 from data_schemas.readers import lerobot_meta as lrmeta
 from data_schemas.readers import open_episode
 from data_schemas.sidecar import Sidecar
 from labeler import foxglove as fg
+from labeler.errors import ExportError
 
 KEYFRAME_TOPIC = "/bpp/keyframes"
 #: `foxglove.Event` per keyframe (start = end = its time), shown on Foxglove's timeline.
@@ -60,10 +60,6 @@ KEYFRAME_METADATA = "bpp.keyframes"
 #: `EVENT_ONLY_STYLES` in `lerobot.datasets.language`).
 LANGUAGE_EVENTS = "language_events"
 KEYFRAME_STYLE = "bpp_keyframe"
-
-
-class ExportError(BppError):
-    """An export cannot be written (destination exists, unsupported input, ...)."""
 
 
 @dataclass(frozen=True)

@@ -22,16 +22,12 @@ from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from data_schemas.errors import BppError
+from labeler.errors import QuotaExhausted
 
 log = logging.getLogger("bpp.labeler")
 
 #: Words in a 429 body that mean a daily (or billing) quota, not a per-minute rate.
 _DAILY = re.compile(r"per[ _-]?day|perday|daily|insufficient_quota|requests_per_day", re.I)
-
-
-class QuotaExhausted(BppError):
-    """The day's request quota is used up; the run stops and a later run resumes it."""
 
 
 def utc_now() -> datetime:

@@ -21,10 +21,12 @@ from pathlib import Path
 from data_schemas import sidecar as sc
 from data_schemas.errors import BppError, SidecarError
 from data_schemas.readers import open_episode
-from labeler.batch.providers import BatchApiError, BatchProvider, make_provider
+from labeler.batch.base import BatchProvider
+from labeler.batch.providers import make_provider
 from labeler.batch.state import BatchState, JobRecord, keys_digest, state_path
 from labeler.cache import CachedReply, ResponseCache, request_key
 from labeler.engine import LabelConfig
+from labeler.errors import BatchApiError
 from labeler.parse import parse_answer
 from labeler.plan import plan_episode
 from labeler.vlm import BackendConfig
@@ -99,7 +101,7 @@ def run_batch(
 ) -> BatchReport:
     """Answer the uncached queries of `items` through batch jobs; fills `cache`.
 
-    Raises `labeler.engine.RunStopped` on bad credentials, `BatchApiError` when a job
+    Raises `labeler.errors.RunStopped` on bad credentials, `BatchApiError` when a job
     cannot be submitted (jobs already submitted stay in the state file).
     """
     provider = provider or make_provider(backend, backend_cfg)

@@ -15,7 +15,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from labeler.batch.providers import BatchApiError, JobStatus
+from labeler.batch.base import BuildsContents, JobStatus
+from labeler.errors import BatchApiError, RunStopped
 from labeler.vlm.base import VlmReply, VlmRequest
 from labeler.vlm.gemini import KEY_HINT, MAX_OUTPUT_TOKENS, TEMPERATURE
 from labeler.vlm.http_errors import LOOPBACK_HOSTS, one_line, origin
@@ -62,8 +63,6 @@ class GeminiBatch:
     def _call(self, what: str, fn: Any, **kwargs: Any) -> Any:
         from google.genai import errors
 
-        from labeler.engine import RunStopped
-
         try:
             return fn(**kwargs)
         except errors.APIError as e:
@@ -80,8 +79,8 @@ class GeminiBatch:
 
     def submit(self, requests: Sequence[tuple[str, VlmRequest]], label: str) -> str:
         t = self._types
-        contents = getattr(self._backend, "contents", None)
-        if contents is None:
+        backend = self._backend
+        if not isinstance(backend, BuildsContents):
             raise BatchApiError("gemini batch: the backend cannot build Gemini contents")
         config = t.GenerateContentConfig(
             temperature=TEMPERATURE, max_output_tokens=MAX_OUTPUT_TOKENS
@@ -89,7 +88,7 @@ class GeminiBatch:
         inline = [
             t.InlinedRequest(
                 model=self._backend.model,
-                contents=contents(request),
+                contents=backend.contents(request),
                 metadata={"key": key},
                 config=config,
             )

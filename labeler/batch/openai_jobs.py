@@ -14,7 +14,8 @@ import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from labeler.batch.providers import BatchApiError, JobStatus
+from labeler.batch.base import JobStatus
+from labeler.errors import BatchApiError, RunStopped
 from labeler.vlm.base import VlmReply, VlmRequest
 from labeler.vlm.http_errors import LOOPBACK_HOSTS, one_line, origin
 from labeler.vlm.openai_compat import KEY_HINT, MAX_TOKENS, NO_KEY, TEMPERATURE, OpenAIBackend
@@ -51,8 +52,6 @@ class OpenAIBatch:
 
     def _call(self, what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
         import openai
-
-        from labeler.engine import RunStopped
 
         try:
             return fn(*args, **kwargs)

@@ -14,12 +14,8 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from data_schemas.errors import BppError
 from data_schemas.files import atomic_write
-
-
-class BatchStateError(BppError):
-    """The state file cannot be read."""
+from labeler.errors import BatchStateError
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from labeler.cache import ResponseCache, default_cache_path
-from labeler.engine import LabelConfig, Labeler, RunStopped
+from labeler.engine import LabelConfig, Labeler
+from labeler.errors import RunStopped
 from labeler.executors.gate import LocalGate
 from labeler.quota import DailyQuota
 from labeler.report import printable, summary

@@ -108,12 +108,12 @@ def run_ray(
     """Label `items` = (episode, root) over the Ray cluster at `address` (None: the one
     already initialised in this process, else a new local one). Results keep the order.
 
-    Raises `labeler.engine.RunStopped` if a task hit an authentication error.
+    Raises `labeler.errors.RunStopped` if a task hit an authentication error.
     """
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from labeler.engine import RunStopped
+    from labeler.errors import RunStopped
     from labeler.executors.ray_gate import gate_actor_class
 
     if not ray.is_initialized():

@@ -20,8 +20,9 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
+from labeler.errors import QuotaExhausted
 from labeler.limits import RateLimiter
-from labeler.quota import DailyQuota, QuotaExhausted
+from labeler.quota import DailyQuota
 
 
 class GateState:

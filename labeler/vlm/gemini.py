@@ -25,9 +25,9 @@ from __future__ import annotations
 import asyncio
 from typing import TYPE_CHECKING, Any
 
+from labeler.errors import BackendConfigError
 from labeler.vlm.base import RetryableError, VlmError, VlmReply, VlmRequest
 from labeler.vlm.http_errors import (
-    BackendConfigError,
     classify_status,
     new_session,
     one_line,

@@ -26,7 +26,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Generic, TypeVar
 
-from data_schemas.errors import BppError
 from labeler.vlm.base import AuthError, RequestRejected, RetryableError, VlmError
 
 #: Statuses worth another attempt: timeouts, conflicts, rate limits, server errors.
@@ -48,10 +47,6 @@ if TYPE_CHECKING:
     import httpx2
 
 T = TypeVar("T")
-
-
-class BackendConfigError(BppError):
-    """A backend cannot be built from the given flags (e.g. `--vlm openai` without `--model`)."""
 
 
 def one_line(text: str, secret: str | None = None, limit: int = MAX_DETAIL_CHARS) -> str:

@@ -12,7 +12,8 @@ import pytest
 
 from data_schemas import sidecar as sc
 from labeler.cli import main
-from labeler.quota import DailyQuota, QuotaExhausted, daily_quota_reason
+from labeler.errors import QuotaExhausted
+from labeler.quota import DailyQuota, daily_quota_reason
 from labeler.vlm.base import RetryableError
 from tests.fakes.batch_servers import QuotaGeminiServer, QuotaOpenAIServer
 from tests.fakes.vlm_servers import Fault
