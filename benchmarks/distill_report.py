@@ -28,8 +28,11 @@ from data_schemas.readers import discover
 from data_schemas.tasks import get_task
 from labeler import scoring
 from labeler.cli import main as label_main
-from labeler.score_cli import Variant, detection_of, ground_truth_reference, run_variant
-from trainer.distill import CONFIG, DetectorSpec, DistillConfig, DistillResult, HeldOut, distill
+from labeler.score_cli import Variant, detection_of, run_variant
+from labeler.scoring import ground_truth_of
+from trainer.distill.artifact import CONFIG, DetectorSpec
+from trainer.distill.evaluate import HeldOut
+from trainer.distill.train import DistillConfig, DistillResult, distill
 
 #: False-positive and false-negative rates of the noisy stub (a stand-in for VLM errors).
 NOISE = (0.05, 0.1)
@@ -70,7 +73,7 @@ def score_variant(
         from data_schemas import sidecar as sc
 
         det = detection_of(sc.sidecar_path(ep, v.task.name, out, root), v.task)
-        counts.append(scoring.episode_counts(det, ground_truth_reference(ep, task), 1.0))
+        counts.append(scoring.episode_counts(det, ground_truth_of(ep, task), 1.0))
         n_queries += len(det.answers)
     return scoring.overall(counts), 1000.0 * wall / max(1, n_queries)
 

@@ -12,7 +12,7 @@ import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, overload
 
 import numpy as np
 
@@ -78,9 +78,15 @@ class EpisodeReader(Protocol):
     def close(self) -> None: ...
 
 
-def newest_at_or_before(times_ns: np.ndarray, t_ns: int) -> int:
-    """Index of the newest time <= t_ns in sorted `times_ns`, or -1 if none."""
-    return int(np.searchsorted(times_ns, t_ns, side="right")) - 1
+@overload
+def newest_at_or_before(times_ns: np.ndarray, t_ns: int) -> int: ...
+@overload
+def newest_at_or_before(times_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray: ...
+def newest_at_or_before(times_ns: np.ndarray, t_ns: int | np.ndarray) -> int | np.ndarray:
+    """Index of the newest time <= t_ns in sorted `times_ns`, or -1 if none; for an array
+    of times, (N,) int64 indices, one per entry."""
+    i = np.searchsorted(times_ns, t_ns, side="right") - 1
+    return i if isinstance(t_ns, np.ndarray) else int(i)
 
 
 class Episode:
@@ -158,7 +164,7 @@ class Episode:
                     f"{', '.join(every)}. Fix --camera."
                 )
             return list(dict.fromkeys(override))
-        chosen = [t for t in images if any(s in t for s in selectors)]
+        chosen = match_cameras(images, selectors)
         if not chosen:
             left_out = [t for t in every if t not in images]
             note = f" (not colour cameras: {', '.join(left_out)})" if left_out else ""
@@ -249,6 +255,12 @@ def is_depth_topic(topic: str) -> bool:
     `/camera/depth/image_rect_raw`, `/camera/aligned_depth_to_color/image_raw`,
     `.../compressedDepth`)."""
     return "depth" in topic.lower()
+
+
+def match_cameras(topics: Sequence[str], selectors: Sequence[str]) -> list[str]:
+    """The topics whose name contains one of `selectors` (a task's camera selectors, e.g.
+    "wrist"), in the order of `topics`; empty when none does (callers say the fix)."""
+    return [t for t in topics if any(s in t for s in selectors)]
 
 
 def colour_cameras(topics: Sequence[str]) -> list[str]:

@@ -44,10 +44,11 @@ from typing import Any
 
 from data_schemas import sidecar as sc
 from data_schemas.errors import BppError, EpisodeError
-from data_schemas.readers import discover, open_episode
+from data_schemas.readers import discover
 from data_schemas.tasks import Task, get_task
 from labeler import scoring
 from labeler.schedule import effective_answers
+from labeler.scoring import ScoreError, ground_truth_of
 from labeler.vlm.pricing import (
     EFFORTS,
     MEDIA_RESOLUTIONS,
@@ -58,10 +59,6 @@ from labeler.vlm.pricing import (
     price_for,
     text_tokens,
 )
-
-
-class ScoreError(BppError):
-    """A reference or detector result is missing or unreadable for one episode."""
 
 
 @dataclass(frozen=True)
@@ -200,34 +197,6 @@ def reviewed_reference(path: Path, keep_phi: bool) -> tuple[scoring.Reference, s
         times = tuple(q.t_ns for q in side.queries)
         phi = tuple(effective_answers([q.answer for q in side.queries]))
     return scoring.Reference(tuple(k.t_ns for k in side.keyframes), times, phi), side
-
-
-def ground_truth_series(episode_path: Path, task: Task) -> tuple[list[int], list[bool], list[int]]:
-    """(gt times ns, signal values, query times ns at the task rate) of a sim episode."""
-    from labeler.plan import schedule_for
-
-    if not task.signal:
-        raise ScoreError(
-            f"task {task.name} has no ground-truth signal; use --against reviewed or give the "
-            "task a 'signal' in --task-file"
-        )
-    with open_episode(episode_path) as ep:
-        records = ep.ground_truth()
-        if not records or task.signal not in records[0][1]["signals"]:
-            raise ScoreError(
-                f"{episode_path}: no ground-truth signal {task.signal!r}; it was not recorded "
-                "for this task"
-            )
-        cameras = ep.select_cameras(task.cameras)
-        times = schedule_for(ep, cameras, task.rate_hz)
-    gt_t = [t for t, _ in records]
-    gt_v = [bool(r["signals"].get(task.signal, False)) for _, r in records]
-    return gt_t, gt_v, times
-
-
-def ground_truth_reference(episode_path: Path, task: Task) -> scoring.Reference:
-    gt_t, gt_v, times = ground_truth_series(episode_path, task)
-    return scoring.ground_truth_reference(times, gt_t, gt_v, task.max_keyframes)
 
 
 def detection_of(path: Path, task: Task) -> scoring.Detection:
@@ -397,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     sc.sidecar_path(ep, task.name, args.out, root), keep_phi=bool(variants)
                 )
             else:
-                refs[ep] = ground_truth_reference(ep, task)
+                refs[ep] = ground_truth_of(ep, task)
         except BppError as e:
             skipped[str(ep)] = str(e)
     scored = [(ep, root) for ep, root in items if ep in refs]

@@ -1,4 +1,5 @@
-"""Scoring a detector's keyframes against reference keyframes: pure functions.
+"""Scoring a detector's keyframes against reference keyframes: pure functions, and the sim
+reference read from an episode (`ground_truth_of`).
 
 A reference is either a person's reviewed keyframes (sidecars with review status
 accepted/edited) or, for sim episodes, the rising edges of the `/bpp/ground_truth` signal
@@ -24,12 +25,20 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from data_schemas.errors import BppError
+from data_schemas.readers import open_episode
 from data_schemas.sidecar import Answer
+from data_schemas.tasks import Task
 
 NS_PER_S = 1_000_000_000
+
+
+class ScoreError(BppError):
+    """A reference or detector result is missing or unreadable for one episode."""
 
 
 @dataclass(frozen=True)
@@ -208,6 +217,36 @@ def ground_truth_reference(
         phi_times_ns=tuple(int(t) for t in gt_times_ns),
         phi=tuple(bool(v) for v in gt_values),
     )
+
+
+def ground_truth_series(episode_path: Path, task: Task) -> tuple[list[int], list[bool], list[int]]:
+    """(gt times ns, signal values, query times ns at the task rate) of a sim episode."""
+    from labeler.plan import schedule_for
+
+    if not task.signal:
+        raise ScoreError(
+            f"task {task.name} has no ground-truth signal; use --against reviewed or give the "
+            "task a 'signal' in --task-file"
+        )
+    with open_episode(episode_path) as ep:
+        records = ep.ground_truth()
+        if not records or task.signal not in records[0][1]["signals"]:
+            raise ScoreError(
+                f"{episode_path}: no ground-truth signal {task.signal!r}; it was not recorded "
+                "for this task"
+            )
+        cameras = ep.select_cameras(task.cameras)
+        times = schedule_for(ep, cameras, task.rate_hz)
+    gt_t = [t for t, _ in records]
+    gt_v = [bool(r["signals"].get(task.signal, False)) for _, r in records]
+    return gt_t, gt_v, times
+
+
+def ground_truth_of(episode_path: Path, task: Task) -> Reference:
+    """The sim reference of the episode at `episode_path` (`ground_truth_reference` of its
+    recorded signal at the task's query schedule). Raises ScoreError, EpisodeError."""
+    gt_t, gt_v, times = ground_truth_series(episode_path, task)
+    return ground_truth_reference(times, gt_t, gt_v, task.max_keyframes)
 
 
 def detection_from_answers(

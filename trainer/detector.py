@@ -30,6 +30,7 @@ from typing import Any, Literal, Protocol, get_args
 
 import numpy as np
 
+from data_schemas.episode import match_cameras
 from data_schemas.errors import BppError
 from data_schemas.images import encode_jpeg
 from data_schemas.sidecar import Answer
@@ -170,7 +171,7 @@ class StubDetector:
 
 def select_topics(topics: Sequence[str], selectors: Sequence[str]) -> list[str]:
     """Topics containing one of `selectors` (as `Episode.select_cameras` picks for a task)."""
-    chosen = [t for t in topics if any(s in t for s in selectors)]
+    chosen = match_cameras(topics, selectors)
     if not chosen:
         raise DetectorError(
             f"no camera matches the task's selectors {list(selectors)}; cameras: "

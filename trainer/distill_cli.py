@@ -74,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     from labeler import scoring
-    from trainer.distill import DistillConfig, distill
+    from trainer.distill.train import DistillConfig, distill
 
     if args.threads:
         torch.set_num_threads(args.threads)

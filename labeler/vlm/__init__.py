@@ -2,8 +2,9 @@
 
 Built-ins are listed in `BACKENDS`; third-party backends plug in through the
 `bpp.vlm_backends` entry-point group (an entry point named NAME resolving to a factory
-taking a `BackendConfig`). Heavy SDKs are imported inside the factories, so choosing the
-stub never imports google-genai or openai.
+taking a `BackendConfig`); so does the trainer's distilled `detector`
+(`trainer.distill.backend`), so the labeler never imports the trainer. Heavy SDKs are
+imported inside the factories, so choosing the stub never imports google-genai or openai.
 """
 
 from __future__ import annotations
@@ -64,17 +65,10 @@ def _openai(cfg: BackendConfig) -> VlmBackend:
     return OpenAIBackend(cfg)
 
 
-def _detector(cfg: BackendConfig) -> VlmBackend:
-    from labeler.vlm.detector import DetectorBackend
-
-    return DetectorBackend(cfg)
-
-
 BACKENDS: dict[str, Callable[[BackendConfig], VlmBackend]] = {
     "stub": _stub,
     "gemini": _gemini,
     "openai": _openai,
-    "detector": _detector,
 }
 
 #: Environment variables holding each backend's key, in order of preference.

@@ -17,15 +17,12 @@ from data_schemas import sidecar as sc
 from data_schemas.readers import open_episode
 from data_schemas.tasks import get_task
 from labeler.cli import main as label_main
-from labeler.score_cli import ground_truth_series
-from trainer.distill import (
-    CONFIG,
-    WEIGHTS,
-    DistillError,
-    draw_probabilities,
-    load_detector,
-    split_episodes,
-)
+from labeler.scoring import ground_truth_series
+from trainer.distill import load_detector
+from trainer.distill.artifact import CONFIG, WEIGHTS
+from trainer.distill.data import split_episodes
+from trainer.distill.errors import DistillError
+from trainer.distill.train import draw_probabilities
 from trainer.distill_cli import main as distill_main
 
 TASK = "fixed_password"  # 2 Hz queries, signal button_pressed, wrist camera

@@ -4,7 +4,9 @@
 decoded, resized to the detector's input and classified on the CPU in milliseconds. Replies
 are "YES"/"NO" like a VLM's, so the engine, cache and sidecars treat it as any backend. The
 weights' sha256 is part of `params()`, so a retrained detector never reuses cached answers.
-torch is imported only when this backend is made.
+Registered as `detector` in the `bpp.vlm_backends` entry-point group (pyproject.toml), so
+the labeler lists and builds it without importing the trainer. torch is imported only when
+this backend is made.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ class DetectorBackend:
     cacheable = True
 
     def __init__(self, cfg: BackendConfig) -> None:
-        from trainer.distill import load_detector
+        from trainer.distill.artifact import load_detector
 
         if not cfg.model:
             raise BppError("--vlm detector needs --model DIR, a folder written by bpp-distill")
