@@ -53,8 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         task = get_task(pol.config.task)
         size = _recorded_image_size(run) or pol.config.image_size
         env = make_env(pol.config.task, image_size=size)
-        det_settings = matched_detector(DetectorSettings(), pol.train_cfg.delta_s, "")
-        detector = make_detector(det_settings, task) if pol.config.method == "bpp" else None
+        det_settings = matched_detector(DetectorSettings(), pol.train_cfg.delta_s, False)
+        detector = make_detector(det_settings, task) if pol.config.needs.keyframes else None
         if not rows:  # the expert through the same path, once
             ok = 0
             for s in seeds:

@@ -21,7 +21,30 @@ from typing import Any, Literal, get_args
 from trainer.history import VLM_LATENCY_S
 
 Method = Literal["current", "naive", "ptp", "bpp", "oracle"]
-METHODS: tuple[Method, ...] = get_args(Method)
+
+
+@dataclass(frozen=True)
+class MethodNeeds:
+    """What a training method conditions on and learns (paper section 4)."""
+
+    #: A uniformly strided window of past frames (`naive`, `ptp`).
+    window: bool = False
+    #: Latency-masked keyframes from the sidecars in training, a live detector at inference.
+    keyframes: bool = False
+    #: The privileged task-state vector from sim ground truth.
+    oracle: bool = False
+    #: PTP's auxiliary loss: the past actions at the window times are denoised too.
+    past_actions: bool = False
+
+
+#: Every method and what it needs, in the order of `Method` (the `--method` choices).
+METHODS: dict[str, MethodNeeds] = {
+    "current": MethodNeeds(),
+    "naive": MethodNeeds(window=True),
+    "ptp": MethodNeeds(window=True, past_actions=True),
+    "bpp": MethodNeeds(keyframes=True),
+    "oracle": MethodNeeds(oracle=True),
+}
 Backbone = Literal["resnet10", "resnet18", "resnet34"]
 BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
 Precision = Literal["auto", "bf16", "fp32"]
@@ -129,6 +152,11 @@ class TrainConfig:
     sidecar_dir: str | None = None
 
     @property
+    def needs(self) -> MethodNeeds:
+        """What this run's method needs (`METHODS`)."""
+        return METHODS[self.method]
+
+    @property
     def delta_s(self) -> float:
         """The training latency Delta, s (a saved run always has it resolved; 3 s, the
         paper's VLM latency, for a config that never met its sidecars)."""
@@ -226,11 +254,12 @@ PRESETS: dict[str, TrainConfig] = {
 def make_config(preset: str = "small", **overrides: Any) -> TrainConfig:
     """The preset called `preset` with `overrides` applied (None values are ignored).
 
-    A preset's `episode_group` applies to bpp only, where shared keyframes make it pay;
-    other methods encode nothing shared and would only get more correlated batches."""
+    A preset's `episode_group` applies to keyframe methods (bpp) only, where shared
+    keyframes make it pay; other methods encode nothing shared and would only get more
+    correlated batches."""
     base = PRESETS[preset]
     given = {k: v for k, v in overrides.items() if v is not None}
     cfg = base.replace(**given)
-    if "episode_group" not in given and cfg.method != "bpp":
+    if "episode_group" not in given and not cfg.needs.keyframes:
         cfg = cfg.replace(episode_group=1)
     return cfg

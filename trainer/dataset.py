@@ -24,7 +24,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from data_schemas.episode import newest_at_or_before
 from data_schemas.tasks import Task
+from trainer.batch import Batch
 from trainer.config import TrainConfig
 from trainer.episodes import EpisodeArrays
 from trainer.history import (
@@ -32,7 +34,6 @@ from trainer.history import (
     data_horizon,
     latency_mask,
     naive_window,
-    newest_at_or_before,
     task_window,
     window_size,
 )
@@ -91,9 +92,9 @@ def compute_stats(eps: list[EpisodeArrays], cfg: TrainConfig, task: Task) -> Sta
         proprio_mean=tuple(float(x) for x in props.mean(0)),
         proprio_std=tuple(float(max(x, 1e-3)) for x in props.std(0)),
         task_dim=int(eps[0].task_vector.shape[0]),
-        oracle_dim=int(eps[0].oracle.shape[1]) if cfg.method == "oracle" else 0,
-        max_keyframes=max(int(e.keyframes_ns.size) for e in eps) if cfg.method == "bpp" else 0,
-        history_len=window_size(horizon, stride) if cfg.method in ("naive", "ptp") else 0,
+        oracle_dim=int(eps[0].oracle.shape[1]) if cfg.needs.oracle else 0,
+        max_keyframes=max(int(e.keyframes_ns.size) for e in eps) if cfg.needs.keyframes else 0,
+        history_len=window_size(horizon, stride) if cfg.needs.window else 0,
         history_horizon_s=float(horizon),
         history_stride_s=float(stride),
         control_rate_hz=float(np.median([_rate(e.action_times) for e in eps])),
@@ -225,23 +226,23 @@ class TrainingDataset:
         ei = int(np.searchsorted(self.offsets[c], gid, side="right")) - 1
         return self.eps[ei].cameras[c].frames[gid - int(self.offsets[c][ei])]
 
-    def collate(self, items: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    def collate(self, items: list[dict[str, np.ndarray]]) -> Batch:
         """Stack records; load each distinct needed frame once per camera.
 
-        Adds `frames`: list over cameras of (U_c, S, S, 3) uint8 tensors and remaps `cur`
-        (B, C), `hist` (B, T, C), `kf` (B, K, C) to indices into them. Padding slots point
-        at index 0 and are never loaded on their own.
+        `frames`: list over cameras of (U_c, S, S, 3) uint8 tensors; `cur` (B, C), `hist`
+        (B, T, C), `kf` (B, K, C) are remapped to indices into them. Padding slots point at
+        index 0 and are never loaded on their own.
         """
-        out: dict[str, Any] = {}
-        for k in ("proprio", "actions", "task", "oracle", "past_actions"):
-            out[k] = torch.from_numpy(np.stack([it[k] for it in items]).astype(np.float32))
-        for k in ("action_mask", "hist_valid", "kf_valid"):
-            out[k] = torch.from_numpy(np.stack([it[k] for it in items]))
+
+        def stack(k: str, dtype: type | None = None) -> torch.Tensor:
+            a = np.stack([it[k] for it in items])
+            return torch.from_numpy(a.astype(dtype) if dtype is not None else a)
+
         cur = np.stack([it["cur"] for it in items])
         hist = np.stack([it["hist"] for it in items])
         kf = np.stack([it["kf"] for it in items])
-        hv = out["hist_valid"].numpy()[..., None]
-        kv = out["kf_valid"].numpy()[..., None]
+        hv = np.stack([it["hist_valid"] for it in items])[..., None]
+        kv = np.stack([it["kf_valid"] for it in items])[..., None]
         frames = []
         cur_o, hist_o, kf_o = (np.zeros_like(a) for a in (cur, hist, kf))
         for c in range(self.n_cams):
@@ -253,13 +254,20 @@ class TrainingDataset:
             hist_o[..., c] = np.minimum(np.searchsorted(uniq, hist[..., c]), uniq.size - 1)
             kf_o[..., c] = np.minimum(np.searchsorted(uniq, kf[..., c]), uniq.size - 1)
             frames.append(torch.from_numpy(np.stack([self.frame(c, int(g)) for g in uniq])))
-        hist_o = np.where(hv, hist_o, 0)
-        kf_o = np.where(kv, kf_o, 0)
-        out["frames"] = frames
-        out["cur"] = torch.from_numpy(cur_o)
-        out["hist"] = torch.from_numpy(hist_o)
-        out["kf"] = torch.from_numpy(kf_o)
-        return out
+        return Batch(
+            frames=frames,
+            cur=torch.from_numpy(cur_o),
+            hist=torch.from_numpy(np.where(hv, hist_o, 0)),
+            hist_valid=stack("hist_valid"),
+            kf=torch.from_numpy(np.where(kv, kf_o, 0)),
+            kf_valid=stack("kf_valid"),
+            proprio=stack("proprio", np.float32),
+            task=stack("task", np.float32),
+            oracle=stack("oracle", np.float32),
+            actions=stack("actions", np.float32),
+            action_mask=stack("action_mask"),
+            past_actions=stack("past_actions", np.float32),
+        )
 
 
 class BatchPlan:

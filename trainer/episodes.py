@@ -21,6 +21,7 @@ from data_schemas.readers import open_episode
 from data_schemas.sidecar import load as load_sidecar
 from data_schemas.sidecar import sidecar_path
 from data_schemas.tasks import Task
+from trainer.config import METHODS, Method
 from trainer.frame_cache import CachedFrames, cached_frames
 
 ACTION_TOPIC = "/action"
@@ -158,7 +159,7 @@ def choose_cameras(first: Episode, override: tuple[str, ...]) -> tuple[str, ...]
 def load_episode(
     path: Path,
     task: Task,
-    method: str,
+    method: Method,
     cameras: tuple[str, ...],
     size: int,
     cache_dir: Path,
@@ -170,6 +171,7 @@ def load_episode(
     Sidecars are read beside the episode, or under `sidecar_dir` mirroring the episode's path
     relative to `root` (as `bpp-label --out` writes them).
     """
+    needs = METHODS[method]
     sha = episode_sha256(path)
     with open_episode(path) as ep:
         missing = [c for c in cameras if c not in ep.image_topics()]
@@ -184,10 +186,10 @@ def load_episode(
         cams = tuple(cached_frames(ep, sha, c, size, cache_dir) for c in cameras)
         kf, backend = (
             _keyframes(path, sha, task, sidecar_dir, root)
-            if method == "bpp"
+            if needs.keyframes
             else (np.zeros(0, np.int64), "")
         )
-        if method == "oracle":
+        if needs.oracle:
             o_t, o = _oracle(ep)
         else:
             o_t, o = np.zeros(0, np.int64), np.zeros((0, 0), np.float32)

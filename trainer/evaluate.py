@@ -102,10 +102,13 @@ def _recorded_image_size(run_dir: Path) -> int | None:
     return None
 
 
-def matched_detector(det: DetectorSettings, run_latency_s: float, method: str) -> DetectorSettings:
+def matched_detector(
+    det: DetectorSettings, run_latency_s: float, keyframes: bool
+) -> DetectorSettings:
     """`det` with its latency defaulted to the run's training Delta (the matched evaluation
-    the latency mask was trained for); a bpp run told otherwise gets a warning on stderr."""
-    if det.latency_s is not None and method == "bpp" and det.latency_s != run_latency_s:
+    the latency mask was trained for); a run of a `keyframes` method told otherwise gets a
+    warning on stderr."""
+    if det.latency_s is not None and keyframes and det.latency_s != run_latency_s:
         print(
             f"bpp-eval: warning: detector latency {det.latency_s:g} s differs from the "
             f"{run_latency_s:g} s this run was trained with (--latency); the policy sees "
@@ -156,9 +159,9 @@ def evaluate(
             f"{', '.join(sorted(TASKS))}); bpp-eval runs only sim tasks"
         )
     size = settings.image_size or _recorded_image_size(run_dir) or pc.image_size
-    det_settings = matched_detector(settings.detector, policy.train_cfg.delta_s, pc.method)
+    det_settings = matched_detector(settings.detector, policy.train_cfg.delta_s, pc.needs.keyframes)
     settings = dataclasses.replace(settings, detector=det_settings)
-    detector = make_detector(det_settings, task) if pc.method == "bpp" else None
+    detector = make_detector(det_settings, task) if pc.needs.keyframes else None
     env = make_env(pc.task, seed=settings.seed, image_size=size)
     results: list[EpisodeResult] = []
     media: list[str] = []
@@ -196,7 +199,7 @@ def evaluate(
         "policy_step": step,
         **summarize(results, settings.seed),
         "seed": settings.seed,
-        "detector": settings.detector.to_json() if pc.method == "bpp" else None,
+        "detector": settings.detector.to_json() if pc.needs.keyframes else None,
         "rollout": {
             "execute_steps": settings.rollout.execute_steps or pc.chunk,
             "chunk": pc.chunk,

@@ -95,8 +95,3 @@ def data_horizon(durations_s: Sequence[float], stride_s: float, quantile: float 
         raise ValueError("history stride must be positive")
     q = float(np.quantile(np.asarray(durations_s, np.float64), quantile, method="higher"))
     return max(1, int(np.ceil(q / stride_s - 1e-9))) * stride_s
-
-
-def newest_at_or_before(times_ns: np.ndarray, t_ns: np.ndarray | int) -> np.ndarray:
-    """Index of the newest entry of sorted `times_ns` at or before each `t_ns` (-1: none)."""
-    return np.searchsorted(times_ns, t_ns, side="right") - 1

@@ -33,6 +33,7 @@ from data_schemas.errors import BppError
 from data_schemas.readers import discover, open_episode
 from data_schemas.tasks import Task
 from trainer import ddp
+from trainer.batch import FLOAT_KEYS, Batch, to_device
 from trainer.checkpoint import (
     NonFiniteError,
     atomic_bytes,
@@ -62,7 +63,6 @@ from trainer.validation import chunk_error, ema_copy
 
 EXIT_NONFINITE = 3
 MAX_ABS_WEIGHT = 1e4
-_FLOAT_KEYS = ("proprio", "actions", "task", "oracle", "past_actions")
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -135,7 +135,7 @@ def with_latency(cfg: TrainConfig, eps: list[EpisodeArrays]) -> TrainConfig:
         return cfg
     backends = sorted({e.label_backend for e in eps if e.label_backend})
     delta = default_latency(backends)
-    if cfg.method == "bpp":
+    if cfg.needs.keyframes:
         print(
             f"bpp-train: keyframe latency {delta:g} s (labeled by {', '.join(backends) or '?'}"
             f"{'; local detectors answer in ms' if delta == 0 else '; a remote VLM'}); "
@@ -191,12 +191,6 @@ def load_episodes(
     return eps, cameras
 
 
-def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
-    out = {k: v.to(device, non_blocking=True) for k, v in batch.items() if k != "frames"}
-    out["frames"] = [f.to(device, non_blocking=True) for f in batch["frames"]]
-    return out
-
-
 class Trainer:
     """Model, EMA, optimizer and one `step(batch)`; used by `train` and the benchmark."""
 
@@ -226,13 +220,13 @@ class Trainer:
                 self.model, device_ids=[device.index] if device.type == "cuda" else None
             )
 
-    def step(self, batch: dict[str, Any], step: int) -> dict[str, float]:
+    def step(self, batch: Batch, step: int) -> dict[str, float]:
         """One optimizer update on `batch` (already on the device). Returns its metrics."""
         cfg = self.cfg
         seed = step_seed(cfg.seed, step, self.info.rank)
         torch.manual_seed(seed)  # dropout
         gen = torch.Generator().manual_seed(seed)
-        bad_batch = next((k for k in _FLOAT_KEYS if not bool(torch.isfinite(batch[k]).all())), None)
+        bad_batch = next((k for k in FLOAT_KEYS if not bool(torch.isfinite(batch[k]).all())), None)
         # PTP denoises the past actions at the history slots jointly with the chunk.
         n_past = self.model.n_past
         x0, action_mask = batch["actions"], batch["action_mask"]
@@ -330,7 +324,7 @@ class Trainer:
 
 def _batches(
     ds: TrainingDataset, plan: BatchPlan, start: int, stop: int, workers: int
-) -> Iterator[dict[str, Any]]:
+) -> Iterator[Batch]:
     """Collated batches for steps [start, stop) in plan order."""
     if workers <= 0:
         for s in range(start, stop):

@@ -32,11 +32,11 @@ from __future__ import annotations
 
 import math
 from contextlib import nullcontext
-from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from trainer.batch import PolicyInput
 from trainer.config import TrainConfig
 from trainer.dataset import Stats
 
@@ -141,9 +141,8 @@ class Policy(nn.Module):
         self.decoder = nn.TransformerDecoder(layer, cfg.n_layers, norm=nn.LayerNorm(d))
         self.action_out = nn.Linear(d, A)
         # PTP: one extra query per history slot, predicting the action at that slot's time.
-        self.past_pos = (
-            nn.Parameter(torch.randn(self.T, d) * 0.02) if cfg.method == "ptp" and self.T else None
-        )
+        ptp = cfg.needs.past_actions and self.T
+        self.past_pos = nn.Parameter(torch.randn(self.T, d) * 0.02) if ptp else None
 
     @property
     def n_past(self) -> int:
@@ -162,7 +161,7 @@ class Policy(nn.Module):
             out.append(tok + self.spatial_emb + self.camera_emb[c])
         return out
 
-    def observation(self, batch: dict[str, Any]) -> tuple[Tensor, Tensor, Tensor | None]:
+    def observation(self, batch: PolicyInput) -> tuple[Tensor, Tensor, Tensor | None]:
         """Memory tokens without the timestep: (B, M, d), key padding mask (B, M) (True =
         ignore), and the global conditioning vector (B, d) (None without `global_cond`)."""
         toks = self.encode_frames(batch["frames"])
@@ -225,7 +224,7 @@ class Policy(nn.Module):
         h = self.decoder(q, mem, memory_key_padding_mask=pad)
         return self.action_out(h)
 
-    def forward(self, batch: dict[str, Any], noisy: Tensor, k: Tensor) -> Tensor:
+    def forward(self, batch: PolicyInput, noisy: Tensor, k: Tensor) -> Tensor:
         """Denoiser output (B, n_past + chunk, A) for a training batch."""
         memory, pad, cond = self.observation(batch)
         return self.denoise(noisy, k, memory, pad, cond)

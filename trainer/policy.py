@@ -25,18 +25,19 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
+from data_schemas.episode import newest_at_or_before
 from data_schemas.errors import BppError
+from trainer.batch import PolicyInput
 from trainer.checkpoint import load_checkpoint
-from trainer.config import TrainConfig
+from trainer.config import METHODS, MethodNeeds, TrainConfig
 from trainer.dataset import Stats
 from trainer.diffusion import Diffusion
 from trainer.frame_cache import resize_rgb
-from trainer.history import NS, naive_window, newest_at_or_before
+from trainer.history import NS, naive_window
 from trainer.model import Policy
 
 
@@ -65,6 +66,12 @@ class PolicyConfig:
     control_rate_hz: float
     #: Camera rate of the training data, Hz.
     obs_rate_hz: float
+
+    @property
+    def needs(self) -> MethodNeeds:
+        """What the policy's method reads (`METHODS`); a stand-in that is no trained method
+        (the probes' scripted expert) reads nothing beyond the current observation."""
+        return METHODS.get(self.method, METHODS["current"])
 
 
 class LoadedPolicy:
@@ -147,64 +154,16 @@ class LoadedPolicy:
         self._last_t = t_ns
         if c.history_len:
             self._push(t_ns, cur)
-        p = np.asarray(proprio, np.float32).reshape(-1)
-        if p.shape[0] != c.proprio_dim:
-            raise PolicyInputError(
-                f"act: proprio has {p.shape[0]} values, expected {c.proprio_dim}"
-            )
-        tv = np.asarray(task_vector if task_vector is not None else [], np.float32).reshape(-1)
-        if tv.shape[0] != c.task_dim:
-            raise PolicyInputError(
-                f"act: task_vector has {tv.shape[0]} values, expected {c.task_dim}"
-            )
-        ov = np.zeros(0, np.float32)
-        if c.oracle_dim:
-            if oracle is None:
-                raise PolicyInputError("act: this is an oracle policy; pass oracle=")
-            ov = np.asarray(oracle, np.float32).reshape(-1)
-            if ov.shape[0] != c.oracle_dim:
-                raise PolicyInputError(
-                    f"act: oracle has {ov.shape[0]} values, expected {c.oracle_dim}"
-                )
-        # Frames per camera: [current, history slots..., keyframes...]; masks for padding.
-        hist_frames: list[dict[str, np.ndarray]] = []
-        hist_valid = np.zeros(c.history_len, bool)
-        if c.history_len:
-            times, valid = naive_window(
-                t_ns, c.history_horizon_s, c.history_stride_s, self._buffer[0][0]
-            )
-            bt = np.asarray([b[0] for b in self._buffer], np.int64)
-            idx = newest_at_or_before(bt, times)
-            for j in range(c.history_len):
-                ok = bool(valid[j]) and idx[j] >= 0
-                hist_valid[j] = ok
-                hist_frames.append(self._buffer[int(idx[j])][1] if ok else cur)
+        p = _vector("proprio", proprio, c.proprio_dim)
+        tv = _vector("task_vector", task_vector if task_vector is not None else [], c.task_dim)
+        if c.oracle_dim and oracle is None:
+            raise PolicyInputError("act: this is an oracle policy; pass oracle=")
+        ov = _vector("oracle", oracle, c.oracle_dim) if c.oracle_dim else np.zeros(0, np.float32)
         kfs = [
             self._prep(k, f"keyframe {i}")
             for i, k in enumerate(list(keyframe_images)[: c.max_keyframes])
         ]
-        kf_valid = np.zeros(c.max_keyframes, bool)
-        kf_valid[: len(kfs)] = True
-        frames = []
-        for cam in c.cameras:
-            stack = [cur[cam]] + [h[cam] for h in hist_frames] + [k[cam] for k in kfs]
-            frames.append(torch.from_numpy(np.stack(stack)).to(self.device))
-        hist_ix = np.arange(1, 1 + c.history_len) * hist_valid
-        kf_ix = np.zeros(c.max_keyframes, np.int64)
-        kf_ix[: len(kfs)] = np.arange(1 + c.history_len, 1 + c.history_len + len(kfs))
-        n_cams = len(c.cameras)
-        batch: dict[str, Any] = {
-            "frames": frames,
-            "cur": torch.zeros(1, n_cams, dtype=torch.long),
-            "hist": torch.from_numpy(np.repeat(hist_ix[None, :, None], n_cams, 2)),
-            "hist_valid": torch.from_numpy(hist_valid[None]),
-            "kf": torch.from_numpy(np.repeat(kf_ix[None, :, None], n_cams, 2)),
-            "kf_valid": torch.from_numpy(kf_valid[None]),
-            "proprio": torch.from_numpy(((p - self._p_mean) / self._p_std)[None]),
-            "task": torch.from_numpy(tv[None]),
-            "oracle": torch.from_numpy(ov[None]),
-        }
-        batch = {k: v if k == "frames" else v.to(self.device) for k, v in batch.items()}
+        batch = self._policy_input(cur, *self._history(t_ns, cur), kfs, p, tv, ov)
         memory, pad, cond = self.model.observation(batch)
 
         def model_fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
@@ -220,6 +179,73 @@ class LoadedPolicy:
         )
         a = x[0, n_past:].float().cpu().numpy() * self._a_std + self._a_mean
         return a.astype(np.float32)
+
+    def _history(
+        self, t_ns: int, cur: dict[str, np.ndarray]
+    ) -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
+        """The naive window's frames from the buffer at `t_ns` (`cur` in slots that are
+        masked) and (T,) bool validity; empty for methods without a window."""
+        c = self.config
+        hist_frames: list[dict[str, np.ndarray]] = []
+        hist_valid = np.zeros(c.history_len, bool)
+        if c.history_len:
+            times, valid = naive_window(
+                t_ns, c.history_horizon_s, c.history_stride_s, self._buffer[0][0]
+            )
+            bt = np.asarray([b[0] for b in self._buffer], np.int64)
+            idx = newest_at_or_before(bt, times)
+            for j in range(c.history_len):
+                ok = bool(valid[j]) and idx[j] >= 0
+                hist_valid[j] = ok
+                hist_frames.append(self._buffer[int(idx[j])][1] if ok else cur)
+        return hist_frames, hist_valid
+
+    def _policy_input(
+        self,
+        cur: dict[str, np.ndarray],
+        hist_frames: list[dict[str, np.ndarray]],
+        hist_valid: np.ndarray,
+        kfs: list[dict[str, np.ndarray]],
+        p: np.ndarray,
+        tv: np.ndarray,
+        ov: np.ndarray,
+    ) -> PolicyInput:
+        """A batch of one on the device. Frames per camera: [current, history slots...,
+        keyframes...]; masks for padding."""
+        c = self.config
+        kf_valid = np.zeros(c.max_keyframes, bool)
+        kf_valid[: len(kfs)] = True
+        frames = []
+        for cam in c.cameras:
+            stack = [cur[cam]] + [h[cam] for h in hist_frames] + [k[cam] for k in kfs]
+            frames.append(torch.from_numpy(np.stack(stack)).to(self.device))
+        hist_ix = np.arange(1, 1 + c.history_len) * hist_valid
+        kf_ix = np.zeros(c.max_keyframes, np.int64)
+        kf_ix[: len(kfs)] = np.arange(1 + c.history_len, 1 + c.history_len + len(kfs))
+        n_cams = len(c.cameras)
+
+        def dev(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(a).to(self.device)
+
+        return PolicyInput(
+            frames=frames,
+            cur=dev(np.zeros((1, n_cams), np.int64)),
+            hist=dev(np.repeat(hist_ix[None, :, None], n_cams, 2)),
+            hist_valid=dev(hist_valid[None]),
+            kf=dev(np.repeat(kf_ix[None, :, None], n_cams, 2)),
+            kf_valid=dev(kf_valid[None]),
+            proprio=dev(((p - self._p_mean) / self._p_std)[None]),
+            task=dev(tv[None]),
+            oracle=dev(ov[None]),
+        )
+
+
+def _vector(name: str, value: Sequence[float] | np.ndarray | None, dim: int) -> np.ndarray:
+    """`value` as a (dim,) float32 vector. Raises PolicyInputError naming `name`."""
+    v = np.asarray(value, np.float32).reshape(-1)
+    if v.shape[0] != dim:
+        raise PolicyInputError(f"act: {name} has {v.shape[0]} values, expected {dim}")
+    return v
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu") -> LoadedPolicy:

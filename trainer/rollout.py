@@ -161,9 +161,8 @@ def run_episode(
 ) -> EpisodeResult:
     """Roll out `policy` on episode `seed` of `env`; `detector` is needed by bpp only."""
     t_wall = time.perf_counter()
-    method = policy.config.method
-    if method == "bpp" and detector is None:
-        raise ValueError("bpp rollouts need a detector")
+    if policy.config.needs.keyframes and detector is None:
+        raise ValueError(f"{policy.config.method} rollouts need a detector")
     obs = env.reset(seed=seed)
     policy.reset(seed)
     if detector is not None:

@@ -13,6 +13,7 @@ import copy
 import numpy as np
 import torch
 
+from trainer.batch import to_device
 from trainer.dataset import TrainingDataset
 from trainer.diffusion import Diffusion, Ema
 from trainer.model import Policy
@@ -44,8 +45,6 @@ def chunk_error(
     action dims and the unmasked chunk steps; `val_chunk_mae_std`: the same in action
     standard deviations. Sampling noise is seeded, so runs compare like for like.
     """
-    from trainer.loop import to_device
-
     idx = np.unique(np.linspace(0, len(ds) - 1, min(n, len(ds))).round().astype(int))
     batch = to_device(ds.collate([ds[int(i)] for i in idx]), device)
     memory, pad, cond = model.observation(batch)

@@ -12,6 +12,7 @@ import pytest
 
 from data_schemas.tasks import get_task
 from tests.trainer.conftest import TINY, make_dataset_dir
+from trainer.config import METHODS
 from trainer.detector import DetectorSettings, StubDetector
 from trainer.evaluate import SCHEMA, atomic_write_json, bootstrap_mean, wilson
 
@@ -24,7 +25,11 @@ class FakePolicy:
 
     def __init__(self, cameras: tuple[str, ...], method: str = "bpp", history: int = 0):
         self.config = SimpleNamespace(
-            method=method, cameras=cameras, history_len=history, oracle_dim=0
+            method=method,
+            needs=METHODS[method],
+            cameras=cameras,
+            history_len=history,
+            oracle_dim=0,
         )
         self.calls: list[tuple[float, int]] = []
         self.observed: list[float] = []
@@ -230,11 +235,11 @@ def test_eval_defaults_the_detector_latency_to_the_runs_delta_and_warns_otherwis
     different latency is allowed (the ablation) but said on stderr."""
     from trainer.evaluate import matched_detector
 
-    assert matched_detector(DetectorSettings(), 3.0, "bpp").latency_s == 3.0
+    assert matched_detector(DetectorSettings(), 3.0, True).latency_s == 3.0
     assert capsys.readouterr().err == ""
-    assert matched_detector(DetectorSettings(latency_s=0.0), 3.0, "bpp").latency_s == 0.0
+    assert matched_detector(DetectorSettings(latency_s=0.0), 3.0, True).latency_s == 0.0
     assert "differs from the 3 s this run was trained with" in capsys.readouterr().err
-    assert matched_detector(DetectorSettings(latency_s=3.0), 3.0, "bpp").latency_s == 3.0
+    assert matched_detector(DetectorSettings(latency_s=3.0), 3.0, True).latency_s == 3.0
     assert capsys.readouterr().err == ""
 
 
