@@ -14,10 +14,49 @@ from pathlib import Path
 
 from data_schemas.errors import BppError
 from data_schemas.tasks import get_task
-from trainer.config import METHODS, PRESETS, make_config
+from trainer.config import PRESETS, TrainConfig, make_config
+from trainer.flags import Flag, add_config_flags, config_overrides
 
 EXIT_ERROR = 1
 EXIT_NONFINITE = 3
+
+
+#: The TrainConfig fields that are flags (help, type and choices come from the field).
+FLAGS = (
+    Flag("method", required=True),
+    Flag("steps"),
+    Flag("batch_size"),
+    Flag("latency_s", "--latency"),
+    Flag("cameras", metavar="TOPIC"),
+    Flag("image_size"),
+    Flag("chunk"),
+    Flag("lr"),
+    Flag("warmup_steps"),
+    Flag("seed"),
+    Flag("device"),
+    Flag("precision"),
+    Flag("log_every"),
+    Flag("ckpt_every"),
+    Flag("num_workers"),
+    Flag("episode_group"),
+    Flag("cache_dir"),
+    Flag("sidecar_dir", "--sidecars", metavar="DIR"),
+    Flag("prediction"),
+    Flag("global_cond"),
+    Flag("ptp_weight"),
+    Flag("val_fraction"),
+    Flag("history_window"),
+    Flag("encoder_init", "--init-encoder", metavar="RUN_DIR"),
+    Flag("freeze_encoder"),
+    Flag("history_horizon_s", "--history-horizon"),
+    Flag("history_stride_s", "--history-stride"),
+    # Model size overrides (tests and experiments).
+    Flag("backbone"),
+    Flag("encoder_width"),
+    Flag("d_model"),
+    Flag("n_layers", "--layers"),
+    Flag("n_heads", "--heads"),
+)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -32,99 +71,9 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--task", required=True, help="task name (see data_schemas.tasks)")
     p.add_argument("--task-file", type=Path, help="custom task TOML")
-    p.add_argument("--method", required=True, choices=METHODS)
     p.add_argument("--out", required=True, type=Path, metavar="RUN_DIR", help="run folder")
     p.add_argument("--preset", default="small", choices=sorted(PRESETS))
-    p.add_argument("--steps", type=int, help="total optimizer steps")
-    p.add_argument("--batch-size", type=int, help="global batch size")
-    p.add_argument(
-        "--latency",
-        type=float,
-        dest="latency_s",
-        help="keyframe latency Delta for bpp, seconds (default: 3 for data labeled by a "
-        "remote VLM, 0 when a local detector labeled it: the stub or a distilled detector)",
-    )
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR's last checkpoint")
-    p.add_argument(
-        "--cameras",
-        action="append",
-        metavar="TOPIC",
-        help="image topic to use (repeatable; default all)",
-    )
-    p.add_argument("--image-size", type=int, help="training resolution, px")
-    p.add_argument("--chunk", type=int, help="action chunk length")
-    p.add_argument("--lr", type=float, help="peak learning rate")
-    p.add_argument("--warmup-steps", type=int)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--device", help="auto, cpu, cuda, cuda:N")
-    p.add_argument("--precision", choices=["auto", "bf16", "fp32"])
-    p.add_argument("--log-every", type=int)
-    p.add_argument("--ckpt-every", type=int)
-    p.add_argument("--num-workers", type=int)
-    p.add_argument(
-        "--episode-group",
-        type=int,
-        help="draw samples in runs of N from one episode (shares keyframes; default 1)",
-    )
-    p.add_argument(
-        "--threads",
-        type=int,
-        help="CPU threads for torch (default: torch's choice; 1 is faster on a "
-        "machine shared with other jobs)",
-    )
-    p.add_argument("--cache-dir", help="frame cache folder (default RUN_DIR/../.bpp_frame_cache)")
-    p.add_argument(
-        "--sidecars",
-        dest="sidecar_dir",
-        metavar="DIR",
-        help="read sidecars from DIR, as written by `bpp-label --out DIR` (read-only datasets)",
-    )
-    p.add_argument(
-        "--prediction",
-        choices=["sample", "epsilon"],
-        help="what the denoiser predicts: the clean chunk (sample, default) or the noise",
-    )
-    p.add_argument(
-        "--global-cond",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="add the global conditioning vector to every action query (default on)",
-    )
-    p.add_argument("--ptp-weight", type=float, help="weight of PTP's past-action loss")
-    p.add_argument(
-        "--val-fraction",
-        type=float,
-        help="hold out this fraction of the episodes; metrics.jsonl gets their sampled "
-        "chunk error at each checkpoint (small preset: 0.05)",
-    )
-    p.add_argument(
-        "--history-window",
-        choices=["data", "paper"],
-        help="naive/ptp window when --history-horizon is unset: data (covers the episodes, "
-        "default) or paper (the task's table)",
-    )
-    p.add_argument(
-        "--init-encoder",
-        dest="encoder_init",
-        metavar="RUN_DIR",
-        help="initialise the image encoders from RUN_DIR's trained policy (same cameras, "
-        "backbone, width and image size)",
-    )
-    p.add_argument(
-        "--freeze-encoder",
-        action="store_true",
-        default=None,
-        help="keep the image encoders fixed (with --init-encoder: the paper's frozen-encoder "
-        "ablation)",
-    )
-    p.add_argument("--history-horizon", type=float, dest="history_horizon_s")
-    p.add_argument("--history-stride", type=float, dest="history_stride_s")
-    # Model size overrides (tests and experiments).
-    p.add_argument("--backbone", choices=["resnet10", "resnet18", "resnet34"])
-    p.add_argument("--encoder-width", type=int)
-    p.add_argument("--d-model", type=int)
-    p.add_argument("--layers", type=int, dest="n_layers")
-    p.add_argument("--heads", type=int, dest="n_heads")
     p.add_argument(
         "--stop-at",
         type=int,
@@ -132,6 +81,13 @@ def parser() -> argparse.ArgumentParser:
         help="stop and checkpoint after STEP steps; the LR schedule still follows "
         "--steps (continue with --resume)",
     )
+    p.add_argument(
+        "--threads",
+        type=int,
+        help="CPU threads for torch (default: torch's choice; 1 is faster on a "
+        "machine shared with other jobs)",
+    )
+    add_config_flags(p, TrainConfig, FLAGS)
     return p
 
 
@@ -140,54 +96,16 @@ def main(argv: list[str] | None = None) -> int:
     from trainer.checkpoint import NonFiniteError
     from trainer.loop import train
 
-    overrides = {
-        k: getattr(args, k)
-        for k in (
-            "steps",
-            "batch_size",
-            "latency_s",
-            "image_size",
-            "chunk",
-            "lr",
-            "warmup_steps",
-            "seed",
-            "device",
-            "precision",
-            "log_every",
-            "ckpt_every",
-            "num_workers",
-            "episode_group",
-            "cache_dir",
-            "sidecar_dir",
-            "history_horizon_s",
-            "history_stride_s",
-            "prediction",
-            "global_cond",
-            "ptp_weight",
-            "val_fraction",
-            "history_window",
-            "freeze_encoder",
-            "backbone",
-            "encoder_width",
-            "d_model",
-            "n_layers",
-            "n_heads",
-        )
-    }
+    overrides = config_overrides(args, FLAGS)
+    if args.encoder_init:  # the run is found again from any working directory
+        overrides["encoder_init"] = str(Path(args.encoder_init).resolve())
     if args.threads is not None:
         import torch
 
         torch.set_num_threads(max(1, args.threads))
     try:
         task = get_task(args.task, args.task_file)
-        cfg = make_config(
-            args.preset,
-            task=task.name,
-            method=args.method,
-            cameras=tuple(args.cameras) if args.cameras else None,
-            encoder_init=str(Path(args.encoder_init).resolve()) if args.encoder_init else None,
-            **overrides,
-        )
+        cfg = make_config(args.preset, task=task.name, **overrides)
         for name in ("steps", "batch_size", "image_size", "chunk", "log_every", "ckpt_every"):
             if getattr(cfg, name) < 1:
                 print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)

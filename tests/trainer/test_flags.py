@@ -1,0 +1,69 @@
+"""bpp-train's flags generated from TrainConfig (trainer/flags.py)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+
+import pytest
+
+from trainer.cli import parser
+from trainer.config import TrainConfig
+from trainer.flags import Flag, add_config_flags, config_overrides, field_docs
+
+
+def _actions() -> dict[str, argparse.Action]:
+    return {s: a for a in parser()._actions for s in a.option_strings}
+
+
+def test_the_design_flags_keep_their_names_and_dests() -> None:
+    acts = _actions()
+    dests = {
+        "--method": "method",
+        "--out": "out",
+        "--preset": "preset",
+        "--steps": "steps",
+        "--batch-size": "batch_size",
+        "--latency": "latency_s",
+        "--resume": "resume",
+        "--sidecars": "sidecar_dir",
+        "--init-encoder": "encoder_init",
+        "--layers": "n_layers",
+        "--heads": "n_heads",
+        "--history-horizon": "history_horizon_s",
+    }
+    assert {flag: acts[flag].dest for flag in dests} == dests
+
+
+def test_field_types_give_choices_switches_and_repeatable_flags() -> None:
+    acts = _actions()
+    assert list(acts["--method"].choices or ()) == ["current", "naive", "ptp", "bpp", "oracle"]
+    assert acts["--method"].required
+    assert list(acts["--backbone"].choices or ()) == ["resnet10", "resnet18", "resnet34"]
+    assert acts["--steps"].type is int and acts["--lr"].type is float
+    # A True default gets --no-...; a False default is a plain switch; neither overrides
+    # the preset unless given.
+    assert "--no-global-cond" in acts
+    assert "--no-freeze-encoder" not in acts
+    args = parser().parse_args(["ep", "--task", "t", "--method", "bpp", "--out", "r"])
+    assert args.global_cond is None and args.freeze_encoder is None and args.steps is None
+    args = parser().parse_args(
+        ["ep", "--task", "t", "--method", "bpp", "--out", "r", "--cameras", "/a", "--cameras", "/b"]
+    )
+    assert config_overrides(args, [Flag("cameras")]) == {"cameras": ("/a", "/b")}
+
+
+def test_help_is_the_field_doc() -> None:
+    docs = field_docs(TrainConfig)
+    assert _actions()["--steps"].help == docs["steps"] == "Training steps (optimizer updates)."
+    assert docs["latency_s"].startswith("Keyframe detection latency Delta for training, seconds")
+
+
+def test_a_field_type_without_a_flag_is_refused() -> None:
+    @dataclass(frozen=True)
+    class Cfg:
+        #: A mapping has no flag.
+        table: dict[str, int]
+
+    with pytest.raises(TypeError, match=r"Cfg\.table"):
+        add_config_flags(argparse.ArgumentParser(), Cfg, [Flag("table")])
