@@ -11,7 +11,6 @@ in the same process.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import shutil
 import sys
 import tempfile
@@ -21,8 +20,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_schemas.tasks import Task
-from labeler.cache import ResponseCache
-from labeler.engine import LabelConfig, Labeler
+from labeler.records import LabelConfig
+from labeler.run import RunPlan, run
 from labeler.vlm import BackendConfig, make_backend
 from tests.episode_factory import EpisodeSpec, write_episode
 from tests.fakes.vlm_servers import FakeGeminiServer, FakeOpenAIServer
@@ -33,8 +32,9 @@ EPISODE_S = 19.75  # 80 queries per episode at 4 Hz
 
 def run_once(paths: list[Path], backend: str, url: str, conc: int, tmp: Path) -> tuple[float, int]:
     task = Task(name="bench", prompt="Is a drawer open?", rate_hz=RATE_HZ)
-    b = make_backend(backend, BackendConfig(model="fake-vl", base_url=url, api_key="k"))
-    cache = ResponseCache(tmp / f"cache_{backend}_{conc}_{time.monotonic_ns()}.sqlite")
+    backend_cfg = BackendConfig(model="fake-vl", base_url=url, api_key="k")
+    b = make_backend(backend, backend_cfg)
+    cache = tmp / f"cache_{backend}_{conc}_{time.monotonic_ns()}.sqlite"
     cfg = LabelConfig(
         task=task,
         rate_hz=RATE_HZ,
@@ -43,19 +43,11 @@ def run_once(paths: list[Path], backend: str, url: str, conc: int, tmp: Path) ->
         out_dir=tmp / "out",
         episode_window=max(4, conc // 4),
     )
-
-    async def go() -> tuple[float, int]:
-        t0 = time.perf_counter()
-        results = await Labeler(cfg, b, cache).run([(p, p.parent) for p in paths])
-        dt = time.perf_counter() - t0
-        await b.aclose()
-        assert all(r.status == "labeled" for r in results), [r.message for r in results]
-        return dt, sum(r.queries for r in results)
-
-    try:
-        return asyncio.run(go())
-    finally:
-        cache.close()
+    plan = RunPlan(cfg, backend, backend_cfg, b, cache_path=cache, quiet=True)
+    outcome = run(plan, [(p, p.parent) for p in paths])
+    results = outcome.executed.results
+    assert all(r.status == "labeled" for r in results), [r.message for r in results]
+    return outcome.wall_s, sum(r.queries for r in results)
 
 
 def main() -> None:

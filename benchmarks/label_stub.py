@@ -10,7 +10,6 @@ read every message of every camera and decode every JPEG, then pick the sampled 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import shutil
 import sys
 import tempfile
@@ -28,7 +27,8 @@ from data_schemas.images import encode_jpeg, frame_from_msg
 from data_schemas.readers import open_episode
 from data_schemas.tasks import Task
 from data_schemas.writer import McapEpisodeWriter
-from labeler.engine import LabelConfig, Labeler
+from labeler.records import LabelConfig
+from labeler.run import RunPlan, run
 from labeler.vlm import BackendConfig, make_backend
 
 NS = 1_000_000_000
@@ -97,15 +97,17 @@ def ours(paths: list[Path], rate_hz: float) -> tuple[float, float, int, int]:
         rate_hz=rate_hz,
         cameras=("wrist",),
     )
-    backend = make_backend("stub", BackendConfig(stub_signal="drawer_open"))
+    backend_cfg = BackendConfig(stub_signal="drawer_open")
+    backend = make_backend("stub", backend_cfg)
     cfg = LabelConfig(task=task, rate_hz=rate_hz, concurrency=16, force=True)
     t0 = time.perf_counter()
     for p in paths:
         episode_sha256(p)
     hash_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    results = asyncio.run(Labeler(cfg, backend, None).run([(p, p.parent) for p in paths]))
-    dt = time.perf_counter() - t0
+    outcome = run(
+        RunPlan(cfg, "stub", backend_cfg, backend, quiet=True), [(p, p.parent) for p in paths]
+    )
+    results, dt = outcome.executed.results, outcome.wall_s
     assert all(r.status == "labeled" for r in results), [r.message for r in results]
     return dt, hash_s, sum(r.queries for r in results), sum(r.frames_fetched for r in results)
 

@@ -26,24 +26,23 @@ import random
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import TypeVar
 
 from data_schemas import sidecar as sc
-from data_schemas.errors import BppError, EpisodeError, SidecarConflict, SidecarError
+from data_schemas.errors import BppError, SidecarError
 from data_schemas.hashing import episode_sha256
 from data_schemas.readers import open_episode
-from data_schemas.tasks import Task
 from labeler.cache import CachedReply, ResponseCache, request_key
 from labeler.errors import CacheError, QuotaExhausted, RunStopped
-from labeler.executors.gate import Gate, LocalGate
-from labeler.guards import MIN_FREE_BYTES, cannot_connect, check_rate, os_error_line
+from labeler.executors.base import Gate
+from labeler.executors.gate import LocalGate
+from labeler.guards import cannot_connect, check_rate, check_writable, os_error_line
 from labeler.limits import backoff_s
 from labeler.parse import parse_answer
 from labeler.plan import EpisodePlan, plan_episode
 from labeler.quota import daily_quota_reason
-from labeler.schedule import rising_edges
+from labeler.records import EpisodeResult, LabelConfig, Status
 from labeler.vlm.base import (
     AuthError,
     RequestRejected,
@@ -52,60 +51,15 @@ from labeler.vlm.base import (
     VlmReply,
     VlmRequest,
 )
+from labeler.writing import write_sidecar
 
 log = logging.getLogger("bpp.labeler")
 
 T = TypeVar("T")
-Status = Literal["labeled", "incomplete", "skipped", "failed", "conflict"]
 #: Tokens an image of <= 384 px per side costs on Gemini-class models (PERF_NOTES.md).
 TOKENS_PER_IMAGE = 258
 #: Seconds between tries for the lease of an episode another run is labeling.
 LEASE_POLL_S = 0.2
-
-
-@dataclass(frozen=True)
-class LabelConfig:
-    """Run settings (the `bpp-label` flags, resolved)."""
-
-    task: Task
-    rate_hz: float
-    cameras: tuple[str, ...] = ()
-    concurrency: int = 8
-    rpm: float | None = None
-    timeout_s: float = 60.0
-    retries: int = 5
-    out_dir: Path | None = None
-    force: bool = False
-    dry_run: bool = False
-    max_image_side: int | None = None
-    #: How long a query keeps retrying 429 (rate limited) replies before giving up, s.
-    patience_s: float = 300.0
-    #: Re-asks with a stricter instruction after an unparseable reply.
-    reasks: int = 2
-    #: Episodes prepared or in flight at once (bounds memory).
-    episode_window: int = 4
-    seed: int = 0
-
-
-@dataclass
-class EpisodeResult:
-    """What happened to one episode; `message` is one line for the user."""
-
-    path: Path
-    status: Status
-    message: str = ""
-    queries: int = 0
-    new: int = 0
-    cached: int = 0
-    unknown: int = 0
-    keyframes: int = 0
-    tokens: int = 0
-    images: int = 0
-    frames_fetched: int = 0
-    est_tokens: int = 0
-    #: A forced relabel replaced a human review; the old file was kept at `backup`.
-    replaced_review: bool = False
-    backup: str = ""
 
 
 class _QueryFailed(Exception):
@@ -270,7 +224,7 @@ class Labeler:
         out_path = sc.sidecar_path(path, task.name, cfg.out_dir, root)
         if cfg.dry_run:
             return await self._label_leased(path, out_path)
-        self._check_writable(path, out_path)
+        check_writable(path, out_path, cfg.out_dir is not None)
         while not self.leases.try_acquire(out_path):  # another run is labeling it: wait
             if not self._told_waiting:
                 self._told_waiting = True
@@ -287,27 +241,6 @@ class Labeler:
             return await self._label_leased(path, out_path)
         finally:
             self.leases.release(out_path)
-
-    def _check_writable(self, path: Path, out_path: Path) -> None:
-        """Fail before any request when the sidecar's folder cannot be written."""
-        folder = out_path.parent
-        while not folder.exists() and folder != folder.parent:
-            folder = folder.parent
-        fix = "choose another --out" if self.cfg.out_dir is not None else "pass --out DIR"
-        if not folder.is_dir():
-            raise EpisodeError(f"{path}: cannot write its sidecar: {folder} is not a folder")
-        if not os.access(folder, os.W_OK | os.X_OK):
-            raise EpisodeError(
-                f"{path}: cannot write its sidecar: {folder} is read-only; {fix} to write "
-                "sidecars elsewhere"
-            )
-        with contextlib.suppress(OSError):
-            st = os.statvfs(folder)
-            if st.f_bavail * st.f_frsize < MIN_FREE_BYTES:
-                raise EpisodeError(
-                    f"{path}: cannot write its sidecar: the disk holding {folder} is full; "
-                    f"free space or {fix} on another disk"
-                )
 
     async def _label_leased(self, path: Path, out_path: Path) -> EpisodeResult:
         cfg = self.cfg
@@ -372,7 +305,9 @@ class Labeler:
         ):  # nothing was answered: leave no sidecar behind
             status: Status = "skipped" if self.interrupted else "failed"
             return EpisodeResult(path, status, f"{path}: not labeled: {self.stopped}")
-        return self._write(path, out_path, existing, plan, queries, detector, ep_ref, est)
+        return write_sidecar(
+            path, out_path, existing, plan, queries, detector, ep_ref, est, cfg.task, cfg.force
+        )
 
     def _dry_new(self, request: VlmRequest) -> bool:
         """Dry run: whether `request` would be sent (not cached, not identical to one before)."""
@@ -416,60 +351,6 @@ class Labeler:
                 episode, task, _episode_key(path, sha), cfg.rate_hz, cfg.cameras, cfg.max_image_side
             )
         return plan, detector, ep_ref
-
-    def _write(
-        self,
-        path: Path,
-        out_path: Path,
-        existing: sc.Sidecar | None,
-        plan: EpisodePlan,
-        queries: Sequence[sc.Query],
-        detector: sc.DetectorInfo,
-        ep_ref: sc.EpisodeRef,
-        est_tokens: int,
-    ) -> EpisodeResult:
-        task = self.cfg.task
-        edges = rising_edges([q.answer for q in queries], task.max_keyframes)
-        keyframes = tuple(sc.Keyframe(plan.times_ns[k], plan.steps[k], "vlm") for k in edges)
-        complete = all(q.answer != "unknown" for q in queries)
-        new = sc.Sidecar(
-            episode=ep_ref,
-            task=sc.TaskRef(task.name, task.prompt_sha256),
-            detector=detector,
-            queries=tuple(queries),
-            keyframes=keyframes,
-            complete=complete,
-            review=sc.Review(),
-        )
-        result = EpisodeResult(
-            path,
-            "labeled" if complete else "incomplete",
-            queries=len(queries),
-            new=sum(not q.cached for q in queries),
-            cached=sum(q.cached for q in queries),
-            unknown=sum(q.answer == "unknown" for q in queries),
-            keyframes=len(keyframes),
-            tokens=sum(q.tokens for q in queries if not q.cached),
-            images=plan.n_images,
-            frames_fetched=plan.frames_fetched,
-            est_tokens=est_tokens,
-        )
-        try:
-            if self.cfg.force:
-                ow = sc.overwrite_with(out_path, lambda cur: _relabeled(new, cur))
-                result.replaced_review = ow.replaced_review
-                result.backup = "" if ow.backup is None else str(ow.backup)
-            else:
-                sc.save(out_path, new, None if existing is None else existing.review.revision)
-        except SidecarConflict as e:
-            result.status = "conflict"
-            result.message = f"{e}; not overwritten, run again to relabel"
-            return result
-        if not complete:
-            result.message = (
-                f"{path}: {result.unknown} unanswered queries; run again to retry exactly those"
-            )
-        return result
 
     def _estimate_tokens(self, plan: EpisodePlan) -> int:
         prompt = len(self.cfg.task.full_prompt) // 4 + 8
@@ -688,22 +569,3 @@ class Labeler:
                 return e
             except RequestRejected as e:
                 raise _QueryFailed(f"rejected: {e}") from None
-
-
-def _relabeled(new: sc.Sidecar, current: sc.Sidecar | None) -> sc.Sidecar:
-    """`new` with the review history of the sidecar on disk kept (a forced relabel).
-
-    The reviewed keyframes it replaces are listed in the history (op "relabel_dropped",
-    with their step and time), so they can be restored from the file itself; the whole
-    replaced file is also kept beside it (`sidecar.overwrite_with`).
-    """
-    if current is None or not current.human_reviewed:
-        return new
-    stamp = datetime.now(UTC).isoformat(timespec="seconds")
-    rev = current.review.revision + 1
-    history = (
-        *current.review.history,
-        *(sc.Edit("relabel_dropped", k.step, k.t_ns, stamp, rev) for k in current.keyframes),
-        sc.Edit("relabel", -1, 0, stamp, rev),
-    )
-    return dataclasses.replace(new, review=sc.Review("unreviewed", 0, history))

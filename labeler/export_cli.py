@@ -25,17 +25,19 @@ from pathlib import Path
 from data_schemas import sidecar as sc
 from data_schemas.errors import BppError
 from data_schemas.hashing import episode_sha256
-from data_schemas.readers import find_episodes
+from data_schemas.readers import discover_items
 from data_schemas.readers import lerobot_meta as lrmeta
 from data_schemas.tasks import get_task
 from labeler.export import LabeledEpisode, export_lerobot, export_mcap
+from labeler.report import usage_error
 
+PROG = "bpp-label export"
 _SUFFIXES = (".mcap", ".bag", ".hdf5")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="bpp-label export",
+        prog=PROG,
         description="Write keyframes from sidecars into LeRobot dataset copies (a per-frame "
         "column) or MCAP copies (a /bpp/keyframes channel and metadata).",
     )
@@ -48,11 +50,6 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, default=None, metavar="SIDECAR_DIR", help="where the sidecars are"
     )
     return p
-
-
-def _usage(msg: str) -> int:
-    print(f"bpp-label export: error: {msg}", file=sys.stderr)
-    return 2
 
 
 def _sidecar(ep: Path, task: str, out: Path | None, root: Path) -> tuple[sc.Sidecar | None, str]:
@@ -69,11 +66,11 @@ def _sidecar(ep: Path, task: str, out: Path | None, root: Path) -> tuple[sc.Side
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     if not args.task and not args.task_file:
-        return _usage("--task is required (or --task-file)")
+        return usage_error(PROG, "--task is required (or --task-file)")
     try:
         task = get_task(args.task, args.task_file).name
     except BppError as e:
-        return _usage(str(e))
+        return usage_error(PROG, str(e))
     problems = 0
     written = 0
 
@@ -83,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {msg}", file=sys.stderr)
 
     # Roots as `bpp-label` used them: the folder PATH an episode was found under.
-    found = find_episodes(args.paths)
+    found = discover_items(args.paths)
     items: list[tuple[Path, Path]] = list(found.episodes)
     for msg in found.problems:
         report(msg)

@@ -8,19 +8,23 @@ and the engine call them at their edges.
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import errno
 import math
 import os
 import socket
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlsplit
 
 from data_schemas import sidecar as sc
 from data_schemas.episode import Episode
 from data_schemas.errors import EpisodeError
 from labeler.vlm.base import RetryableError
+
+if TYPE_CHECKING:
+    from labeler.flags import LabelFlags
 
 #: A query rate may exceed the fastest selected camera's mean frame rate by this factor
 #: (frame-time jitter); beyond it every query would repeat the previous one's frames.
@@ -50,6 +54,29 @@ def os_error_line(path: Path, e: OSError) -> str:
         else "check its permissions",
     }.get(e.errno or 0)
     return f"{path}: {what}{where}" + (f"; {hint}" if hint else "")
+
+
+def check_writable(path: Path, out_path: Path, out_dir_given: bool) -> None:
+    """Fail before any request when the sidecar's folder cannot be written: raises
+    `EpisodeError` naming the fix (`out_dir_given`: the sidecars go under `--out`)."""
+    folder = out_path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    fix = "choose another --out" if out_dir_given else "pass --out DIR"
+    if not folder.is_dir():
+        raise EpisodeError(f"{path}: cannot write its sidecar: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise EpisodeError(
+            f"{path}: cannot write its sidecar: {folder} is read-only; {fix} to write "
+            "sidecars elsewhere"
+        )
+    with contextlib.suppress(OSError):
+        st = os.statvfs(folder)
+        if st.f_bavail * st.f_frsize < MIN_FREE_BYTES:
+            raise EpisodeError(
+                f"{path}: cannot write its sidecar: the disk holding {folder} is full; "
+                f"free space or {fix} on another disk"
+            )
 
 
 def cannot_connect(e: RetryableError) -> bool:
@@ -111,40 +138,60 @@ def dangling_episode_links(root: Path) -> list[str]:
     return out
 
 
-def check_flags(args: argparse.Namespace) -> str | None:
+def check_flags(f: LabelFlags) -> str | None:
     """The first flag value that cannot work, as a message naming the fix; None if all can.
 
     Checked before anything is read or sent, so a typo never costs a request.
     """
-    for name, v in (("--concurrency", args.concurrency), ("--retries", args.retries + 1)):
+    for name, v in (("--concurrency", f.concurrency), ("--retries", f.retries + 1)):
         if v < 1:
             return f"{name} must be positive"
-    if args.rate is not None and not (finite(args.rate) and args.rate > 0):
-        return f"--rate {args.rate}: must be positive (queries per second)"
-    if args.rpm is not None and not (finite(args.rpm) and args.rpm >= 1):
+    if f.rate is not None and not (finite(f.rate) and f.rate > 0):
+        return f"--rate {f.rate}: must be positive (queries per second)"
+    if f.rpm is not None and not (finite(f.rpm) and f.rpm >= 1):
         return (
-            f"--rpm {args.rpm}: must be at least 1 request per minute (leave it out for no "
+            f"--rpm {f.rpm}: must be at least 1 request per minute (leave it out for no "
             "limit; --rpd N caps requests per day)"
         )
-    if not (finite(args.timeout) and args.timeout > 0):
-        return f"--timeout {args.timeout}: must be positive (seconds)"
-    if not (finite(args.poll_interval) and args.poll_interval > 0):
-        return f"--poll-interval {args.poll_interval}: must be positive (seconds)"
-    if args.max_image_side is not None and args.max_image_side < 16:
-        return f"--max-image-side {args.max_image_side}: must be at least 16 pixels"
-    for name, v in (("--stub-fpr", args.stub_fpr), ("--stub-fnr", args.stub_fnr)):
-        if not (finite(v) and 0.0 <= v <= 1.0):
-            return f"{name} {v}: must be a probability between 0 and 1"
-    if not (finite(args.stub_latency) and args.stub_latency >= 0):
-        return f"--stub-latency {args.stub_latency}: must be a non-negative number of seconds"
-    if args.out is not None and not args.dry_run:
-        folder = args.out
+    if not (finite(f.timeout) and f.timeout > 0):
+        return f"--timeout {f.timeout}: must be positive (seconds)"
+    if not (finite(f.poll_interval) and f.poll_interval > 0):
+        return f"--poll-interval {f.poll_interval}: must be positive (seconds)"
+    if f.max_image_side is not None and f.max_image_side < 16:
+        return f"--max-image-side {f.max_image_side}: must be at least 16 pixels"
+    for name, p in (("--stub-fpr", f.stub_fpr), ("--stub-fnr", f.stub_fnr)):
+        if not (finite(p) and 0.0 <= p <= 1.0):
+            return f"{name} {p}: must be a probability between 0 and 1"
+    if not (finite(f.stub_latency) and f.stub_latency >= 0):
+        return f"--stub-latency {f.stub_latency}: must be a non-negative number of seconds"
+    if f.out is not None and not f.dry_run:
+        folder = f.out
         while not folder.exists() and folder != folder.parent:
             folder = folder.parent
         if not folder.is_dir():
-            return f"--out {args.out}: {folder} is a file, not a folder; pass a folder"
+            return f"--out {f.out}: {folder} is a file, not a folder; pass a folder"
         if not os.access(folder, os.W_OK | os.X_OK):
-            return f"--out {args.out}: {folder} is read-only; pass a folder you can write"
+            return f"--out {f.out}: {folder} is read-only; pass a folder you can write"
+    return _cost_and_scale_flags(f)
+
+
+def _cost_and_scale_flags(f: LabelFlags) -> str | None:
+    """The cost flags' and the quota/batch flags' problem, if any."""
+    for name, price in (("--price-in", f.price_in), ("--price-out", f.price_out)):
+        if price is not None and not (finite(price) and price >= 0):
+            return f"{name} {price}: must be a non-negative price in USD per million tokens"
+    if f.batch and (f.media_resolution or f.reasoning_effort):
+        # batch jobs build their own requests
+        return (
+            "--media-resolution and --reasoning-effort are not applied to --batch jobs yet; "
+            "drop them or label without --batch"
+        )
+    if f.spread_days and f.rpd is None:
+        return "--spread-days needs --rpd N"
+    if f.rpd is not None and f.rpd < 1:
+        return "--rpd must be positive"
+    if f.batch and f.vlm not in ("gemini", "openai"):
+        return "--batch needs --vlm gemini or --vlm openai"
     return None
 
 

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import sys
 import unicodedata
 from collections.abc import Sequence
 from pathlib import Path
 
 from data_schemas.placement import display_name
-from labeler.engine import EpisodeResult
+from labeler.records import EpisodeResult
 
 
 def printable(text: str) -> str:
@@ -113,3 +114,9 @@ def summary(
             "review.history (op relabel_dropped)"
         )
     return "\n".join(lines)
+
+
+def usage_error(prog: str, msg: str) -> int:
+    """Print `msg` as `prog`'s usage error (one line on stderr); returns the exit status 2."""
+    print(f"{prog}: error: {printable(msg)}", file=sys.stderr)
+    return 2

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Literal
 
 from data_schemas.errors import BppError, SidecarError
-from data_schemas.readers import find_episodes
+from data_schemas.readers import discover_items
 from data_schemas.sidecar import Sidecar, load, sidecar_path
 
 log = logging.getLogger(__name__)
@@ -90,7 +90,7 @@ class Catalog:
             else real_root.parent
         )
         self.bases.append(base)
-        found = find_episodes([real_root])
+        found = discover_items([real_root])
         for msg in found.problems:  # one line per folder that is not a dataset; go on
             self.skipped.append(msg)
             log.warning("%s", msg)

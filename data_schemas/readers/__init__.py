@@ -114,7 +114,7 @@ class Found:
         return [ep for ep, _ in self.episodes]
 
 
-def find_episodes(paths: Iterable[Path]) -> Found:
+def discover_items(paths: Iterable[Path]) -> Found:
     """Episodes named by `paths`: each is an episode or a folder searched recursively.
 
     Files inside a ROS 2 bag folder belong to that bag and are not listed on their own. A
@@ -140,7 +140,7 @@ def find_episodes(paths: Iterable[Path]) -> Found:
 
 
 def discover(paths: Iterable[Path], on_problem: Callable[[str], None] | None = None) -> list[Path]:
-    """Episode paths named by `paths` (see `find_episodes`).
+    """Episode paths named by `paths` (see `discover_items`).
 
     Raises `EpisodeError` for a path given that cannot be searched (it does not exist, or
     is neither an episode nor a folder). A folder found inside one that cannot be searched

@@ -25,10 +25,10 @@ from labeler.batch.base import BatchProvider
 from labeler.batch.providers import make_provider
 from labeler.batch.state import BatchState, JobRecord, keys_digest, state_path
 from labeler.cache import CachedReply, ResponseCache, request_key
-from labeler.engine import LabelConfig
 from labeler.errors import BatchApiError
 from labeler.parse import parse_answer
 from labeler.plan import plan_episode
+from labeler.records import LabelConfig
 from labeler.vlm import BackendConfig
 from labeler.vlm.base import VlmBackend, VlmReply, VlmRequest
 

@@ -1,9 +1,9 @@
 """The gate every VLM request passes: one in-flight limit, one rate limit, one daily quota.
 
-The engine asks its gate for a slot around each request attempt. `LocalGate` holds the
-budget in this process (an asyncio semaphore, a `RateLimiter` and an optional
-`labeler.quota.DailyQuota`); the Ray executor plugs in a gate that borrows slots from one
-actor, so every worker of a cluster draws on the same budget.
+The engine asks its gate (`labeler.executors.base.Gate`) for a slot around each request
+attempt. `LocalGate` holds the budget in this process (an asyncio semaphore, a
+`RateLimiter` and an optional `labeler.quota.DailyQuota`); the Ray executor plugs in a gate
+that borrows slots from one actor, so every worker of a cluster draws on the same budget.
 """
 
 from __future__ import annotations
@@ -11,18 +11,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import AsyncIterator
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING
 
 from labeler.limits import RateLimiter
 
 if TYPE_CHECKING:
     from labeler.quota import DailyQuota
-
-
-class Gate(Protocol):
-    """Hands out request slots. `slot()` raises `labeler.quota.QuotaExhausted` at the quota."""
-
-    def slot(self) -> contextlib.AbstractAsyncContextManager[None]: ...
 
 
 class LocalGate:

@@ -20,7 +20,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from labeler.engine import EpisodeResult, LabelConfig, Labeler
+from labeler.engine import Labeler
+from labeler.errors import RunStopped
+from labeler.executors.base import Executed, ExecutorJob, Items
+from labeler.records import EpisodeResult, LabelConfig
+from labeler.report import printable
 from labeler.vlm import BackendConfig
 
 #: Seconds a lease may stay out past the request timeout before the gate takes it back.
@@ -113,7 +117,6 @@ def run_ray(
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from labeler.errors import RunStopped
     from labeler.executors.ray_gate import gate_actor_class
 
     if not ray.is_initialized():
@@ -173,3 +176,25 @@ def run_ray(
         counters["lent"],
         counters["max_out"],
     )
+
+
+def execute(job: ExecutorJob, items: Items) -> Executed:
+    """The `labeler.executors.base.Executor` over Ray: `run_ray` with the job's settings and
+    quota; the driver's backend is closed at the end."""
+    quota = job.quota
+    spec = RayRunSpec(job.cfg, job.vlm, job.backend_cfg, job.cache_path, job.cache_only)
+    try:
+        out = run_ray(
+            spec,
+            items,
+            address=job.ray_address,
+            rpd=quota.limit if quota is not None else None,
+            quota_path=quota.path if quota is not None else None,
+            quota_scope=quota.scope if quota is not None else "",
+            spread_days=job.spread_days,
+        )
+    except RunStopped as e:
+        return Executed(fatal=f"error: run stopped: {printable(str(e))}")
+    finally:
+        asyncio.run(job.backend.aclose())
+    return Executed(tuple(out.results), out.requests, out.retries, stopped=out.stopped)

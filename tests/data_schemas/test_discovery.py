@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from data_schemas.errors import EpisodeError
-from data_schemas.readers import _plugins, discover, find_episodes
+from data_schemas.readers import _plugins, discover, discover_items
 from labeler.cli import main as label_main
 from tests.episode_factory import EpisodeSpec, write_episode
 from tests.formats_factory import LeRobotSpec, write_lerobot
@@ -38,7 +38,7 @@ def mixed(tmp_path: Path) -> Path:
 
 
 def test_a_folder_that_is_not_a_dataset_is_one_line_and_discovery_goes_on(mixed: Path) -> None:
-    found = find_episodes([mixed])
+    found = discover_items([mixed])
     assert [ep.relative_to(mixed).as_posix() for ep in found.paths] == [
         "ds/episode_000000",
         "ep_a.mcap",
@@ -58,7 +58,7 @@ def test_nested_problems_go_to_the_callback_and_a_missing_path_still_raises(mixe
     assert len(seen) == 3
     with pytest.raises(EpisodeError, match="no such file"):
         discover([mixed / "nope"])
-    found = find_episodes([mixed / "nope", mixed / "ep_a.mcap"])
+    found = discover_items([mixed / "nope", mixed / "ep_a.mcap"])
     assert found.paths == [mixed / "ep_a.mcap"] and "no such file" in found.problems[0]
 
 
@@ -87,7 +87,7 @@ def test_bpp_label_and_bpp_view_label_the_valid_episodes_beside_a_bad_info_json(
 
 
 def test_an_episode_named_twice_is_listed_once(mixed: Path) -> None:
-    found = find_episodes([mixed / "ep_a.mcap", mixed, mixed / "ep_a.mcap"])
+    found = discover_items([mixed / "ep_a.mcap", mixed, mixed / "ep_a.mcap"])
     assert [ep.name for ep in found.paths].count("ep_a.mcap") == 1
     assert found.episodes[0] == (mixed / "ep_a.mcap", mixed)
 
@@ -117,7 +117,7 @@ def test_a_lerobot_clone_without_lfs_data_says_git_lfs_pull(tmp_path: Path) -> N
     v2 = write_lerobot(tmp_path / "v2", LeRobotSpec(version="v2.1", episodes=1, duration_s=1.0))
     for f in (v2 / "videos").rglob("*.mp4"):
         f.write_text(POINTER)
-    found = find_episodes([tmp_path])
+    found = discover_items([tmp_path])
     assert found.paths == [v2 / "episode_000000"]
     (line,) = found.problems
     assert "git lfs pull" in line and str(v3 / "meta" / "episodes") in line

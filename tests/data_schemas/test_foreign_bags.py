@@ -17,7 +17,7 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
 from data_schemas.errors import EpisodeError
-from data_schemas.readers import find_episodes, open_episode
+from data_schemas.readers import discover_items, open_episode
 from data_schemas.readers.rosbag2_folder import Bag2FolderReader
 from labeler.cli import main as label_main
 from tests.data_schemas import foreign as F
@@ -79,7 +79,7 @@ def test_jazzy_service_event_topics_do_not_sink_the_bag(
 
 def test_split_recording_without_metadata_is_named_with_the_fix(tmp_path: Path) -> None:
     folder = _copy("split_mcap_no_metadata", tmp_path)
-    found = find_episodes([tmp_path])
+    found = discover_items([tmp_path])
     assert len(found.episodes) == 3
     (line,) = found.problems
     assert str(folder) in line and "split in 3 files" in line
@@ -106,7 +106,7 @@ def test_sqlite3_files_without_metadata_yaml_are_one_line_with_the_fix(tmp_path:
         t = 2 * NS
         assert ep.frames(F.CAMS[1], [t])[t].data == F.jpeg(t, 1)
     (bag / "metadata.yaml").unlink()
-    found = find_episodes([tmp_path])
+    found = discover_items([tmp_path])
     assert found.episodes == ()
     (line,) = found.problems
     assert str(bag) in line and "without metadata.yaml" in line

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from data_schemas import sidecar as sc
 from data_schemas.tasks import get_task
-from labeler.engine import EpisodeResult, LabelConfig, Labeler
+from labeler.engine import Labeler
+from labeler.records import EpisodeResult, LabelConfig
 from labeler.vlm import BackendConfig, make_backend
 from tests.episode_factory import EpisodeSpec, Format, episode_path, write_episode
 

@@ -17,8 +17,9 @@ from data_schemas import sidecar as sc
 from data_schemas.tasks import get_task
 from labeler.cache import ResponseCache
 from labeler.cli import main
-from labeler.engine import LabelConfig, Labeler
+from labeler.engine import Labeler
 from labeler.errors import CacheError
+from labeler.records import LabelConfig
 from labeler.vlm import BackendConfig, make_backend
 from tests.fakes.vlm_servers import FakeOpenAIServer
 from tests.reliability.helpers import TASK, answered, fill, make_eps, openai_args, tmpfs

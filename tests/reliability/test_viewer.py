@@ -38,7 +38,8 @@ def labeler_worker(episode: str) -> None:
     changes the detector params, so every run relabels) and print one JSON line with the
     result and the revisions it loaded and wrote."""
     from data_schemas.tasks import get_task
-    from labeler.engine import LabelConfig, Labeler
+    from labeler.engine import Labeler
+    from labeler.records import LabelConfig
     from labeler.vlm import BackendConfig, make_backend
 
     task = get_task(TASK)

@@ -1,0 +1,98 @@
+"""`--executor local` (the default): the engine in this process, one asyncio loop, a
+progress bar on a terminal, and SIGINT/SIGTERM as a clean stop."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import sys
+from collections.abc import Iterator
+
+from labeler.engine import Labeler
+from labeler.errors import RunStopped
+from labeler.executors.base import Executed, ExecutorJob, Items
+from labeler.executors.gate import LocalGate
+from labeler.records import EpisodeResult
+from labeler.report import printable
+
+
+def execute(job: ExecutorJob, items: Items) -> Executed:
+    """Label `items` here; the backend is closed at the end (the cache is the caller's)."""
+    return asyncio.run(_execute(job, items))
+
+
+async def _execute(job: ExecutorJob, items: Items) -> Executed:
+    from tqdm import tqdm
+
+    cfg = job.cfg
+    bar = tqdm(
+        total=0,
+        unit="query",
+        disable=job.quiet or not sys.stderr.isatty(),
+        file=sys.stderr,
+        dynamic_ncols=True,
+        desc=f"{cfg.task.name}",
+    )
+
+    def planned(n: int) -> None:
+        bar.total = (bar.total or 0) + n
+        bar.refresh()
+
+    gate = LocalGate(cfg.concurrency, cfg.rpm, job.quota)
+    labeler = Labeler(
+        cfg, job.backend, job.cache, on_query=bar.update, on_planned=planned, gate=gate
+    )
+    results: list[EpisodeResult] = []
+    got: list[int] = []  # the signal that interrupted the run
+    with _signals_stop(labeler, got):
+        try:
+            results = await labeler.run(items)
+        except RunStopped as e:
+            return Executed(fatal=f"error: run stopped: {printable(str(e))}")
+        except asyncio.CancelledError:  # a second signal: stop at once
+            if not got:
+                raise
+        finally:
+            bar.close()
+            await job.backend.aclose()
+    return Executed(
+        tuple(results),
+        labeler.stats.requests,
+        labeler.stats.retries,
+        stopped=labeler.stopped,
+        server_unreachable=labeler.server_unreachable,
+        interrupted=got[0] if got else None,
+    )
+
+
+@contextlib.contextmanager
+def _signals_stop(labeler: Labeler, got: list[int]) -> Iterator[None]:
+    """SIGINT/SIGTERM stop `labeler` (nothing more is sent, what was answered is written);
+    a second one cancels the run at once. The signal number is appended to `got`. The
+    SIGTERM handler in place before (the CLI's) is put back after."""
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    previous_term = signal.getsignal(signal.SIGTERM)
+
+    def on_signal(signum: int) -> None:
+        if not got:
+            got.append(signum)
+            labeler.stop(f"interrupted by {signal.Signals(signum).name}", interrupted=True)
+        elif task is not None:
+            task.cancel()
+
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, on_signal, sig)
+            installed.append(sig)
+        except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
+            pass
+    try:
+        yield
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+        if signal.SIGTERM in installed and previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)

@@ -1,0 +1,94 @@
+"""What an episode's answers become: its sidecar (keyframes from the rising edges, complete or
+not) and, on a forced relabel, the review history of the file it replaces."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+
+from data_schemas import sidecar as sc
+from data_schemas.errors import SidecarConflict
+from data_schemas.tasks import Task
+from labeler.plan import EpisodePlan
+from labeler.records import EpisodeResult
+from labeler.schedule import rising_edges
+
+
+def write_sidecar(
+    path: Path,
+    out_path: Path,
+    existing: sc.Sidecar | None,
+    plan: EpisodePlan,
+    queries: Sequence[sc.Query],
+    detector: sc.DetectorInfo,
+    ep_ref: sc.EpisodeRef,
+    est_tokens: int,
+    task: Task,
+    force: bool,
+) -> EpisodeResult:
+    """Write the sidecar of `queries` (answers in query order) at `out_path` and say what
+    happened: keyframes are the rising edges of the answers, the sidecar is complete when
+    none is unknown. A forced relabel replaces the file on disk (its review history kept);
+    otherwise the save is compare-and-swap on the revision of `existing`."""
+    edges = rising_edges([q.answer for q in queries], task.max_keyframes)
+    keyframes = tuple(sc.Keyframe(plan.times_ns[k], plan.steps[k], "vlm") for k in edges)
+    complete = all(q.answer != "unknown" for q in queries)
+    new = sc.Sidecar(
+        episode=ep_ref,
+        task=sc.TaskRef(task.name, task.prompt_sha256),
+        detector=detector,
+        queries=tuple(queries),
+        keyframes=keyframes,
+        complete=complete,
+        review=sc.Review(),
+    )
+    result = EpisodeResult(
+        path,
+        "labeled" if complete else "incomplete",
+        queries=len(queries),
+        new=sum(not q.cached for q in queries),
+        cached=sum(q.cached for q in queries),
+        unknown=sum(q.answer == "unknown" for q in queries),
+        keyframes=len(keyframes),
+        tokens=sum(q.tokens for q in queries if not q.cached),
+        images=plan.n_images,
+        frames_fetched=plan.frames_fetched,
+        est_tokens=est_tokens,
+    )
+    try:
+        if force:
+            ow = sc.overwrite_with(out_path, lambda cur: _relabeled(new, cur))
+            result.replaced_review = ow.replaced_review
+            result.backup = "" if ow.backup is None else str(ow.backup)
+        else:
+            sc.save(out_path, new, None if existing is None else existing.review.revision)
+    except SidecarConflict as e:
+        result.status = "conflict"
+        result.message = f"{e}; not overwritten, run again to relabel"
+        return result
+    if not complete:
+        result.message = (
+            f"{path}: {result.unknown} unanswered queries; run again to retry exactly those"
+        )
+    return result
+
+
+def _relabeled(new: sc.Sidecar, current: sc.Sidecar | None) -> sc.Sidecar:
+    """`new` with the review history of the sidecar on disk kept (a forced relabel).
+
+    The reviewed keyframes it replaces are listed in the history (op "relabel_dropped",
+    with their step and time), so they can be restored from the file itself; the whole
+    replaced file is also kept beside it (`sidecar.overwrite_with`).
+    """
+    if current is None or not current.human_reviewed:
+        return new
+    stamp = datetime.now(UTC).isoformat(timespec="seconds")
+    rev = current.review.revision + 1
+    history = (
+        *current.review.history,
+        *(sc.Edit("relabel_dropped", k.step, k.t_ns, stamp, rev) for k in current.keyframes),
+        sc.Edit("relabel", -1, 0, stamp, rev),
+    )
+    return dataclasses.replace(new, review=sc.Review("unreviewed", 0, history))
