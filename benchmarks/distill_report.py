@@ -78,7 +78,7 @@ def score_variant(
     return scoring.overall(counts), 1000.0 * wall / max(1, n_queries)
 
 
-def main() -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     ap.add_argument("--episodes", type=int, default=10)
@@ -96,63 +96,18 @@ def main() -> int:
     ap.add_argument("--eval-episodes", type=int, default=2)
     ap.add_argument("--reuse", action="store_true", help="keep detectors already trained in --work")
     ap.add_argument("--eval-max-steps", type=int, help="control steps per eval episode")
-    args = ap.parse_args()
+    return ap
+
+
+def main() -> int:
+    args = _parser().parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(1)
     rows: list[Row] = []
     training: dict[str, dict[str, Any]] = {}
     for name in args.tasks:
-        task = get_task(name)
-        eps = args.work / name / "eps"
-        record(name, eps, args.episodes, args.image_size)
-        if label_main([str(eps), "--task", name, "-q", "--no-cache"]) != 0:
-            sys.exit(f"stub labeling of {name} failed")
-        items = [(p, eps) for p in discover([eps])]
-        det_dir = args.work / name / "detector"
-        cfg = DistillConfig(steps=args.steps, image_size=args.image_size, val_fraction=0.3)
-        if args.reuse and (det_dir / CONFIG).exists():
-            res = reused(det_dir, eps)
-        else:
-            res = distill(items, task, det_dir, cfg, log=lambda s: print(f"  {s}"))
-        # The same distillation from a noisy teacher (the noisy stub's labels, written to
-        # a separate folder): does the student inherit the teacher's errors?
-        noisy_labels = args.work / name / "noisy_labels"
-        noisy_argv = [str(eps), "--task", name, "-q", "--no-cache", "--out", str(noisy_labels)]
-        noisy_argv += ["--stub-fpr", str(NOISE[0]), "--stub-fnr", str(NOISE[1])]
-        if label_main(noisy_argv) != 0:
-            sys.exit(f"noisy stub labeling of {name} failed")
-        noisy_dir = args.work / name / "detector_noisy"
-        if args.reuse and (noisy_dir / CONFIG).exists():
-            res_n = reused(noisy_dir, eps)
-        else:
-            res_n = distill(items, task, noisy_dir, cfg, noisy_labels, log=lambda s: None)
-        assert {r.path.name for r in res_n.val} == {r.path.name for r in res.val}
-        held = {p.name for p in (r.path for r in res.val)}
-        val_items = [(p, r) for p, r in items if p.name in held]
-        training[name] = {
-            "train_episodes": res.train_episodes,
-            "held_out": res.val_episodes,
-            "train_queries": res.train_queries,
-            "train_s": res.spec.training["train_s"],
-            "ms_model": res.ms_per_query,
-        }
-        variants = [
-            ("stub (ground truth)", Variant("stub", task, "stub")),
-            (
-                "noisy stub 5%/10%",
-                Variant("noisy", task, "stub", stub_fpr=NOISE[0], stub_fnr=NOISE[1]),
-            ),
-            ("distilled (stub teacher)", Variant("det", task, "detector", model=str(det_dir))),
-            (
-                "distilled (noisy teacher)",
-                Variant("det_n", task, "detector", model=str(noisy_dir)),
-            ),
-        ]
-        with tempfile.TemporaryDirectory() as tmp:
-            for k, (label, v) in enumerate(variants):
-                sc_, ms = score_variant(name, v, val_items, Path(tmp), f"v{k}")
-                rows.append(Row(name, label, sc_, ms, len(val_items)))
-                print(f"{name:22s} {label:20s} F1 {sc_.f1:.2f}  {ms:.2f} ms/query")
+        task_rows, training[name] = report_task(name, args)
+        rows += task_rows
     loop: list[dict[str, Any]] = []
     if args.eval_run is not None:
         loop = closed_loop(args.eval_run, args, training)
@@ -175,6 +130,65 @@ def main() -> int:
         )
     )
     return 0
+
+
+def report_task(name: str, args: argparse.Namespace) -> tuple[list[Row], dict[str, Any]]:
+    """Record and stub-label `name`'s demos, distill a detector from the stub and one from
+    a noisy stub, and score the four labelers on the held-out episodes: (rows, training
+    summary)."""
+    task = get_task(name)
+    eps = args.work / name / "eps"
+    record(name, eps, args.episodes, args.image_size)
+    if label_main([str(eps), "--task", name, "-q", "--no-cache"]) != 0:
+        sys.exit(f"stub labeling of {name} failed")
+    items = [(p, eps) for p in discover([eps])]
+    det_dir = args.work / name / "detector"
+    cfg = DistillConfig(steps=args.steps, image_size=args.image_size, val_fraction=0.3)
+    if args.reuse and (det_dir / CONFIG).exists():
+        res = reused(det_dir, eps)
+    else:
+        res = distill(items, task, det_dir, cfg, log=lambda s: print(f"  {s}"))
+    # The same distillation from a noisy teacher (the noisy stub's labels, written to
+    # a separate folder): does the student inherit the teacher's errors?
+    noisy_labels = args.work / name / "noisy_labels"
+    noisy_argv = [str(eps), "--task", name, "-q", "--no-cache", "--out", str(noisy_labels)]
+    noisy_argv += ["--stub-fpr", str(NOISE[0]), "--stub-fnr", str(NOISE[1])]
+    if label_main(noisy_argv) != 0:
+        sys.exit(f"noisy stub labeling of {name} failed")
+    noisy_dir = args.work / name / "detector_noisy"
+    if args.reuse and (noisy_dir / CONFIG).exists():
+        res_n = reused(noisy_dir, eps)
+    else:
+        res_n = distill(items, task, noisy_dir, cfg, noisy_labels, log=lambda s: None)
+    assert {r.path.name for r in res_n.val} == {r.path.name for r in res.val}
+    held = {p.name for p in (r.path for r in res.val)}
+    val_items = [(p, r) for p, r in items if p.name in held]
+    training = {
+        "train_episodes": res.train_episodes,
+        "held_out": res.val_episodes,
+        "train_queries": res.train_queries,
+        "train_s": res.spec.training["train_s"],
+        "ms_model": res.ms_per_query,
+    }
+    variants = [
+        ("stub (ground truth)", Variant("stub", task, "stub")),
+        (
+            "noisy stub 5%/10%",
+            Variant("noisy", task, "stub", stub_fpr=NOISE[0], stub_fnr=NOISE[1]),
+        ),
+        ("distilled (stub teacher)", Variant("det", task, "detector", model=str(det_dir))),
+        (
+            "distilled (noisy teacher)",
+            Variant("det_n", task, "detector", model=str(noisy_dir)),
+        ),
+    ]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, (label, v) in enumerate(variants):
+            sc_, ms = score_variant(name, v, val_items, Path(tmp), f"v{k}")
+            rows.append(Row(name, label, sc_, ms, len(val_items)))
+            print(f"{name:22s} {label:20s} F1 {sc_.f1:.2f}  {ms:.2f} ms/query")
+    return rows, training
 
 
 def reused(det_dir: Path, eps: Path) -> DistillResult:

@@ -17,7 +17,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,11 @@ from data_schemas.files import atomic_write
 from data_schemas.tasks import Task, get_task
 from trainer.detector import DetectorSettings, make_detector
 from trainer.rollout import EpisodeResult, RolloutConfig, run_episode
+
+if TYPE_CHECKING:
+    from sim.env import SimEnv
+    from trainer.detector import Detector
+    from trainer.policy import LoadedPolicy
 
 SCHEMA = "bpp.eval/1"
 #: Seeds of evaluation episodes start here by default, far from demo seeds (0, 1, ...).
@@ -163,29 +168,8 @@ def evaluate(
     settings = dataclasses.replace(settings, detector=det_settings)
     detector = make_detector(det_settings, task) if pc.needs.keyframes else None
     env = make_env(pc.task, seed=settings.seed, image_size=size)
-    results: list[EpisodeResult] = []
-    media: list[str] = []
     try:
-        for i in range(settings.episodes):
-            keep = i < settings.videos
-            cfg = RolloutConfig(
-                execute_steps=settings.rollout.execute_steps,
-                max_steps=settings.rollout.max_steps,
-                jpeg_quality=settings.rollout.jpeg_quality,
-                keep_frames=keep,
-                query_rate_hz=settings.rollout.query_rate_hz,
-            )
-            res = run_episode(env, policy, task, settings.seed + i, cfg, detector)
-            if keep:
-                from trainer.media import save_episode_media
-
-                media += [
-                    str(p.relative_to(run_dir))
-                    for p in save_episode_media(run_dir / "eval_media", res, pc.cameras)
-                ]
-                res.frames.clear()
-                res.keyframe_images.clear()
-            results.append(res)
+        results, media = _rollouts(env, policy, task, settings, detector, run_dir)
     finally:
         env.close()
         if detector is not None:
@@ -217,3 +201,39 @@ def evaluate(
     }
     atomic_write_json(settings.out or run_dir / "eval.json", doc)
     return doc, results
+
+
+def _rollouts(
+    env: SimEnv,
+    policy: LoadedPolicy,
+    task: Task,
+    settings: EvalSettings,
+    detector: Detector | None,
+    run_dir: Path,
+) -> tuple[list[EpisodeResult], list[str]]:
+    """`settings.episodes` rollouts with seeds `settings.seed + i`; the first
+    `settings.videos` are saved as media under RUN_DIR/eval_media (paths returned relative
+    to `run_dir`)."""
+    results: list[EpisodeResult] = []
+    media: list[str] = []
+    for i in range(settings.episodes):
+        keep = i < settings.videos
+        cfg = RolloutConfig(
+            execute_steps=settings.rollout.execute_steps,
+            max_steps=settings.rollout.max_steps,
+            jpeg_quality=settings.rollout.jpeg_quality,
+            keep_frames=keep,
+            query_rate_hz=settings.rollout.query_rate_hz,
+        )
+        res = run_episode(env, policy, task, settings.seed + i, cfg, detector)
+        if keep:
+            from trainer.media import save_episode_media
+
+            media += [
+                str(p.relative_to(run_dir))
+                for p in save_episode_media(run_dir / "eval_media", res, policy.config.cameras)
+            ]
+            res.frames.clear()
+            res.keyframe_images.clear()
+        results.append(res)
+    return results, media

@@ -58,6 +58,7 @@ from trainer.episodes import (
 )
 from trainer.frame_cache import default_cache_dir
 from trainer.history import default_latency
+from trainer.metrics import plot_loss, trim_metrics
 from trainer.model import Policy
 from trainer.validation import chunk_error, ema_copy
 
@@ -341,62 +342,6 @@ def _batches(
     yield from loader
 
 
-def plot_loss(run_dir: Path) -> None:
-    """metrics.jsonl -> loss.png (matplotlib, Agg backend)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [
-        r
-        for r in (
-            json.loads(line)
-            for line in (run_dir / "metrics.jsonl").read_text().splitlines()
-            if line
-        )
-        if "loss" in r  # held-out rows ("kind": "val") have no training loss
-    ]
-    if not rows:
-        return
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    steps = [r["step"] for r in rows]
-    losses = np.asarray([r["loss"] for r in rows], dtype=np.float64)
-    ax.plot(steps, losses, lw=0.8, alpha=0.4, label="loss")
-    # Centered running mean over ~5% of the logged points: a readable trend without lag.
-    w = max(1, len(losses) // 20) | 1
-    pad = np.pad(losses, w // 2, mode="edge")
-    smooth = np.convolve(pad, np.ones(w) / w, mode="valid")
-    ax.plot(steps, smooth, lw=1.5, label="smoothed")
-    ax.legend(loc="upper right")
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    ax.set_yscale("log")
-    title = run_dir.name
-    cfg_path = run_dir / "config.json"
-    if cfg_path.exists():
-        c = json.loads(cfg_path.read_text())["config"]
-        title = f"{run_dir.name}: {c['method']} on {c['task']} ({c['preset']} preset)"
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    tmp = run_dir / ".loss.png.tmp.png"
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(run_dir / "loss.png")
-
-
-def _trim_metrics(path: Path, before_step: int) -> None:
-    if not path.exists():
-        return
-    keep = [
-        line
-        for line in path.read_text().splitlines()
-        if line and json.loads(line)["step"] < before_step
-    ]
-    atomic_bytes(path, "".join(line + "\n" for line in keep).encode())
-
-
 @dataclass(frozen=True)
 class RunResult:
     step: int
@@ -433,153 +378,179 @@ def _train(
     if cfg.batch_size % info.world:
         raise BppError(f"--batch-size {cfg.batch_size} must divide by the {info.world} processes")
     run_dir.mkdir(parents=True, exist_ok=True)
-    meta: dict[str, Any] | None = None
     stats: Stats | None = None
     cameras: tuple[str, ...] | None = None
     if resume:
-        meta = read_index(run_dir)
-        saved = TrainConfig.from_json(meta["config"])
-        if (saved.method, saved.task) != (cfg.method, cfg.task):
-            raise BppError(
-                f"{run_dir}: holds a {saved.method} run of {saved.task}, not "
-                f"{cfg.method} of {cfg.task}; pass the same --method/--task or "
-                "another --out"
-            )
-        # Only how long to train and how to log may change on resume; the rest is the run's.
-        cfg = saved.replace(
-            steps=cfg.steps,
-            log_every=cfg.log_every,
-            ckpt_every=cfg.ckpt_every,
-            num_workers=cfg.num_workers,
-            device=cfg.device,
-        )
-        stats = Stats.from_json(meta["stats"])
-        cameras = tuple(meta["cameras"])
+        cfg, stats, cameras = _resumed(run_dir, cfg)
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir(run_dir)
     if not info.is_main:
         ddp.barrier(info)  # rank 0 builds the frame cache first
     ds, val_ds, cameras = build_datasets(paths, cfg, task, cache_dir, stats, cameras)
     if info.is_main:
         ddp.barrier(info)
-    cfg, stats = ds.cfg, ds.stats  # latency resolved from the sidecars when not given
-    trainer = Trainer(cfg, stats, len(cameras), device, info, cameras)
+    cfg = ds.cfg  # latency resolved from the sidecars when not given
+    trainer = Trainer(cfg, ds.stats, len(cameras), device, info, cameras)
     start, time_offset = 0, 0.0
     if resume:
         meta = trainer.restore(run_dir)
         start, time_offset = int(meta["step"]), float(meta.get("time_s", 0.0))
-    plan = BatchPlan(
-        len(ds),
-        cfg.batch_size,
-        cfg.seed,
-        info.rank,
-        info.world,
-        episode_of=ds.index["ep"],
-        group=cfg.episode_group,
-    )
     stop = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
-    metrics_path = run_dir / "metrics.jsonl"
+    run = _Run(run_dir, task, info, device, trainer, ds, val_ds, cameras)
     if info.is_main:
-        atomic_bytes(
-            run_dir / "config.json",
-            (
-                json.dumps(
-                    {
-                        "config": cfg.to_json(),
-                        "stats": stats.to_json(),
-                        "cameras": list(cameras),
-                        "task": task.name,
-                        "episodes": [str(e.path) for e in ds.eps],
-                    },
-                    indent=1,
-                )
-                + "\n"
-            ).encode(),
-        )
+        run.write_config()
         if resume:
-            _trim_metrics(metrics_path, start)
-        elif metrics_path.exists():
-            metrics_path.unlink()
+            trim_metrics(run.metrics_path, start)
+        elif run.metrics_path.exists():
+            run.metrics_path.unlink()
+    last = run.fit(start, stop, time_offset)
+    return RunResult(step=stop, last_loss=last["loss"])
 
-    def validate(step: int, elapsed: float) -> None:
+
+def _resumed(run_dir: Path, cfg: TrainConfig) -> tuple[TrainConfig, Stats, tuple[str, ...]]:
+    """The config, stats and cameras of the run saved in `run_dir`, with the settings that
+    may change on resume (how long to train, how to log, where) taken from `cfg`."""
+    meta = read_index(run_dir)
+    saved = TrainConfig.from_json(meta["config"])
+    if (saved.method, saved.task) != (cfg.method, cfg.task):
+        raise BppError(
+            f"{run_dir}: holds a {saved.method} run of {saved.task}, not "
+            f"{cfg.method} of {cfg.task}; pass the same --method/--task or "
+            "another --out"
+        )
+    # Only how long to train and how to log may change on resume; the rest is the run's.
+    cfg = saved.replace(
+        steps=cfg.steps,
+        log_every=cfg.log_every,
+        ckpt_every=cfg.ckpt_every,
+        num_workers=cfg.num_workers,
+        device=cfg.device,
+    )
+    return cfg, Stats.from_json(meta["stats"]), tuple(meta["cameras"])
+
+
+@dataclass
+class _Run:
+    """One training run's steps, metrics, held-out validation and checkpoints. Files are
+    written by the main process only."""
+
+    run_dir: Path
+    task: Task
+    info: ddp.DistInfo
+    device: torch.device
+    trainer: Trainer
+    ds: TrainingDataset
+    val_ds: TrainingDataset | None
+    cameras: tuple[str, ...]
+
+    @property
+    def cfg(self) -> TrainConfig:
+        return self.ds.cfg
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.run_dir / "metrics.jsonl"
+
+    def record(self) -> dict[str, Any]:
+        """What config.json and every checkpoint's meta begin with."""
+        return {
+            "config": self.cfg.to_json(),
+            "stats": self.ds.stats.to_json(),
+            "cameras": list(self.cameras),
+            "task": self.task.name,
+        }
+
+    def write_config(self) -> None:
+        doc = {**self.record(), "episodes": [str(e.path) for e in self.ds.eps]}
+        atomic_bytes(self.run_dir / "config.json", (json.dumps(doc, indent=1) + "\n").encode())
+
+    def validate(self, step: int, elapsed: float) -> None:
         """Append the held-out chunk error at `step` to metrics.jsonl (main process)."""
-        if not info.is_main or val_ds is None:
+        if not self.info.is_main or self.val_ds is None:
             return
-        m = ema_copy(trainer.model, trainer.ema)
+        t = self.trainer
+        m = ema_copy(t.model, t.ema)
         row = {
             "step": step,
             "kind": "val",
-            **chunk_error(m, trainer.diffusion, val_ds, cfg.inference_steps, device),
+            **chunk_error(m, t.diffusion, self.val_ds, self.cfg.inference_steps, self.device),
         }
         row["time_s"] = round(elapsed, 4)
-        with open(metrics_path, "a") as f:
+        with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
 
-    def checkpoint(step: int, elapsed: float) -> None:
-        if not info.is_main:
+    def checkpoint(self, step: int, elapsed: float) -> None:
+        if not self.info.is_main:
             return
-        validate(step, elapsed)
-        model_sd, ema_sd, opt_t, groups = trainer.state()
-        save_checkpoint(
-            run_dir,
-            step,
-            model_sd,
-            ema_sd,
-            opt_t,
-            {
-                "config": cfg.to_json(),
-                "stats": stats.to_json(),
-                "cameras": list(cameras),
-                "task": task.name,
-                "optimizer_groups": groups,
-                "ema_updates": trainer.ema.updates,
-                "rng": rng_state(),
-                "time_s": elapsed,
-                "data_order": {
-                    "kind": "BatchPlan/1",
-                    "seed": cfg.seed,
-                    "batch_size": cfg.batch_size,
-                    "n_samples": len(ds),
-                    "world": info.world,
-                    "episode_group": cfg.episode_group,
-                },
-                "episodes": [{"path": str(e.path), "sha256": e.sha256} for e in ds.eps],
+        self.validate(step, elapsed)
+        cfg, t = self.cfg, self.trainer
+        model_sd, ema_sd, opt_t, groups = t.state()
+        meta = {
+            **self.record(),
+            "optimizer_groups": groups,
+            "ema_updates": t.ema.updates,
+            "rng": rng_state(),
+            "time_s": elapsed,
+            "data_order": {
+                "kind": "BatchPlan/1",
+                "seed": cfg.seed,
+                "batch_size": cfg.batch_size,
+                "n_samples": len(self.ds),
+                "world": self.info.world,
+                "episode_group": cfg.episode_group,
             },
-        )
-        plot_loss(run_dir)
+            "episodes": [{"path": str(e.path), "sha256": e.sha256} for e in self.ds.eps],
+        }
+        save_checkpoint(self.run_dir, step, model_sd, ema_sd, opt_t, meta)
+        plot_loss(self.run_dir)
 
-    t0 = time.perf_counter()
-    last = {"loss": float("nan")}
-    bar = tqdm(
-        total=stop,
-        initial=start,
-        disable=None if info.is_main else True,
-        desc=f"{cfg.method}",
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
-    mark_t, mark_step = t0, start
-    with open(metrics_path, "a") if info.is_main else nullcontext() as mf:
-        for step, batch in enumerate(_batches(ds, plan, start, stop, cfg.num_workers), start):
-            last = trainer.step(to_device(batch, device), step)
-            bar.update(1)
-            done = step + 1
-            if info.is_main and (step % cfg.log_every == 0 or done == stop):
-                now = time.perf_counter()
-                rate = (done - mark_step) * cfg.batch_size / max(now - mark_t, 1e-9)
-                mark_t, mark_step = now, done
-                row = {
-                    "step": step,
-                    **last,
-                    "time_s": round(time_offset + now - t0, 4),
-                    "samples_per_s": round(rate, 2),
-                }
-                assert mf is not None
-                mf.write(json.dumps(row) + "\n")
-                mf.flush()
-                bar.set_postfix(loss=f"{last['loss']:.4f}", lr=f"{last['lr']:.2e}")
-            if done % cfg.ckpt_every == 0 and done != stop:
-                checkpoint(done, time_offset + time.perf_counter() - t0)
-    bar.close()
-    if stop > start:
-        checkpoint(stop, time_offset + time.perf_counter() - t0)
-    return RunResult(step=stop, last_loss=last["loss"])
+    def fit(self, start: int, stop: int, time_offset: float) -> dict[str, float]:
+        """Steps [start, stop): metrics every `log_every`, a checkpoint every `ckpt_every`
+        and at the end. `time_offset`: seconds trained before `start`. Returns the last
+        step's metrics."""
+        cfg, info = self.cfg, self.info
+        plan = BatchPlan(
+            len(self.ds),
+            cfg.batch_size,
+            cfg.seed,
+            info.rank,
+            info.world,
+            episode_of=self.ds.index["ep"],
+            group=cfg.episode_group,
+        )
+        t0 = time.perf_counter()
+        last = {"loss": float("nan")}
+        bar = tqdm(
+            total=stop,
+            initial=start,
+            disable=None if info.is_main else True,
+            desc=f"{cfg.method}",
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
+        mark_t, mark_step = t0, start
+        batches = _batches(self.ds, plan, start, stop, cfg.num_workers)
+        with open(self.metrics_path, "a") if info.is_main else nullcontext() as mf:
+            for step, batch in enumerate(batches, start):
+                last = self.trainer.step(to_device(batch, self.device), step)
+                bar.update(1)
+                done = step + 1
+                if info.is_main and (step % cfg.log_every == 0 or done == stop):
+                    now = time.perf_counter()
+                    rate = (done - mark_step) * cfg.batch_size / max(now - mark_t, 1e-9)
+                    mark_t, mark_step = now, done
+                    row = {
+                        "step": step,
+                        **last,
+                        "time_s": round(time_offset + now - t0, 4),
+                        "samples_per_s": round(rate, 2),
+                    }
+                    assert mf is not None
+                    mf.write(json.dumps(row) + "\n")
+                    mf.flush()
+                    bar.set_postfix(loss=f"{last['loss']:.4f}", lr=f"{last['lr']:.2e}")
+                if done % cfg.ckpt_every == 0 and done != stop:
+                    self.checkpoint(done, time_offset + time.perf_counter() - t0)
+        bar.close()
+        if stop > start:
+            self.checkpoint(stop, time_offset + time.perf_counter() - t0)
+        return last
