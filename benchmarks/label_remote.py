@@ -22,7 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from data_schemas.tasks import Task
 from labeler.records import LabelConfig
 from labeler.run import RunPlan, run
-from labeler.vlm import BackendConfig, make_backend
+from labeler.vlm import make_backend
+from labeler.vlm.base import BackendConfig
 from tests.episode_factory import EpisodeSpec, write_episode
 from tests.fakes.vlm_servers import FakeGeminiServer, FakeOpenAIServer
 

@@ -29,7 +29,8 @@ from data_schemas.tasks import Task
 from data_schemas.writer import McapEpisodeWriter
 from labeler.records import LabelConfig
 from labeler.run import RunPlan, run
-from labeler.vlm import BackendConfig, make_backend
+from labeler.vlm import make_backend
+from labeler.vlm.base import BackendConfig
 
 NS = 1_000_000_000
 CAMS = ("/left_wrist/image/compressed", "/right_wrist/image/compressed", "/top/image/compressed")

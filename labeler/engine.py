@@ -45,6 +45,7 @@ from labeler.quota import daily_quota_reason
 from labeler.records import EpisodeResult, LabelConfig, Status
 from labeler.vlm.base import (
     AuthError,
+    ForgetsEpisodes,
     RequestRejected,
     RetryableError,
     VlmBackend,
@@ -297,9 +298,8 @@ class Labeler:
                 *(self._answer(r, known.get(r.t_ns)) for r in plan.requests)
             )
         finally:
-            forget = getattr(self.backend, "forget", None)
-            if forget is not None:
-                forget(_episode_key(path, sha))
+            if isinstance(self.backend, ForgetsEpisodes):
+                self.backend.forget(_episode_key(path, sha))
         if (self.interrupted or self.server_unreachable) and all(
             q.answer == "unknown" for q in queries
         ):  # nothing was answered: leave no sidecar behind

@@ -21,7 +21,8 @@ from typing import Any, Literal, TypeVar, cast, dataclass_transform
 from data_schemas.tasks import Task
 from labeler.executors.base import ExecutorName
 from labeler.records import LabelConfig
-from labeler.vlm import BackendConfig, api_key_from_env
+from labeler.vlm import configured
+from labeler.vlm.base import BackendConfig
 from labeler.vlm.pricing import EFFORTS, MEDIA_RESOLUTIONS
 
 T = TypeVar("T")
@@ -187,7 +188,7 @@ class LabelFlags:
             media_resolution=self.media_resolution,
             reasoning_effort=self.reasoning_effort,
         )
-        return backend_config(self.vlm, cfg, task)
+        return configured(self.vlm, cfg, task)
 
 
 def add_flags(p: argparse.ArgumentParser, cls: type, fill: Mapping[str, str]) -> None:
@@ -233,10 +234,3 @@ def from_namespace(cls: type[T], ns: argparse.Namespace) -> T:
     """The `cls` instance of the parsed arguments `ns` (repeatable flags as tuples)."""
     values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cast(Any, cls))}
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-
-
-def backend_config(vlm: str, cfg: BackendConfig, task: Task | None = None) -> BackendConfig:
-    """`cfg` (the flag values) completed for backend `vlm`: its key from the environment,
-    never from a flag, and the stub's ground-truth signal from `task`."""
-    signal = task.signal if task is not None else cfg.stub_signal
-    return dataclasses.replace(cfg, api_key=api_key_from_env(vlm), stub_signal=signal)

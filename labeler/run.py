@@ -26,8 +26,7 @@ from labeler.guards import connect_cause
 from labeler.quota import DailyQuota
 from labeler.records import EpisodeResult, LabelConfig
 from labeler.report import printable, summary
-from labeler.vlm import BackendConfig
-from labeler.vlm.base import VlmBackend
+from labeler.vlm.base import BackendConfig, VlmBackend
 from labeler.vlm.pricing import Metered, RunCost, Usage
 
 BAD = ("failed", "conflict", "incomplete")
@@ -71,6 +70,8 @@ class RunOutcome:
     executed: Executed
     wall_s: float
     usage: Usage
+    #: `executed.fatal` stopped the batch stage: no episode was labeled.
+    batch_stopped: bool = False
 
 
 def run(plan: RunPlan, items: Items) -> RunOutcome:
@@ -114,8 +115,7 @@ def _run(
             )
         except RunStopped as e:
             asyncio.run(backend.aclose())
-            fatal = f"bpp-label: error: batch stopped: {printable(str(e))}"
-            return RunOutcome(Executed(fatal=fatal), 0.0, Usage(0, 0, 0))
+            return RunOutcome(Executed(fatal=str(e)), 0.0, Usage(0, 0, 0), batch_stopped=True)
         print(batch.line(), file=sys.stderr)
         backend = CacheOnlyBackend(backend)
         quota = None  # the cache-only pass sends nothing; batch jobs have their own limits
@@ -170,7 +170,10 @@ def report(plan: RunPlan, outcome: RunOutcome, items: Items, had_errors: bool) -
     discovery problems); 128 + signal when interrupted."""
     ex, cfg = outcome.executed, plan.cfg
     if ex.fatal is not None:
-        print(ex.fatal, file=sys.stderr)
+        if outcome.batch_stopped:
+            print(f"bpp-label: error: batch stopped: {printable(ex.fatal)}", file=sys.stderr)
+        else:
+            print(f"error: run stopped: {printable(ex.fatal)}", file=sys.stderr)
         return 1
     roots = [root for _, root in items]
     table = summary(ex.results, outcome.wall_s, roots, cfg.dry_run, ex.requests, ex.retries)

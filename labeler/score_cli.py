@@ -33,32 +33,41 @@ Exit status: 0 scored; 1 nothing could be scored, or a variant failed on some ep
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
+import signal
 import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from data_schemas import sidecar as sc
-from data_schemas.errors import BppError, EpisodeError
-from data_schemas.readers import discover
+from data_schemas.errors import BppError
+from data_schemas.readers import discover_items
 from data_schemas.tasks import Task, get_task
 from labeler import scoring
+from labeler.cache import default_cache_path
+from labeler.errors import RunStopped
+from labeler.flags import add_flags, flag, flag_set, from_namespace
+from labeler.records import LabelConfig
+from labeler.report import printable, usage_error
+from labeler.run import BAD, RunPlan, run
 from labeler.schedule import effective_answers
 from labeler.scoring import ScoreError, ground_truth_of
+from labeler.vlm import configured, make_backend
+from labeler.vlm.base import BackendConfig
 from labeler.vlm.pricing import (
     EFFORTS,
     MEDIA_RESOLUTIONS,
-    Metered,
     Usage,
     estimate,
     money,
     price_for,
     text_tokens,
 )
+
+PROG = "bpp-label score"
 
 
 @dataclass(frozen=True)
@@ -107,6 +116,16 @@ class VariantUsage:
             text_tokens(v.task.full_prompt, ["Current observation to label (camera x):"] * 2),
         )
         return money(est.cost(price)), money(self.billed.cost(price))
+
+    def cost_json(self, est: str, billed: str) -> dict[str, Any]:
+        """The `cost` entry of a variant in --json."""
+        return {
+            "est_usd": est,
+            "billed_usd": billed,
+            "requests": self.billed.requests,
+            "tokens_in": self.billed.tokens_in,
+            "tokens_out": self.billed.tokens_out,
+        }
 
 
 SPEC_KEYS = (
@@ -223,29 +242,24 @@ def run_variant(
     concurrency: int,
     usage: VariantUsage | None = None,
 ) -> dict[Path, str]:
-    """Label `items` with `variant` into `out_dir`. Returns episode -> error message for the
-    episodes it could not label completely; fills `usage` when given."""
-    from labeler.cache import ResponseCache
-    from labeler.engine import LabelConfig, Labeler
-    from labeler.vlm import BackendConfig, api_key_from_env, make_backend
+    """Label `items` with `variant` into `out_dir` (a `labeler.run` run). Returns episode ->
+    error message for the episodes it could not label completely; fills `usage` when given.
 
-    backend = make_backend(
-        variant.vlm,
-        BackendConfig(
-            model=variant.model,
-            base_url=variant.base_url,
-            api_key=api_key_from_env(variant.vlm),
-            stub_fpr=variant.stub_fpr,
-            stub_fnr=variant.stub_fnr,
-            seed=variant.seed,
-            stub_signal=variant.task.signal,
-            max_image_side=variant.max_image_side,
-            media_resolution=variant.media_resolution,
-            reasoning_effort=variant.reasoning_effort,
-        ),
+    Raises `RunStopped` when the run could not go on (bad credentials), `BppError`,
+    `KeyError` or `ValueError` when the variant's backend cannot be built.
+    """
+    settings = BackendConfig(
+        model=variant.model,
+        base_url=variant.base_url,
+        stub_fpr=variant.stub_fpr,
+        stub_fnr=variant.stub_fnr,
+        seed=variant.seed,
+        max_image_side=variant.max_image_side,
+        media_resolution=variant.media_resolution,
+        reasoning_effort=variant.reasoning_effort,
     )
-    metered = Metered(backend)
-    cache = ResponseCache(cache_path) if cache_path is not None and backend.cacheable else None
+    backend_cfg = configured(variant.vlm, settings, variant.task)
+    backend = make_backend(variant.vlm, backend_cfg)
     cfg = LabelConfig(
         task=variant.task,
         rate_hz=variant.rate_hz or variant.task.rate_hz,
@@ -254,207 +268,195 @@ def run_variant(
         max_image_side=variant.max_image_side,
         seed=variant.seed,
     )
-
-    async def go() -> list[Any]:
-        try:
-            return await Labeler(cfg, metered, cache).run(items)
-        finally:
-            await metered.aclose()
-
-    try:
-        results = asyncio.run(go())
-    finally:
-        if cache is not None:
-            cache.close()
+    cache = cache_path if backend.cacheable else None
+    plan = RunPlan(cfg, variant.vlm, backend_cfg, backend, cache_path=cache, quiet=True)
+    ex = (outcome := run(plan, list(items))).executed
+    if ex.interrupted is not None:  # the signal goes on to the handler outside the run
+        signal.raise_signal(ex.interrupted)
+    if ex.fatal is not None:
+        raise RunStopped(ex.fatal)
     if usage is not None:
-        usage.queries = sum(r.queries for r in results)
-        usage.images = sum(r.images for r in results)
-        usage.billed = metered.usage
-        usage.model = metered.model
-    return {
-        r.path: r.message or r.status
-        for r in results
-        if r.status in ("failed", "conflict", "incomplete")
-    }
+        usage.queries = sum(r.queries for r in ex.results)
+        usage.images = sum(r.images for r in ex.results)
+        usage.billed = outcome.usage
+        usage.model = backend.model
+    return {r.path: r.message or r.status for r in ex.results if r.status in BAD}
 
 
 # ---------------------------------------------------------------- main
 
 
+@flag_set
+class ScoreFlags:
+    """What `bpp-label score` was told."""
+
+    paths: tuple[Path, ...] = flag((), "episodes or folders", metavar="PATH")
+    task: str = flag("", "task name (or the name in --task-file)")
+    task_file: Path | None = flag(None, "custom task as TOML ([task] table)")
+    against: Literal["reviewed", "ground-truth"] = flag(
+        "reviewed", "reference: human-reviewed sidecars (default) or sim ground truth"
+    )
+    tau: float = flag(1.0, "edge tolerance, s (1)", metavar="S")
+    out: Path | None = flag(None, "where the sidecars live (bpp-label --out)", metavar="DIR")
+    json: Path | None = flag(None, "also write the scores as JSON", metavar="FILE")
+    compare: tuple[str, ...] = flag(
+        (),
+        "label and score a variant: TASK.toml, BACKEND[:MODEL] or key=value,... "
+        "(repeatable; one row each)",
+        metavar="SPEC",
+    )
+    vlm: str = flag("stub", "backend of --compare task files (default stub)")
+    model: str = flag("", "model of --compare task files")
+    base_url: str | None = flag(None, "server URL of --compare task files")
+    cache: Path | None = flag(None, "response cache (bpp-label's)", metavar="PATH")
+    no_cache: bool = flag(False, "do not use the response cache")
+    concurrency: int = flag(8, "--compare requests", metavar="N")
+    keep: Path | None = flag(None, "keep --compare sidecars under DIR/<variant #>", metavar="DIR")
+    price_in: float | None = flag(
+        None, "--compare cost: USD per million input tokens", metavar="USD"
+    )
+    price_out: float | None = flag(
+        None, "--compare cost: USD per million output (and thinking) tokens", metavar="USD"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="bpp-label score",
+        prog=PROG,
         description="Score detector keyframes against reviewed labels or sim ground truth "
         "(edge precision/recall/F1 within ±tau, mean onset offset, per-query agreement).",
     )
-    p.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="episodes or folders")
-    p.add_argument("--task", default="", help="task name (or the name in --task-file)")
-    p.add_argument("--task-file", type=Path, help="custom task as TOML ([task] table)")
-    p.add_argument(
-        "--against",
-        choices=("reviewed", "ground-truth"),
-        default="reviewed",
-        help="reference: human-reviewed sidecars (default) or sim ground truth",
-    )
-    p.add_argument("--tau", type=float, default=1.0, metavar="S", help="edge tolerance, s (1)")
-    p.add_argument(
-        "--out", type=Path, metavar="DIR", help="where the sidecars live (bpp-label --out)"
-    )
-    p.add_argument("--json", type=Path, metavar="FILE", help="also write the scores as JSON")
-    p.add_argument(
-        "--compare",
-        action="append",
-        default=[],
-        metavar="SPEC",
-        help="label and score a variant: TASK.toml, BACKEND[:MODEL] or key=value,... "
-        "(repeatable; one row each)",
-    )
-    p.add_argument("--vlm", default="stub", help="backend of --compare task files (default stub)")
-    p.add_argument("--model", default="", help="model of --compare task files")
-    p.add_argument("--base-url", help="server URL of --compare task files")
-    p.add_argument("--cache", type=Path, metavar="PATH", help="response cache (bpp-label's)")
-    p.add_argument("--no-cache", action="store_true", help="do not use the response cache")
-    p.add_argument("--concurrency", type=int, default=8, metavar="N", help="--compare requests")
-    p.add_argument(
-        "--keep", type=Path, metavar="DIR", help="keep --compare sidecars under DIR/<variant #>"
-    )
-    p.add_argument(
-        "--price-in", type=float, metavar="USD", help="--compare cost: USD per million input tokens"
-    )
-    p.add_argument(
-        "--price-out",
-        type=float,
-        metavar="USD",
-        help="--compare cost: USD per million output (and thinking) tokens",
-    )
+    add_flags(p, ScoreFlags, {})
     return p
 
 
-def _usage(msg: str) -> int:
-    print(f"bpp-label score: error: {msg}", file=sys.stderr)
-    return 2
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if not args.task and not args.task_file:
-        return _usage("--task is required (or --task-file)")
-    if args.tau < 0:
-        return _usage("--tau must not be negative")
+    f = from_namespace(ScoreFlags, build_parser().parse_args(argv))
+    if not f.task and not f.task_file:
+        return usage_error(PROG, "--task is required (or --task-file)")
+    if f.tau < 0:
+        return usage_error(PROG, "--tau must not be negative")
     try:
-        task = get_task(args.task, args.task_file)
-        variants = [parse_spec(s, task, args.vlm, args.model, args.base_url) for s in args.compare]
+        task = get_task(f.task, f.task_file)
+        variants = [parse_spec(s, task, f.vlm, f.model, f.base_url) for s in f.compare]
     except BppError as e:
-        return _usage(str(e))
-    items: list[tuple[Path, Path]] = []
-    for p in args.paths:
-        try:
-            items.extend((ep, p if p.is_dir() else p.parent) for ep in discover([p]))
-        except EpisodeError as e:
-            print(f"error: {e}", file=sys.stderr)
-    if not items:
+        return usage_error(PROG, str(e))
+    found = discover_items(f.paths)
+    for msg in found.problems:
+        print(f"error: {printable(msg)}", file=sys.stderr)
+    if not found.episodes:
         print("bpp-label score: no episodes found", file=sys.stderr)
         return 1
-
-    # References, once per episode (shared by every variant).
-    refs: dict[Path, scoring.Reference] = {}
-    skipped: dict[str, str] = {}
-    for ep, root in items:
-        try:
-            if args.against == "reviewed":
-                refs[ep], _ = reviewed_reference(
-                    sc.sidecar_path(ep, task.name, args.out, root), keep_phi=bool(variants)
-                )
-            else:
-                refs[ep] = ground_truth_of(ep, task)
-        except BppError as e:
-            skipped[str(ep)] = str(e)
-    scored = [(ep, root) for ep, root in items if ep in refs]
+    refs, skipped = _references(list(found.episodes), task, f, keep_phi=bool(variants))
+    scored = [(ep, root) for ep, root in found.episodes if ep in refs]
     for msg in skipped.values():
         print(f"skipped: {msg}", file=sys.stderr)
     if not scored:
         print("bpp-label score: no episode has a reference to score against", file=sys.stderr)
         return 1
-
-    cache_path = None
-    if not args.no_cache:
-        from labeler.cache import default_cache_path
-
-        cache_path = args.cache or default_cache_path()
     report: dict[str, Any] = {
         "task": task.name,
-        "against": args.against,
-        "tau_s": args.tau,
+        "against": f.against,
+        "tau_s": f.tau,
         "skipped": skipped,
         "variants": [],
     }
-    failed = False
-    if not variants:
-        per = score_episodes(
-            scored,
-            refs,
-            lambda ep, root: sc.sidecar_path(ep, task.name, args.out, root),
-            task,
-            args.tau,
-        )
-        report["variants"].append(_variant_json("sidecars", None, per))
-        failed = bool(per.errors)
-        rows = [(_rel(ep, root), scoring.score(c)) for (ep, root), c in per.counts.items()]
-        rows.append(("overall", scoring.overall(list(per.counts.values()))))
-        print(scoring.table(rows))
+    if variants:
+        failed = _score_variants(variants, scored, refs, f, report["variants"])
     else:
-        rows = []
-        costs: dict[str, list[str]] = {"est_cost": [], "billed": []}
-        with tempfile.TemporaryDirectory(prefix="bpp-score-") as tmp:
-            base = args.keep or Path(tmp)
-            for k, v in enumerate(variants):
-                out_dir = base / f"variant_{k}"
-                usage = VariantUsage()
-                try:
-                    errors = run_variant(v, scored, out_dir, cache_path, args.concurrency, usage)
-                except (BppError, KeyError, ValueError) as e:
-                    print(f"error: --compare {v.label}: {str(e).strip(chr(39))}", file=sys.stderr)
-                    failed = True
-                    continue
-                per = score_episodes(
-                    scored,
-                    refs,
-                    lambda ep, root, v=v, out_dir=out_dir: sc.sidecar_path(
-                        ep, v.task.name, out_dir, root
-                    ),
-                    v.task,
-                    args.tau,
-                )
-                for ep, msg in errors.items():
-                    per.errors.setdefault(str(ep), msg)
-                failed = failed or bool(per.errors)
-                est, billed = usage.cost_cells(v, args.price_in, args.price_out)
-                report["variants"].append(
-                    {
-                        **_variant_json(v.label, v, per),
-                        "cost": {
-                            "est_usd": est,
-                            "billed_usd": billed,
-                            "requests": usage.billed.requests,
-                            "tokens_in": usage.billed.tokens_in,
-                            "tokens_out": usage.billed.tokens_out,
-                        },
-                    }
-                )
-                rows.append((v.label, scoring.overall(list(per.counts.values()))))
-                costs["est_cost"].append(est)
-                costs["billed"].append(billed)
-        print(scoring.table(rows, first="variant", extra=costs))
+        failed = _score_sidecars(task, scored, refs, f, report["variants"])
     for v in report["variants"]:
         for msg in v["errors"].values():
             print(f"error: {msg}", file=sys.stderr)
-    print(
-        f"{len(scored)} episodes against {args.against} (tau {args.tau:g} s); "
-        f"{len(skipped)} skipped"
-    )
-    if args.json is not None:
-        sc.atomic_write(args.json, (json.dumps(report, indent=1) + "\n").encode())
+    print(f"{len(scored)} episodes against {f.against} (tau {f.tau:g} s); {len(skipped)} skipped")
+    if f.json is not None:
+        sc.atomic_write(f.json, (json.dumps(report, indent=1) + "\n").encode())
     return 1 if failed else 0
+
+
+def _references(
+    items: list[tuple[Path, Path]], task: Task, f: ScoreFlags, keep_phi: bool
+) -> tuple[dict[Path, scoring.Reference], dict[str, str]]:
+    """The reference of each episode, once (shared by every variant), and why the others
+    have none (episode -> message)."""
+    refs: dict[Path, scoring.Reference] = {}
+    skipped: dict[str, str] = {}
+    for ep, root in items:
+        try:
+            if f.against == "reviewed":
+                refs[ep], _ = reviewed_reference(
+                    sc.sidecar_path(ep, task.name, f.out, root), keep_phi=keep_phi
+                )
+            else:
+                refs[ep] = ground_truth_of(ep, task)
+        except BppError as e:
+            skipped[str(ep)] = str(e)
+    return refs, skipped
+
+
+def _score_sidecars(
+    task: Task,
+    scored: list[tuple[Path, Path]],
+    refs: dict[Path, scoring.Reference],
+    f: ScoreFlags,
+    out: list[dict[str, Any]],
+) -> bool:
+    """Score the sidecars at PATH (or under --out): one row per episode. Appends the JSON
+    entry to `out`; returns whether some episode could not be scored."""
+    per = score_episodes(
+        scored, refs, lambda ep, root: sc.sidecar_path(ep, task.name, f.out, root), task, f.tau
+    )
+    out.append(_variant_json("sidecars", None, per))
+    rows = [(_rel(ep, root), scoring.score(c)) for (ep, root), c in per.counts.items()]
+    rows.append(("overall", scoring.overall(list(per.counts.values()))))
+    print(scoring.table(rows))
+    return bool(per.errors)
+
+
+def _score_variants(
+    variants: list[Variant],
+    scored: list[tuple[Path, Path]],
+    refs: dict[Path, scoring.Reference],
+    f: ScoreFlags,
+    out: list[dict[str, Any]],
+) -> bool:
+    """Label each variant into a temporary folder (or under --keep) and score it: one row
+    per variant, with its cost. Appends the JSON entries to `out`; returns whether a variant
+    failed on some episode."""
+    cache_path = None if f.no_cache else f.cache or default_cache_path()
+    rows = []
+    costs: dict[str, list[str]] = {"est_cost": [], "billed": []}
+    failed = False
+    with tempfile.TemporaryDirectory(prefix="bpp-score-") as tmp:
+        base = f.keep or Path(tmp)
+        for k, v in enumerate(variants):
+            out_dir = base / f"variant_{k}"
+            usage = VariantUsage()
+            try:
+                errors = run_variant(v, scored, out_dir, cache_path, f.concurrency, usage)
+            except (BppError, KeyError, ValueError) as e:
+                print(f"error: --compare {v.label}: {str(e).strip(chr(39))}", file=sys.stderr)
+                failed = True
+                continue
+            per = score_episodes(
+                scored,
+                refs,
+                lambda ep, root, v=v, out_dir=out_dir: sc.sidecar_path(
+                    ep, v.task.name, out_dir, root
+                ),
+                v.task,
+                f.tau,
+            )
+            for ep, msg in errors.items():
+                per.errors.setdefault(str(ep), msg)
+            failed = failed or bool(per.errors)
+            est, billed = usage.cost_cells(v, f.price_in, f.price_out)
+            out.append({**_variant_json(v.label, v, per), "cost": usage.cost_json(est, billed)})
+            rows.append((v.label, scoring.overall(list(per.counts.values()))))
+            costs["est_cost"].append(est)
+            costs["billed"].append(billed)
+    print(scoring.table(rows, first="variant", extra=costs))
+    return failed
 
 
 @dataclass

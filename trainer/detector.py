@@ -191,7 +191,8 @@ class VlmDetector:
     name = "vlm"
 
     def __init__(self, settings: DetectorSettings, task: Task) -> None:
-        from labeler.vlm import BackendConfig, api_key_from_env, make_backend
+        from labeler.vlm import configured, make_backend
+        from labeler.vlm.base import BackendConfig
 
         if settings.vlm == "stub":
             raise DetectorError(
@@ -199,14 +200,8 @@ class VlmDetector:
                 "--detector stub for ground-truth detection in the sim"
             )
         try:
-            self.backend = make_backend(
-                settings.vlm,
-                BackendConfig(
-                    model=settings.model,
-                    base_url=settings.base_url,
-                    api_key=api_key_from_env(settings.vlm),
-                ),
-            )
+            flags = BackendConfig(model=settings.model, base_url=settings.base_url)
+            self.backend = make_backend(settings.vlm, configured(settings.vlm, flags))
         except KeyError as e:
             raise DetectorError(str(e.args[0])) from None
         except (ValueError, BppError) as e:  # e.g. no --model for an OpenAI-compatible server

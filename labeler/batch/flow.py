@@ -29,8 +29,7 @@ from labeler.errors import BatchApiError
 from labeler.parse import parse_answer
 from labeler.plan import plan_episode
 from labeler.records import LabelConfig
-from labeler.vlm import BackendConfig
-from labeler.vlm.base import VlmBackend, VlmReply, VlmRequest
+from labeler.vlm.base import BackendConfig, VlmBackend, VlmReply, VlmRequest
 
 log = logging.getLogger("bpp.labeler")
 

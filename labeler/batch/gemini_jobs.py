@@ -22,8 +22,7 @@ from labeler.vlm.gemini import KEY_HINT, MAX_OUTPUT_TOKENS, TEMPERATURE
 from labeler.vlm.http_errors import LOOPBACK_HOSTS, one_line, origin
 
 if TYPE_CHECKING:
-    from labeler.vlm import BackendConfig
-    from labeler.vlm.base import VlmBackend
+    from labeler.vlm.base import BackendConfig, VlmBackend
 
 _SUCCEEDED = {"JOB_STATE_SUCCEEDED", "JOB_STATE_PARTIALLY_SUCCEEDED"}
 _FAILED = {"JOB_STATE_FAILED", "JOB_STATE_CANCELLED", "JOB_STATE_EXPIRED"}

@@ -21,8 +21,7 @@ from labeler.vlm.http_errors import LOOPBACK_HOSTS, one_line, origin
 from labeler.vlm.openai_compat import KEY_HINT, MAX_TOKENS, NO_KEY, TEMPERATURE, OpenAIBackend
 
 if TYPE_CHECKING:
-    from labeler.vlm import BackendConfig
-    from labeler.vlm.base import VlmBackend
+    from labeler.vlm.base import BackendConfig, VlmBackend
 
 ENDPOINT = "/v1/chat/completions"
 _RUNNING = {"validating", "in_progress", "finalizing", "cancelling"}

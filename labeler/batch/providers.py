@@ -10,8 +10,7 @@ from labeler.batch.base import BatchProvider
 from labeler.errors import BatchApiError
 
 if TYPE_CHECKING:
-    from labeler.vlm import BackendConfig
-    from labeler.vlm.base import VlmBackend
+    from labeler.vlm.base import BackendConfig, VlmBackend
 
 
 def _gemini(backend: VlmBackend, cfg: BackendConfig) -> BatchProvider:

@@ -17,8 +17,7 @@ if TYPE_CHECKING:
     from labeler.cache import ResponseCache
     from labeler.quota import DailyQuota
     from labeler.records import EpisodeResult, LabelConfig
-    from labeler.vlm import BackendConfig
-    from labeler.vlm.base import VlmBackend
+    from labeler.vlm.base import BackendConfig, VlmBackend
 
 #: Where the episodes are labeled: this process, or Ray tasks over a cluster.
 ExecutorName = Literal["local", "ray"]
@@ -66,7 +65,7 @@ class Executed:
     stopped: str | None = None
     #: The stop came from a server no connection ever reached.
     server_unreachable: bool = False
-    #: The one line saying why the run could not go on at all (bad credentials).
+    #: Why the run could not go on at all (bad credentials); nothing more was sent.
     fatal: str | None = None
     #: The signal that interrupted the run (SIGINT/SIGTERM), if one did.
     interrupted: int | None = None

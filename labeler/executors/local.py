@@ -14,7 +14,6 @@ from labeler.errors import RunStopped
 from labeler.executors.base import Executed, ExecutorJob, Items
 from labeler.executors.gate import LocalGate
 from labeler.records import EpisodeResult
-from labeler.report import printable
 
 
 def execute(job: ExecutorJob, items: Items) -> Executed:
@@ -49,7 +48,7 @@ async def _execute(job: ExecutorJob, items: Items) -> Executed:
         try:
             results = await labeler.run(items)
         except RunStopped as e:
-            return Executed(fatal=f"error: run stopped: {printable(str(e))}")
+            return Executed(fatal=str(e))
         except asyncio.CancelledError:  # a second signal: stop at once
             if not got:
                 raise

@@ -24,8 +24,7 @@ from labeler.engine import Labeler
 from labeler.errors import RunStopped
 from labeler.executors.base import Executed, ExecutorJob, Items
 from labeler.records import EpisodeResult, LabelConfig
-from labeler.report import printable
-from labeler.vlm import BackendConfig
+from labeler.vlm.base import BackendConfig
 
 #: Seconds a lease may stay out past the request timeout before the gate takes it back.
 LEASE_MARGIN_S = 10.0
@@ -194,7 +193,7 @@ def execute(job: ExecutorJob, items: Items) -> Executed:
             spread_days=job.spread_days,
         )
     except RunStopped as e:
-        return Executed(fatal=f"error: run stopped: {printable(str(e))}")
+        return Executed(fatal=str(e))
     finally:
         asyncio.run(job.backend.aclose())
     return Executed(tuple(out.results), out.requests, out.retries, stopped=out.stopped)

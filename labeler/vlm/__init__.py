@@ -9,42 +9,16 @@ imported inside the factories, so choosing the stub never imports google-genai o
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from importlib.metadata import entry_points
+from typing import TYPE_CHECKING
 
-from labeler.vlm.base import VlmBackend
+from labeler.vlm.base import BackendConfig, VlmBackend
 
-
-@dataclass(frozen=True)
-class BackendConfig:
-    """Settings a backend factory receives (from the `bpp-label` flags and the environment)."""
-
-    #: Model name; "" picks the backend's default.
-    model: str = ""
-    #: Server URL override (OpenAI-compatible servers; Gemini through its HTTP options).
-    base_url: str | None = None
-    #: Secret from the environment; never logged, cached or written.
-    api_key: str | None = field(default=None, repr=False)
-    #: Stub: probability of answering YES when the truth is NO, and NO when it is YES.
-    stub_fpr: float = 0.0
-    stub_fnr: float = 0.0
-    #: Stub: seconds each answer takes.
-    stub_latency_s: float = 0.0
-    #: Seed of the stub's noise.
-    seed: int = 0
-    #: Stub: the ground-truth signal it answers from (the task's `signal`).
-    stub_signal: str | None = None
-    #: Longest side of images sent, px; None sends recorded JPEG bytes untouched.
-    max_image_side: int | None = None
-    #: Image detail the model reads: "low" | "medium" | "high"; None: the provider's default
-    #: (Gemini `media_resolution`; OpenAI-compatible `detail`: low, auto, high).
-    media_resolution: str | None = None
-    #: Thinking/reasoning effort: "none" | "minimal" | "low" | "medium" | "high"; None: the
-    #: model's default (Gemini 3 `thinking_level`, Gemini 2.5 `thinking_budget`, OpenAI
-    #: `reasoning_effort`).
-    reasoning_effort: str | None = None
+if TYPE_CHECKING:
+    from data_schemas.tasks import Task
 
 
 def _stub(cfg: BackendConfig) -> VlmBackend:
@@ -87,6 +61,13 @@ def api_key_from_env(backend: str) -> str | None:
         if os.environ.get(var):
             return os.environ[var]
     return None
+
+
+def configured(vlm: str, cfg: BackendConfig, task: Task | None = None) -> BackendConfig:
+    """`cfg` (settings from flags) completed for backend `vlm`: its key from the environment,
+    never from a flag, and the stub's ground-truth signal from `task`."""
+    signal = task.signal if task is not None else cfg.stub_signal
+    return dataclasses.replace(cfg, api_key=api_key_from_env(vlm), stub_signal=signal)
 
 
 def make_backend(name: str, cfg: BackendConfig) -> VlmBackend:

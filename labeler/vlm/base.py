@@ -1,4 +1,5 @@
-"""The VLM backend protocol, its request/reply records and the errors backends raise.
+"""The VLM backend contract: the Protocol, the settings a factory receives, the request/reply
+records, an optional capability and the errors backends raise.
 
 A backend turns one `VlmRequest` (prompt text plus captioned images) into one `VlmReply`
 (raw text, token usage). Retries, rate limits, caching and parsing live in the engine, not
@@ -8,8 +9,8 @@ the error types below so the engine knows whether to retry, give up on the query
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal, Protocol
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     from data_schemas.episode import Episode
@@ -68,6 +69,36 @@ class VlmReply:
     tokens_out: int = 0
 
 
+@dataclass(frozen=True)
+class BackendConfig:
+    """Settings a backend factory receives (from the `bpp-label` flags and the environment)."""
+
+    #: Model name; "" picks the backend's default.
+    model: str = ""
+    #: Server URL override (OpenAI-compatible servers; Gemini through its HTTP options).
+    base_url: str | None = None
+    #: Secret from the environment; never logged, cached or written.
+    api_key: str | None = field(default=None, repr=False)
+    #: Stub: probability of answering YES when the truth is NO, and NO when it is YES.
+    stub_fpr: float = 0.0
+    stub_fnr: float = 0.0
+    #: Stub: seconds each answer takes.
+    stub_latency_s: float = 0.0
+    #: Seed of the stub's noise.
+    seed: int = 0
+    #: Stub: the ground-truth signal it answers from (the task's `signal`).
+    stub_signal: str | None = None
+    #: Longest side of images sent, px; None sends recorded JPEG bytes untouched.
+    max_image_side: int | None = None
+    #: Image detail the model reads: "low" | "medium" | "high"; None: the provider's default
+    #: (Gemini `media_resolution`; OpenAI-compatible `detail`: low, auto, high).
+    media_resolution: str | None = None
+    #: Thinking/reasoning effort: "none" | "minimal" | "low" | "medium" | "high"; None: the
+    #: model's default (Gemini 3 `thinking_level`, Gemini 2.5 `thinking_budget`, OpenAI
+    #: `reasoning_effort`).
+    reasoning_effort: str | None = None
+
+
 class VlmError(Exception):
     """A failed attempt. Messages never contain API keys."""
 
@@ -121,3 +152,11 @@ class VlmBackend(Protocol):
         ...
 
     async def aclose(self) -> None: ...
+
+
+@runtime_checkable
+class ForgetsEpisodes(Protocol):
+    """A backend that holds per-episode state (the stub: the episode's ground truth) and
+    drops it once the episode's queries are answered."""
+
+    def forget(self, episode_key: str) -> None: ...

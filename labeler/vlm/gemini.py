@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from google.genai import types as gtypes
 
     from data_schemas.episode import Episode
-    from labeler.vlm import BackendConfig
+    from labeler.vlm.base import BackendConfig
 
 DEFAULT_MODEL = "gemini-2.5-flash"
 TEMPERATURE = 0.0

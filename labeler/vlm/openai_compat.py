@@ -41,7 +41,7 @@ if TYPE_CHECKING:
     from openai.types.chat import ChatCompletionContentPartParam, ChatCompletionMessageParam
 
     from data_schemas.episode import Episode
-    from labeler.vlm import BackendConfig
+    from labeler.vlm.base import BackendConfig
 
 TEMPERATURE = 0.0
 #: Enough for "YES", "**NO**" or "Answer: YES." and a few words after it.

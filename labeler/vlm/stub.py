@@ -15,8 +15,7 @@ import numpy as np
 
 from data_schemas.episode import Episode, newest_at_or_before
 from data_schemas.errors import EpisodeError
-from labeler.vlm import BackendConfig
-from labeler.vlm.base import VlmReply, VlmRequest
+from labeler.vlm.base import BackendConfig, VlmReply, VlmRequest
 
 
 class StubBackend:

@@ -13,8 +13,7 @@ from typing import Any
 import pytest
 
 from labeler.errors import BackendConfigError
-from labeler.vlm import BackendConfig
-from labeler.vlm.base import AuthError, RetryableError, VlmReply, VlmRequest
+from labeler.vlm.base import AuthError, BackendConfig, RetryableError, VlmReply, VlmRequest
 from labeler.vlm.openai_compat import MAX_TOKENS, NO_KEY, OpenAIBackend
 from tests.fakes.fault_matrix import MATRIX, Case
 from tests.fakes.vlm_requests import sample_request

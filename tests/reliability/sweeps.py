@@ -18,7 +18,8 @@ from data_schemas import sidecar as sc
 from data_schemas.tasks import get_task
 from labeler.engine import Labeler
 from labeler.records import EpisodeResult, LabelConfig
-from labeler.vlm import BackendConfig, make_backend
+from labeler.vlm import make_backend
+from labeler.vlm.base import BackendConfig
 from tests.episode_factory import EpisodeSpec, Format, episode_path, write_episode
 
 TASK = get_task("drawer_search")

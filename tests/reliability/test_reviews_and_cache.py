@@ -20,7 +20,8 @@ from labeler.cli import main
 from labeler.engine import Labeler
 from labeler.errors import CacheError
 from labeler.records import LabelConfig
-from labeler.vlm import BackendConfig, make_backend
+from labeler.vlm import make_backend
+from labeler.vlm.base import BackendConfig
 from tests.fakes.vlm_servers import FakeOpenAIServer
 from tests.reliability.helpers import TASK, answered, fill, make_eps, openai_args, tmpfs
 from viewer import edits

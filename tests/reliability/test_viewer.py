@@ -40,7 +40,8 @@ def labeler_worker(episode: str) -> None:
     from data_schemas.tasks import get_task
     from labeler.engine import Labeler
     from labeler.records import LabelConfig
-    from labeler.vlm import BackendConfig, make_backend
+    from labeler.vlm import make_backend
+    from labeler.vlm.base import BackendConfig
 
     task = get_task(TASK)
     path = Path(episode)
