@@ -30,7 +30,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_schemas.tasks import get_task
-from tests.trainer.conftest import write_episode, write_sidecar
+from tests.trainer.factory import write_episode, write_sidecar
 from trainer.config import make_config
 from trainer.dataset import BatchPlan
 from trainer.loop import Trainer, build_dataset
@@ -115,7 +115,7 @@ def main() -> int:
     ap.add_argument("--preset", default="small")
     ap.add_argument("--camera", action="append", help="image topic (repeatable; default all)")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)  # the test fixtures imported above pin 1 thread
+    torch.set_num_threads(args.threads)
     groups = [int(g) for g in args.groups.split(",")]
     methods = args.methods.split(",")
     with tempfile.TemporaryDirectory() as tmp:

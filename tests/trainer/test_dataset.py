@@ -10,7 +10,7 @@ import pytest
 
 from data_schemas.errors import BppError
 from data_schemas.tasks import get_task
-from tests.trainer.conftest import NS, make_dataset_dir, write_episode, write_sidecar
+from tests.trainer.factory import NS, make_dataset_dir, write_episode, write_sidecar
 from trainer.config import make_config
 from trainer.episodes import DatasetError
 from trainer.frame_cache import cached_frames, entry_paths

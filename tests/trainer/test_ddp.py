@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from tests.trainer.conftest import TINY
+from tests.trainer.factory import TINY
 from trainer.checkpoint import load_checkpoint
 
 

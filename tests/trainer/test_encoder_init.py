@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from tests.trainer.conftest import TINY
+from tests.trainer.factory import TINY
 from trainer.checkpoint import load_checkpoint
 from trainer.cli import main as train_main
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from data_schemas.tasks import get_task
-from tests.trainer.conftest import TINY, make_dataset_dir
+from tests.trainer.factory import TINY, make_dataset_dir
 from trainer.config import METHODS
 from trainer.detector import DetectorSettings, StubDetector
 from trainer.evaluate import SCHEMA, atomic_write_json, bootstrap_mean, wilson

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from data_schemas.tasks import get_task
-from tests.trainer.conftest import CAMS, TINY, write_episode, write_sidecar
+from tests.trainer.factory import CAMS, TINY, write_episode, write_sidecar
 from trainer.checkpoint import load_checkpoint
 from trainer.cli import main
 from trainer.config import PRESETS

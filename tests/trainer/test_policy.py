@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.trainer.conftest import TINY
+from tests.trainer.factory import TINY
 from trainer.cli import main
 
 

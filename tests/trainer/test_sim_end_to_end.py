@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.trainer.conftest import TINY, write_sidecar
+from tests.trainer.factory import TINY, write_sidecar
 
 pytestmark = pytest.mark.slow
 
