@@ -14,7 +14,6 @@ was found, not where its target lives.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -46,27 +45,3 @@ def mirrored(episode: Path, root: Path | None) -> Path:
 def display_name(episode: Path, root: Path | None) -> str:
     """How summaries name an episode: its mirrored path (`day1/ep_0.hdf5`)."""
     return mirrored(episode, root).as_posix()
-
-
-def shared_sidecars(
-    items: Iterable[tuple[Path, Path]], task: str, out_dir: Path | None
-) -> tuple[list[tuple[Path, Path]], list[str]]:
-    """`items` (episode, root) less those whose sidecar path an earlier one already has,
-    and one line for each left out, naming both episodes and the fix."""
-    from data_schemas.sidecar import sidecar_path
-
-    seen: dict[Path, Path] = {}
-    kept: list[tuple[Path, Path]] = []
-    errors: list[str] = []
-    for ep, root in items:
-        path = _abs(sidecar_path(ep, task, out_dir, root))
-        first = seen.get(path)
-        if first is not None:
-            errors.append(
-                f"{ep}: its sidecar {path} would also be {first}'s (both are found under "
-                "folders of the same name); label them in separate runs with different --out"
-            )
-            continue
-        seen[path] = ep
-        kept.append((ep, root))
-    return kept, errors

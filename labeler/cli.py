@@ -19,13 +19,12 @@ from collections.abc import Iterator, Sequence
 from types import FrameType
 
 from data_schemas.errors import BppError
-from data_schemas.placement import shared_sidecars
 from data_schemas.readers import discover_items
 from data_schemas.tasks import get_task
 from labeler.cache import default_cache_path
 from labeler.errors import CacheError
 from labeler.flags import LabelFlags, add_flags, from_namespace
-from labeler.guards import check_flags, dangling_episode_links
+from labeler.guards import check_flags, dangling_episode_links, shared_sidecars
 from labeler.report import printable, usage_error
 from labeler.run import RunPlan, report, run
 from labeler.vlm import backend_names, make_backend

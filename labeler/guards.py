@@ -1,6 +1,7 @@
 """Checks that turn hostile or mistaken input into one line naming the fix, before anything
-is paid for: flag values, the query rate against the camera, dangling episode links, OS
-errors met while labeling, and why a VLM server cannot be reached.
+is paid for: flag values, the query rate against the camera, dangling episode links, two
+episodes sharing a sidecar, OS errors met while labeling, and why a VLM server cannot be
+reached.
 
 Pure functions over their arguments (plus the file system or a socket where named); the CLI
 and the engine call them at their edges.
@@ -13,7 +14,7 @@ import errno
 import math
 import os
 import socket
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 from urllib.parse import urlsplit
@@ -136,6 +137,28 @@ def dangling_episode_links(root: Path) -> list[str]:
                     "(git annex get, dvc pull) or remove the link"
                 )
     return out
+
+
+def shared_sidecars(
+    items: Iterable[tuple[Path, Path]], task: str, out_dir: Path | None
+) -> tuple[list[tuple[Path, Path]], list[str]]:
+    """`items` (episode, root) less those whose sidecar path an earlier one already has,
+    and one line for each left out, naming both episodes and the fix."""
+    seen: dict[Path, Path] = {}
+    kept: list[tuple[Path, Path]] = []
+    errors: list[str] = []
+    for ep, root in items:
+        path = Path(os.path.abspath(sc.sidecar_path(ep, task, out_dir, root)))
+        first = seen.get(path)
+        if first is not None:
+            errors.append(
+                f"{ep}: its sidecar {path} would also be {first}'s (both are found under "
+                "folders of the same name); label them in separate runs with different --out"
+            )
+            continue
+        seen[path] = ep
+        kept.append((ep, root))
+    return kept, errors
 
 
 def check_flags(f: LabelFlags) -> str | None:

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+import sim.robot as robot
 from data_schemas.errors import BppError
-from sim import robot
 from sim.render import CameraRenderer
 from sim.scene import build_model
 from sim.tasks import TASKS

@@ -10,7 +10,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from sim import robot
+import sim.robot as robot
 
 DT = 0.02
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+import sim.robot as robot
 from data_schemas.episode import GROUND_TRUTH_TOPIC
 from data_schemas.images import encode_jpeg
 from data_schemas.messages import (
@@ -31,7 +32,6 @@ from data_schemas.messages import (
     string,
 )
 from data_schemas.writer import McapEpisodeWriter
-from sim import robot
 from sim.env import Observation, SimEnv, make_env
 
 JOINT_TOPIC = "/joint_states"

@@ -12,7 +12,7 @@ import cv2
 import mujoco
 import numpy as np
 
-from sim import robot
+import sim.robot as robot
 
 #: Physics step, s. 10 physics steps per 50 Hz control step.
 TIMESTEP = 0.002

@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
+import data_schemas.readers.lerobot_meta as meta
 from data_schemas import messages as M
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers import lerobot_meta as meta
 from data_schemas.readers.common import translated_errors
 from data_schemas.readers.lerobot_video import VideoFile
 

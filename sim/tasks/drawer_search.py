@@ -18,7 +18,7 @@ from collections.abc import Iterator
 import mujoco
 import numpy as np
 
-from sim import robot
+import sim.robot as robot
 from sim.expert import Motion
 from sim.scene import SceneParts
 from sim.tasks.base import TaskSpec, body_id, joint_qpos

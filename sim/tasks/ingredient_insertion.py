@@ -17,10 +17,10 @@ from collections.abc import Iterator
 import mujoco
 import numpy as np
 
-from sim import robot
+import sim.robot as robot
+import sim.tasks.buttons as buttons
 from sim.expert import Motion
 from sim.scene import SceneParts
-from sim.tasks import buttons
 from sim.tasks.base import TaskSpec, body_id, one_hot
 
 BOWL_XY = (0.24, 0.14)
