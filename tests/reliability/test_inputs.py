@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import random
 from pathlib import Path
 
 import pytest
@@ -117,10 +118,27 @@ def test_row8_mutated_fields_raise_only_sidecar_error(path, value) -> None:
     assert sc.loads(sc.dumps(loaded)) == loaded
 
 
-@pytest.mark.parametrize(
-    "case", ["negative", "out_of_range", "duplicate", "nan", "huge", "unsorted", "bool_step"]
+@settings(max_examples=FUZZ_RUNS, deadline=None)
+@given(st.binary(max_size=2000))
+def test_row8_random_bytes_only_raise_sidecar_error(data: bytes) -> None:
+    with contextlib.suppress(SidecarError):
+        sc.loads(data)
+
+
+BAD_KEYFRAME_CASES = (
+    "negative",
+    "out_of_range",
+    "duplicate",
+    "nan",
+    "huge",
+    "unsorted",
+    "bool_step",
 )
-def test_row8_bad_keyframe_lists_are_rejected(case: str) -> None:
+
+
+def _bad_keyframes_rejected(case: str) -> bool:
+    """Whether the sidecar with the bad keyframe list `case` is refused with SidecarError
+    (any other exception propagates)."""
     obj = json.loads(json.dumps(VALID))
     kfs = obj["keyframes"]
     if case == "negative":
@@ -131,31 +149,69 @@ def test_row8_bad_keyframe_lists_are_rejected(case: str) -> None:
         kfs.append(dict(kfs[-1]))
     elif case == "nan":
         text = json.dumps(obj).replace('"step": 50', '"step": NaN', 1)
-        with pytest.raises(SidecarError):
+        try:
             sc.loads(text)
-        return
+        except SidecarError:
+            return True
+        return False
     elif case == "huge":
         obj["keyframes"] = [{"t_ns": 0, "step": 0, "source": "vlm"}] * (sc.MAX_KEYFRAMES + 1)
     elif case == "unsorted":
         kfs.reverse()
     elif case == "bool_step":
         kfs[0]["step"] = True
-    with pytest.raises(SidecarError):
+    try:
         sc.sidecar_from_obj(obj)
+    except SidecarError:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("case", BAD_KEYFRAME_CASES)
+def test_row8_bad_keyframe_lists_are_rejected(case: str) -> None:
+    assert _bad_keyframes_rejected(case)
+
+
+#: Values a seeded sweep puts into sidecar fields (`NASTY`, without hypothesis).
+NASTY_VALUES = (-1, 2**64, math.nan, math.inf, -math.inf, None, "7", True, [], {}, "", 0.5)
 
 
 def test_row8_figure(record_figure) -> None:
+    """The row's figure, measured: a seeded sweep of mutated sidecars and random byte
+    strings (as many as the hypothesis tests above run) and the bad keyframe lists; only
+    `SidecarError` may be raised and every accepted sidecar must round-trip exactly."""
+    rng = random.Random(8)
+    other: list[str] = []  # exceptions other than SidecarError
+    accepted = broken_round_trips = 0
+    for _ in range(FUZZ_RUNS):
+        path = rng.choice(PATHS)
+        value = rng.choice((*NASTY_VALUES, rng.randint(-(2**70), 2**70), rng.random() * 1e9))
+        try:
+            loaded = sc.sidecar_from_obj(_mutated(path, value))
+        except SidecarError:
+            pass
+        except Exception as e:
+            other.append(f"{path}={value!r}: {type(e).__name__}: {e}")
+        else:
+            accepted += 1
+            broken_round_trips += sc.loads(sc.dumps(loaded)) != loaded
+        try:
+            sc.loads(rng.randbytes(rng.randrange(2000)))
+        except SidecarError:
+            pass
+        except Exception as e:
+            other.append(f"random bytes: {type(e).__name__}: {e}")
+    refused = sum(_bad_keyframes_rejected(c) for c in BAD_KEYFRAME_CASES)
+    ok = not other and not broken_round_trips and refused == len(BAD_KEYFRAME_CASES)
     record_figure(
         8,
         "sidecar fuzz",
-        f"{FUZZ_RUNS:,} mutated sidecars + {FUZZ_RUNS:,} random "
-        "byte strings + 7 bad keyframe lists: only SidecarError raised; "
-        "load(dump(x)) == x for every accepted one",
+        f"{FUZZ_RUNS:,} mutated sidecars + {FUZZ_RUNS:,} random byte strings + "
+        f"{len(BAD_KEYFRAME_CASES)} bad keyframe lists ({refused} refused): "
+        f"{len(other)} exceptions other than SidecarError; load(dump(x)) == x for "
+        f"{accepted - broken_round_trips}/{accepted} accepted ones",
+        ok,
     )
-
-
-@settings(max_examples=FUZZ_RUNS, deadline=None)
-@given(st.binary(max_size=2000))
-def test_row8_random_bytes_only_raise_sidecar_error(data: bytes) -> None:
-    with contextlib.suppress(SidecarError):
-        sc.loads(data)
+    assert not other, other[:5]
+    assert broken_round_trips == 0
+    assert refused == len(BAD_KEYFRAME_CASES)
