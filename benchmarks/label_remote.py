@@ -25,7 +25,7 @@ from labeler.run import RunPlan, run
 from labeler.vlm import make_backend
 from labeler.vlm.base import BackendConfig
 from tests.episode_factory import EpisodeSpec, write_episode
-from tests.fakes.vlm_servers import FakeGeminiServer, FakeOpenAIServer
+from tests.support.vlm_servers import FakeGeminiServer, FakeOpenAIServer
 
 RATE_HZ = 4.0  # many queries per small episode
 EPISODE_S = 19.75  # 80 queries per episode at 4 Hz

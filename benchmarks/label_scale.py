@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from labeler.cli import main as bpp_label
 from tests.episode_factory import EpisodeSpec, episode_path, write_episode
-from tests.fakes.batch_servers import FakeOpenAIBatchServer
-from tests.fakes.vlm_servers import FakeOpenAIServer
+from tests.support.batch_servers import FakeOpenAIBatchServer
+from tests.support.vlm_servers import FakeOpenAIServer
 
 
 def _write(folder: Path, n: int, seconds: float) -> None:

@@ -118,7 +118,7 @@ def test_label_review_train_on_an_aloha_folder(tmp_path: Path) -> None:
     from data_schemas import sidecar as sc
     from data_schemas.tasks import get_task
     from labeler.cli import main as label
-    from tests.fakes.vlm_servers import FakeOpenAIServer, ReceivedRequest
+    from tests.support.vlm_servers import FakeOpenAIServer, ReceivedRequest
     from trainer.config import make_config
     from trainer.loop import build_dataset
 

@@ -162,7 +162,7 @@ def test_image_features_in_the_rows(tmp_path: Path) -> None:
 
 
 def _bright(threshold: float):  # type: ignore[no-untyped-def]
-    from tests.fakes.vlm_servers import ReceivedRequest
+    from tests.support.vlm_servers import ReceivedRequest
 
     def answer(req: ReceivedRequest) -> str:
         img = cv2.imdecode(np.frombuffer(req.images[-1], np.uint8), cv2.IMREAD_COLOR)
@@ -175,7 +175,7 @@ def _bright(threshold: float):  # type: ignore[no-untyped-def]
 def test_label_with_out_then_train_from_those_sidecars(tmp_path: Path) -> None:
     from data_schemas.tasks import get_task
     from labeler.cli import main as label
-    from tests.fakes.vlm_servers import FakeOpenAIServer
+    from tests.support.vlm_servers import FakeOpenAIServer
     from trainer.config import make_config
     from trainer.loop import build_dataset
 

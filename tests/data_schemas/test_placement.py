@@ -11,8 +11,8 @@ import pytest
 from data_schemas import sidecar as sc
 from data_schemas.placement import display_name, mirrored
 from labeler.cli import main as label_main
-from tests.fakes.vlm_servers import FakeOpenAIServer
 from tests.formats_factory import AlohaSpec, LeRobotSpec, write_aloha, write_lerobot
+from tests.support.vlm_servers import FakeOpenAIServer
 from viewer.catalog import Catalog
 
 TASK = "drawer_search"

@@ -18,7 +18,7 @@ from data_schemas.readers import open_episode
 from labeler.batch.state import BatchState, state_path
 from labeler.cli import main
 from tests.episode_factory import NS
-from tests.fakes.batch_servers import FakeGeminiBatchServer, FakeOpenAIBatchServer
+from tests.support.batch_servers import FakeGeminiBatchServer, FakeOpenAIBatchServer
 
 WRIST = "/cam_wrist/image/compressed"
 TASK = ["--task", "drawer_search"]

@@ -11,7 +11,7 @@ import pytest
 
 from labeler.cli import main
 from labeler.vlm.pricing import Price, RunCost, Usage, estimate, image_tokens, price_for
-from tests.fakes.vlm_servers import FakeOpenAIServer
+from tests.support.vlm_servers import FakeOpenAIServer
 
 
 def test_image_tokens_follow_each_providers_rules() -> None:

@@ -17,7 +17,7 @@ from data_schemas.readers import open_episode
 from labeler.cli import main
 from labeler.vlm.base import STRICT_SUFFIX
 from tests.episode_factory import NS
-from tests.fakes.vlm_servers import FakeGeminiServer, FakeOpenAIServer, Fault, ReceivedRequest
+from tests.support.vlm_servers import FakeGeminiServer, FakeOpenAIServer, Fault, ReceivedRequest
 
 WRIST = "/cam_wrist/image/compressed"
 TASK = ["--task", "drawer_search"]

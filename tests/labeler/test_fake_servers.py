@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from tests.fakes.vlm_servers import (
+from tests.support.vlm_servers import (
     GARBAGE_TEXT,
     YES_MARKER,
     FakeGeminiServer,

@@ -15,8 +15,8 @@ from labeler.cli import main
 from labeler.errors import QuotaExhausted
 from labeler.quota import DailyQuota, daily_quota_reason
 from labeler.vlm.base import RetryableError
-from tests.fakes.batch_servers import QuotaGeminiServer, QuotaOpenAIServer
-from tests.fakes.vlm_servers import Fault
+from tests.support.batch_servers import QuotaGeminiServer, QuotaOpenAIServer
+from tests.support.vlm_servers import Fault
 
 TASK = ["--task", "drawer_search"]
 

@@ -12,7 +12,7 @@ import pytest
 
 from data_schemas import sidecar as sc
 from labeler.cli import main
-from tests.fakes.vlm_servers import FakeOpenAIServer, ReceivedRequest
+from tests.support.vlm_servers import FakeOpenAIServer, ReceivedRequest
 
 ray = pytest.importorskip("ray")
 

@@ -14,9 +14,9 @@ import pytest
 from labeler.errors import BackendConfigError
 from labeler.vlm.base import AuthError, BackendConfig, RetryableError, VlmReply, VlmRequest
 from labeler.vlm.gemini import DEFAULT_MODEL, GeminiBackend
-from tests.fakes.fault_matrix import MATRIX, Case
-from tests.fakes.vlm_requests import sample_request
-from tests.fakes.vlm_servers import FakeGeminiServer, Fault, client_nodelay
+from tests.support.fault_matrix import MATRIX, Case
+from tests.support.vlm_requests import sample_request
+from tests.support.vlm_servers import FakeGeminiServer, Fault, client_nodelay
 
 KEY = "AIzaCANARY-gemini-0123456789"
 

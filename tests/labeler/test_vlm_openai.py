@@ -15,9 +15,9 @@ import pytest
 from labeler.errors import BackendConfigError
 from labeler.vlm.base import AuthError, BackendConfig, RetryableError, VlmReply, VlmRequest
 from labeler.vlm.openai_compat import MAX_TOKENS, NO_KEY, OpenAIBackend
-from tests.fakes.fault_matrix import MATRIX, Case
-from tests.fakes.vlm_requests import sample_request
-from tests.fakes.vlm_servers import FakeOpenAIServer, Fault, client_nodelay
+from tests.support.fault_matrix import MATRIX, Case
+from tests.support.vlm_requests import sample_request
+from tests.support.vlm_servers import FakeOpenAIServer, Fault, client_nodelay
 
 KEY = "sk-CANARY-openai-0123456789"
 MODEL = "qwen2.5-vl"

@@ -18,8 +18,8 @@ from data_schemas import sidecar as sc
 from data_schemas.errors import SidecarError, TaskError
 from labeler.cli import main
 from tests.episode_factory import EpisodeSpec
-from tests.fakes.vlm_servers import FakeOpenAIServer
 from tests.reliability.helpers import TASK, make_eps, openai_args
+from tests.support.vlm_servers import FakeOpenAIServer
 
 
 def run_bounded(fn: Callable[[], int], limit_s: float = 30.0) -> tuple[int | None, float]:

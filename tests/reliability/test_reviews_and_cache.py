@@ -22,8 +22,8 @@ from labeler.errors import CacheError
 from labeler.records import LabelConfig
 from labeler.vlm import make_backend
 from labeler.vlm.base import BackendConfig
-from tests.fakes.vlm_servers import FakeOpenAIServer
 from tests.reliability.helpers import TASK, answered, fill, make_eps, openai_args, tmpfs
+from tests.support.vlm_servers import FakeOpenAIServer
 from viewer import edits
 
 # ---------------------------------------------------------------- row 14

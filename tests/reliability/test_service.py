@@ -20,10 +20,10 @@ from labeler.cli import main
 from labeler.parse import parse_answer
 from labeler.vlm.base import STRICT_SUFFIX
 from tests.episode_factory import EpisodeSpec, episode_path, write_episode
-from tests.fakes.fault_matrix import MATRIX
-from tests.fakes.faults import storm
-from tests.fakes.vlm_servers import FakeGeminiServer, FakeOpenAIServer, Fault, ReceivedRequest
 from tests.labeler.test_parse import NO, UNREADABLE, YES
+from tests.support.fault_matrix import MATRIX
+from tests.support.faults import storm
+from tests.support.vlm_servers import FakeGeminiServer, FakeOpenAIServer, Fault, ReceivedRequest
 
 pytestmark = pytest.mark.slow
 SPEC = EpisodeSpec(duration_s=4.0, camera_hz=5.0, state_hz=10.0, size=16)

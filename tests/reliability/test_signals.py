@@ -14,8 +14,8 @@ from pathlib import Path
 
 from data_schemas import sidecar as sc
 from labeler.cli import main
-from tests.fakes.vlm_servers import FakeOpenAIServer
 from tests.reliability.helpers import TASK, answered, make_eps, openai_args
+from tests.support.vlm_servers import FakeOpenAIServer
 
 ENV = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
 

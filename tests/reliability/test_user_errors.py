@@ -11,8 +11,8 @@ import pytest
 
 from data_schemas import sidecar as sc
 from labeler.cli import main
-from tests.fakes.vlm_servers import FakeOpenAIServer
 from tests.reliability.helpers import TASK, fill, make_eps, openai_args, remount_read_only, tmpfs
+from tests.support.vlm_servers import FakeOpenAIServer
 
 BAD_FLAGS = [
     ("--rate", "nan"),

@@ -168,7 +168,7 @@ def test_online_requests_match_offline_labeling(tmp_path, monkeypatch):
 
 
 def test_vlm_detector_asks_a_real_server(monkeypatch):
-    from tests.fakes.vlm_servers import FakeOpenAIServer, ReceivedRequest
+    from tests.support.vlm_servers import FakeOpenAIServer, ReceivedRequest
 
     seen: list[ReceivedRequest] = []
 

@@ -35,8 +35,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, Self
 
-from tests.fakes.http11 import read_request, wants_close, write_response
-from tests.fakes.vlm_servers import FakeGeminiServer, FakeOpenAIServer
+from tests.support.http11 import read_request, wants_close, write_response
+from tests.support.vlm_servers import FakeGeminiServer, FakeOpenAIServer
 
 Outcome = Literal["ok", "error", "missing"]
 AnswerFn = Callable[[list[str], list[bytes]], str]

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from labeler.vlm.base import AuthError, RequestRejected, RetryableError, VlmError
-from tests.fakes.vlm_servers import Fault
+from tests.support.vlm_servers import Fault
 
 #: Seconds after the reply the HTTP-date Retry-After case points at.
 DATE_AHEAD_S = 120.0

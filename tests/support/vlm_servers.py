@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Self
 
-from tests.fakes.faults import (
+from tests.support.faults import (
     GARBAGE_TEXT,
     YES_MARKER,
     AnswerFn,
@@ -52,7 +52,7 @@ from tests.fakes.faults import (
     default_answer,
     storm,
 )
-from tests.fakes.http11 import (
+from tests.support.http11 import (
     STREAM_LIMIT,
     ProtocolError,
     Request,

@@ -6,7 +6,7 @@ import numpy as np
 
 from data_schemas.images import encode_jpeg
 from labeler.vlm.base import ImagePart, Role, VlmRequest
-from tests.fakes.vlm_servers import YES_MARKER
+from tests.support.vlm_servers import YES_MARKER
 
 
 def jpeg(seed: int, size: int = 32) -> bytes:
