@@ -136,9 +136,6 @@ def export_lerobot(
 ) -> tuple[Path, int]:
     """Copy the dataset at `root` to `dest/<root name>` with the keyframe column and events
     table. Returns (the copy, keyframes written). Raises `ExportError`/`BppError`."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     info = lrmeta.load_info(root)
     out = dest / root.name
     if out.exists():
@@ -146,8 +143,28 @@ def export_lerobot(
     if out.resolve() == root.resolve() or root.resolve() in out.resolve().parents:
         raise ExportError(f"{out}: inside the dataset {root}; pick a --dest outside it")
     col = column_name(task)
-    # (episode_index, frame_index) of every keyframe row, and the events table rows.
-    marked: set[tuple[int, int]] = set()
+    events = _keyframe_events(root, episodes)
+    # (episode_index, frame_index) of every keyframe row
+    marked = {(e["episode_index"], e["frame_index"]) for e in events}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.part")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    shutil.copytree(root, tmp, copy_function=_clone_or_copy)
+    try:
+        for f in sorted((tmp / "data").rglob("*.parquet")):
+            _mark_rows(f, col, marked, events if _declares_language(info) else None, task)
+        _write_meta(tmp, info, col, len(marked), events)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out, len(events)
+
+
+def _keyframe_events(root: Path, episodes: Sequence[LabeledEpisode]) -> list[dict[str, Any]]:
+    """One row of the events table per keyframe of `episodes` (episodes of the dataset at
+    `root`): episode and frame index, timestamp (s), `t_ns` (ns), source, review status."""
     events: list[dict[str, Any]] = []
     for item in episodes:
         if item.sidecar is None:
@@ -165,7 +182,6 @@ def export_lerobot(
                 i = ep.step_at(k.t_ns)
                 if i >= len(frame_index) or len(steps) != len(frame_index):
                     raise ExportError(f"{item.path}: step {i} has no row; relabel the episode")
-                marked.add((lay.index, int(frame_index[i])))
                 events.append(
                     {
                         "episode_index": lay.index,
@@ -176,62 +192,77 @@ def export_lerobot(
                         "review_status": item.sidecar.review.status,
                     }
                 )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.part")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    shutil.copytree(root, tmp, copy_function=_clone_or_copy)
-    try:
-        for f in sorted((tmp / "data").rglob("*.parquet")):
-            table = pq.read_table(f)
-            if col in table.column_names:
-                table = table.drop_columns([col])
-            ep_idx = table.column("episode_index").to_numpy()
-            fr_idx = table.column("frame_index").to_numpy()
-            flags = np.fromiter(
-                ((int(e), int(i)) in marked for e, i in zip(ep_idx, fr_idx, strict=True)),
-                dtype=bool,
-                count=len(ep_idx),
-            )
-            table = table.append_column(col, pa.array(flags, pa.bool_()))
-            if LANGUAGE_EVENTS in table.column_names and _declares_language(info):
-                table = _with_language_events(table, task, events, pa)
-            table = table.replace_schema_metadata(_hf_metadata(table.schema.metadata, col))
-            sink = pa.BufferOutputStream()
-            pq.write_table(table, sink)
-            _replace(f, sink.getvalue().to_pybytes())
-        info["features"][col] = {"dtype": "bool", "shape": [1], "names": None}
-        _replace(tmp / lrmeta.INFO, json.dumps(info, indent=4).encode())
-        stats_path = tmp / "meta" / "stats.json"
-        if stats_path.is_file():
-            stats = json.loads(stats_path.read_text())
-            n_rows = sum(pq.read_metadata(f).num_rows for f in (tmp / "data").rglob("*.parquet"))
-            stats[col] = column_stats(n_rows, len(marked), _stat_keys(stats))
-            _replace(stats_path, json.dumps(stats, indent=4).encode())
-        ev = pa.Table.from_pylist(
-            events,
-            schema=pa.schema(
-                [
-                    ("episode_index", pa.int64()),
-                    ("frame_index", pa.int64()),
-                    ("timestamp", pa.float64()),
-                    ("t_ns", pa.int64()),
-                    ("source", pa.string()),
-                    ("review_status", pa.string()),
-                ]
-            ),
-        )
-        sink = pa.BufferOutputStream()
-        pq.write_table(ev, sink)
-        _replace(
-            tmp / "meta" / f"{col.replace('bpp_keyframe_', 'bpp_keyframes_')}.parquet",
-            sink.getvalue().to_pybytes(),
-        )
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out, len(events)
+    return events
+
+
+def _mark_rows(
+    f: Path,
+    col: str,
+    marked: set[tuple[int, int]],
+    language_events: list[dict[str, Any]] | None,
+    task: str,
+) -> None:
+    """Rewrite the data file `f` with the bool column `col` (True on the `marked` rows) and,
+    when the dataset declares language events, the keyframes in its `language_events`."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(f)
+    if col in table.column_names:
+        table = table.drop_columns([col])
+    ep_idx = table.column("episode_index").to_numpy()
+    fr_idx = table.column("frame_index").to_numpy()
+    flags = np.fromiter(
+        ((int(e), int(i)) in marked for e, i in zip(ep_idx, fr_idx, strict=True)),
+        dtype=bool,
+        count=len(ep_idx),
+    )
+    table = table.append_column(col, pa.array(flags, pa.bool_()))
+    if LANGUAGE_EVENTS in table.column_names and language_events is not None:
+        table = _with_language_events(table, task, language_events, pa)
+    table = table.replace_schema_metadata(_hf_metadata(table.schema.metadata, col))
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    _replace(f, sink.getvalue().to_pybytes())
+
+
+def _write_meta(
+    tmp: Path, info: dict[str, Any], col: str, n_marked: int, events: list[dict[str, Any]]
+) -> None:
+    """The copy's metadata: `col` in info.json's features and stats.json (when there is
+    one), and the events table `meta/bpp_keyframes_<task>.parquet`."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    info["features"][col] = {"dtype": "bool", "shape": [1], "names": None}
+    _replace(tmp / lrmeta.INFO, json.dumps(info, indent=4).encode())
+    stats_path = tmp / "meta" / "stats.json"
+    if stats_path.is_file():
+        stats = json.loads(stats_path.read_text())
+        n_rows = sum(pq.read_metadata(f).num_rows for f in (tmp / "data").rglob("*.parquet"))
+        stats[col] = column_stats(n_rows, n_marked, _stat_keys(stats))
+        _replace(stats_path, json.dumps(stats, indent=4).encode())
+    ev = pa.Table.from_pylist(events, schema=_events_schema(pa))
+    sink = pa.BufferOutputStream()
+    pq.write_table(ev, sink)
+    _replace(
+        tmp / "meta" / f"{col.replace('bpp_keyframe_', 'bpp_keyframes_')}.parquet",
+        sink.getvalue().to_pybytes(),
+    )
+
+
+def _events_schema(pa: Any) -> Any:
+    """The events table's columns (pyarrow passed in: imported only when exporting)."""
+    return pa.schema(
+        [
+            ("episode_index", pa.int64()),
+            ("frame_index", pa.int64()),
+            ("timestamp", pa.float64()),
+            ("t_ns", pa.int64()),
+            ("source", pa.string()),
+            ("review_status", pa.string()),
+        ]
+    )
 
 
 def _declares_language(info: dict[str, Any]) -> bool:
