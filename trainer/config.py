@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
 from trainer.history import VLM_LATENCY_S
+from trainer.records import decode
 
 Method = Literal["current", "naive", "ptp", "bpp", "oracle"]
 
@@ -171,15 +172,15 @@ class TrainConfig:
         return d
 
     @staticmethod
-    def from_json(d: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(TrainConfig)}
-        # Runs saved before a field existed computed what its legacy value computes.
-        kw = {**LEGACY, **{k: v for k, v in d.items() if k in known}}
-        if "cameras" in kw:
-            kw["cameras"] = tuple(kw["cameras"])
-        return TrainConfig(**kw)
+    def from_json(d: object, where: str) -> TrainConfig:
+        """A saved config (`where`: the file and key it came from, for errors). Runs saved
+        before a field existed computed what its `LEGACY` value computes. Raises
+        RecordError naming `where` and the field."""
+        return decode(TrainConfig, d, where, DAMAGED_RUN, legacy=LEGACY)
 
 
+#: The fix a damaged run record's error names.
+DAMAGED_RUN = "the run folder is damaged; restore it or train again"
 #: Values of fields added later, for configs saved before them (so old runs still load).
 LEGACY: dict[str, Any] = {"prediction": "epsilon", "global_cond": False, "history_window": "paper"}
 

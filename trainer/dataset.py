@@ -27,7 +27,7 @@ import torch
 from data_schemas.episode import newest_at_or_before
 from data_schemas.tasks import Task
 from trainer.batch import Batch
-from trainer.config import TrainConfig
+from trainer.config import DAMAGED_RUN, TrainConfig
 from trainer.episodes import EpisodeArrays
 from trainer.history import (
     NS,
@@ -37,6 +37,7 @@ from trainer.history import (
     task_window,
     window_size,
 )
+from trainer.records import decode
 
 
 @dataclass(frozen=True)
@@ -68,9 +69,9 @@ class Stats:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in self.__dict__.items()}
 
     @staticmethod
-    def from_json(d: dict[str, Any]) -> Stats:
-        kw: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return Stats(**kw)
+    def from_json(d: object, where: str) -> Stats:
+        """Saved stats (`where`: the file and key they came from). Raises RecordError."""
+        return decode(Stats, d, where, DAMAGED_RUN)
 
 
 def _rate(times: np.ndarray) -> float:

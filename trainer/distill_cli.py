@@ -15,13 +15,16 @@ Exit status: 0 trained and saved; 1 error (no labels, unreadable episodes); 2 us
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from data_schemas.errors import BppError, EpisodeError
-from data_schemas.readers import discover
+from data_schemas.errors import BppError
+from data_schemas.readers import discover_items
 from data_schemas.tasks import get_task
+
+log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,12 +81,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    items: list[tuple[Path, Path]] = []
-    for p in args.paths:
-        try:
-            items.extend((ep, p if p.is_dir() else p.parent) for ep in discover([p]))
-        except EpisodeError as e:
-            print(f"error: {e}", file=sys.stderr)
+    found = discover_items(args.paths)
+    for msg in found.problems:  # a path or folder that cannot be searched: one warning each
+        log.warning(msg)
+    items = list(found.episodes)
     if not items:
         print("bpp-distill: no episodes found", file=sys.stderr)
         return 1

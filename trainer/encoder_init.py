@@ -15,8 +15,9 @@ import torch
 from torch import nn
 
 from data_schemas.errors import BppError
-from trainer.checkpoint import load_checkpoint
+from trainer.checkpoint import INDEX, load_checkpoint
 from trainer.config import TrainConfig
+from trainer.records import RecordError
 
 #: Config fields that decide the encoders' shapes and what their inputs look like.
 _MUST_MATCH = ("backbone", "encoder_width", "image_size")
@@ -35,9 +36,9 @@ def encoder_weights(
     camera order), since loading them anyway would silently mean other features."""
     ck = load_checkpoint(src, kinds=("ema",))
     try:
-        src_cfg = TrainConfig.from_json(ck.meta["config"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise EncoderInitError(f"{src}: its checkpoint.json has no usable config ({e})") from None
+        src_cfg = TrainConfig.from_json(ck.meta.get("config"), f"{src / INDEX}: config")
+    except RecordError as e:
+        raise EncoderInitError(str(e)) from None
     for name in _MUST_MATCH:
         a, b = getattr(src_cfg, name), getattr(cfg, name)
         if a != b:

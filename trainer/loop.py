@@ -14,6 +14,7 @@ within the step it happens; the CLI exits with code 3 and nothing is saved from 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import sys
 import time
@@ -30,11 +31,12 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from data_schemas.errors import BppError
-from data_schemas.readers import discover, open_episode
+from data_schemas.readers import discover_items, open_episode
 from data_schemas.tasks import Task
 from trainer import ddp
 from trainer.batch import FLOAT_KEYS, Batch, to_device
 from trainer.checkpoint import (
+    INDEX,
     NonFiniteError,
     atomic_bytes,
     flatten_optimizer,
@@ -61,6 +63,8 @@ from trainer.history import default_latency
 from trainer.metrics import plot_loss, trim_metrics
 from trainer.model import Policy
 from trainer.validation import chunk_error, ema_copy
+
+log = logging.getLogger(__name__)
 
 EXIT_NONFINITE = 3
 MAX_ABS_WEIGHT = 1e4
@@ -161,13 +165,17 @@ def load_episodes(
     cameras: tuple[str, ...] | None = None,
 ) -> tuple[list[EpisodeArrays], tuple[str, ...]]:
     """Every readable episode under `paths`, as arrays; bad ones are reported and skipped."""
+    found = discover_items(paths)
+    for msg in found.problems:  # a path or folder that cannot be searched: one warning each
+        log.warning(msg)
     # each episode with the PATH it was found under: sidecars under --sidecars mirror it
-    roots = {e: (p if p.is_dir() else p.parent) for p in paths for e in discover([p])}
+    roots = dict(found.episodes)
     eps_paths = list(roots)
     if not eps_paths:
+        why = f"; {found.problems[0]}" if found.problems else ""
         raise DatasetError(
             f"{', '.join(map(str, paths))}: no episodes found "
-            "(MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot)"
+            f"(MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot){why}"
         )
     eps: list[EpisodeArrays] = []
     errors: list[str] = []
@@ -410,7 +418,7 @@ def _resumed(run_dir: Path, cfg: TrainConfig) -> tuple[TrainConfig, Stats, tuple
     """The config, stats and cameras of the run saved in `run_dir`, with the settings that
     may change on resume (how long to train, how to log, where) taken from `cfg`."""
     meta = read_index(run_dir)
-    saved = TrainConfig.from_json(meta["config"])
+    saved = TrainConfig.from_json(meta.get("config"), f"{run_dir / INDEX}: config")
     if (saved.method, saved.task) != (cfg.method, cfg.task):
         raise BppError(
             f"{run_dir}: holds a {saved.method} run of {saved.task}, not "
@@ -425,7 +433,8 @@ def _resumed(run_dir: Path, cfg: TrainConfig) -> tuple[TrainConfig, Stats, tuple
         num_workers=cfg.num_workers,
         device=cfg.device,
     )
-    return cfg, Stats.from_json(meta["stats"]), tuple(meta["cameras"])
+    stats = Stats.from_json(meta.get("stats"), f"{run_dir / INDEX}: stats")
+    return cfg, stats, tuple(meta["cameras"])
 
 
 @dataclass

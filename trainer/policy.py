@@ -32,7 +32,7 @@ import torch
 from data_schemas.episode import newest_at_or_before
 from data_schemas.errors import BppError
 from trainer.batch import PolicyInput
-from trainer.checkpoint import load_checkpoint
+from trainer.checkpoint import INDEX, load_checkpoint
 from trainer.config import METHODS, MethodNeeds, TrainConfig
 from trainer.dataset import Stats
 from trainer.diffusion import Diffusion
@@ -252,8 +252,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> LoadedPolicy:
     """The EMA policy of the latest checkpoint in `run_dir` (verified; never unpickles)."""
     run_dir = Path(run_dir)
     ck = load_checkpoint(run_dir, kinds=("ema",))
-    cfg = TrainConfig.from_json(ck.meta["config"])
-    stats = Stats.from_json(ck.meta["stats"])
+    cfg = TrainConfig.from_json(ck.meta.get("config"), f"{run_dir / INDEX}: config")
+    stats = Stats.from_json(ck.meta.get("stats"), f"{run_dir / INDEX}: stats")
     cameras = tuple(ck.meta["cameras"])
     dev = torch.device(device)
     model = Policy(cfg, stats, len(cameras))

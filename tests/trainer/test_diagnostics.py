@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from data_schemas.tasks import get_task
-from tests.trainer.conftest import TINY, make_dataset_dir
+from tests.trainer.factory import TINY, make_dataset_dir
 from trainer.cli import main as train_main
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -131,7 +131,7 @@ def test_old_runs_load_with_the_objective_they_were_trained_with(tmp_path: Path)
     old = TrainConfig().to_json()
     for k in ("prediction", "global_cond", "history_window"):
         old.pop(k)
-    cfg = TrainConfig.from_json(old)
+    cfg = TrainConfig.from_json(old, "config")
     assert (cfg.prediction, cfg.global_cond, cfg.history_window) == ("epsilon", False, "paper")
-    new = TrainConfig.from_json(TrainConfig().to_json())
+    new = TrainConfig.from_json(TrainConfig().to_json(), "config")
     assert (new.prediction, new.global_cond, new.history_window) == ("sample", True, "data")

@@ -13,22 +13,8 @@
 
 Public API for online use (bpp-eval): `load_detector(folder) -> DistilledDetector`, then
 `det.predict(current, previous, jpeg_quality=90) -> Verdict(yes, p_yes, latency_s)`.
-`import trainer.distill` stays cheap: torch loads when `load_detector` is first used.
 """
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:
-    from trainer.distill.artifact import DistilledDetector, Verdict, load_detector
+from trainer.distill.artifact import DistilledDetector, Verdict, load_detector
 
 __all__ = ["DistilledDetector", "Verdict", "load_detector"]
-
-
-def __getattr__(name: str) -> Any:
-    if name in __all__:
-        from trainer.distill import artifact
-
-        return getattr(artifact, name)
-    raise AttributeError(f"module 'trainer.distill' has no attribute {name!r}")

@@ -30,6 +30,7 @@ from trainer.checkpoint import atomic_bytes
 from trainer.distill.errors import DistillError
 from trainer.distill.model import PairClassifier, prepare_frame
 from trainer.model import DEPTHS
+from trainer.records import decode
 
 FORMAT = "bpp.detector/1"
 WEIGHTS = "model.safetensors"
@@ -65,25 +66,7 @@ class DetectorSpec:
     def from_json(obj: Any, where: str) -> DetectorSpec:
         if not isinstance(obj, dict) or obj.get("format") != FORMAT:
             raise DistillError(f"{where}: not a {FORMAT} config; was it written by bpp-distill?")
-        try:
-            spec = DetectorSpec(
-                task=str(obj["task"]),
-                prompt_sha256=str(obj["prompt_sha256"]),
-                cameras=tuple(str(c) for c in obj["cameras"]),
-                selectors=tuple(str(c) for c in obj["selectors"]),
-                use_previous=bool(obj["use_previous"]),
-                image_size=int(obj["image_size"]),
-                backbone=str(obj["backbone"]),
-                width=int(obj["width"]),
-                rate_hz=float(obj["rate_hz"]),
-                threshold=float(obj["threshold"]),
-                weights_sha256=str(obj["weights_sha256"]),
-                training=dict(obj.get("training", {})),
-            )
-        except (KeyError, TypeError, ValueError) as e:
-            raise DistillError(
-                f"{where}: malformed detector config ({e}); re-run bpp-distill"
-            ) from None
+        spec = decode(DetectorSpec, obj, where, "re-run bpp-distill", error=DistillError)
         if spec.backbone not in DEPTHS or not spec.cameras or not 16 <= spec.image_size <= 512:
             raise DistillError(f"{where}: unsupported detector config; re-run bpp-distill")
         return spec

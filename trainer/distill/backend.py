@@ -5,8 +5,8 @@ decoded, resized to the detector's input and classified on the CPU in millisecon
 are "YES"/"NO" like a VLM's, so the engine, cache and sidecars treat it as any backend. The
 weights' sha256 is part of `params()`, so a retrained detector never reuses cached answers.
 Registered as `detector` in the `bpp.vlm_backends` entry-point group (pyproject.toml), so
-the labeler lists and builds it without importing the trainer. torch is imported only when
-this backend is made.
+the labeler lists and builds it without importing the trainer. Listing backends does not
+load it; choosing it does (and with it torch).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import numpy as np
 from data_schemas.errors import BppError
 from labeler.vlm import BackendConfig
 from labeler.vlm.base import RequestRejected, VlmReply, VlmRequest
+from trainer.distill.artifact import load_detector
 
 if TYPE_CHECKING:
     from data_schemas.episode import Episode
@@ -38,8 +39,6 @@ class DetectorBackend:
     cacheable = True
 
     def __init__(self, cfg: BackendConfig) -> None:
-        from trainer.distill.artifact import load_detector
-
         if not cfg.model:
             raise BppError("--vlm detector needs --model DIR, a folder written by bpp-distill")
         self.detector = load_detector(Path(cfg.model))
