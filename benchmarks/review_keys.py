@@ -39,7 +39,7 @@ from playwright.sync_api import Page, sync_playwright
 
 from data_schemas.sidecar import load
 from data_schemas.tasks import get_task
-from tests.viewer.conftest import TASK, write_labeled
+from tests.support.review_episodes import TASK, write_labeled
 from viewer.app import ReviewApp
 from viewer.catalog import Catalog
 from viewer.security import start_server

@@ -14,25 +14,7 @@ from hypothesis import strategies as st
 
 from data_schemas import sidecar as sc
 from data_schemas.errors import SidecarConflict, SidecarError
-
-
-def make_sidecar(n_queries: int = 5, keyframes: tuple[int, ...] = (2,)) -> sc.Sidecar:
-    qs = tuple(
-        sc.Query(
-            k * 10**9, "yes" if k in keyframes else "no", "YES" if k in keyframes else "NO", 12.5
-        )
-        for k in range(n_queries)
-    )
-    return sc.Sidecar(
-        episode=sc.EpisodeRef("ep.mcap", "ab" * 32, 0, n_queries * 10**9),
-        task=sc.TaskRef("drawer_search", "cd" * 32),
-        detector=sc.DetectorInfo(
-            "stub", "ground-truth", 1.0, ("/cam_wrist",), params=(("fpr", "0"),)
-        ),
-        queries=qs,
-        keyframes=tuple(sc.Keyframe(k * 10**9, k * 50, "vlm") for k in keyframes),
-        complete=True,
-    )
+from tests.support.sidecars import make_sidecar
 
 
 def test_round_trip_is_exact_and_has_the_design_fields() -> None:

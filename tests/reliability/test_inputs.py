@@ -18,10 +18,10 @@ from hypothesis import strategies as st
 
 from data_schemas import sidecar as sc
 from data_schemas.errors import SidecarError
-from tests.data_schemas.test_sidecar import make_sidecar
 from tests.episode_factory import FORMATS
 from tests.reliability.conftest import DENSE
 from tests.reliability.sweeps import bitflip_sweep, truncation_sweep
+from tests.support.sidecars import make_sidecar
 
 pytestmark = pytest.mark.slow
 

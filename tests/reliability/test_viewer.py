@@ -310,7 +310,7 @@ def test_row9_viewer_exposure_against_one_running_app(tmp_path: Path, record_fig
     import websockets.asyncio.client as ws_client
 
     from data_schemas.tasks import get_task
-    from tests.viewer.conftest import CAMERA_MESSAGE, write_labeled
+    from tests.support.review_episodes import CAMERA_MESSAGE, write_labeled
     from tests.viewer.test_catalog import HOSTILE_KEYS
     from tests.viewer.test_security import HOSTILE_VALUES, SUBPROTOCOL, _handshake
     from viewer.app import ReviewApp

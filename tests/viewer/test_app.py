@@ -16,7 +16,7 @@ from playwright.sync_api import Browser, Page, sync_playwright
 
 from data_schemas.sidecar import Sidecar, load, save
 from data_schemas.tasks import get_task
-from tests.viewer.conftest import SEC, TASK, write_episode, write_labeled
+from tests.support.review_episodes import SEC, TASK, write_episode, write_labeled
 from viewer.app import ReviewApp
 from viewer.catalog import Catalog
 from viewer.security import start_server

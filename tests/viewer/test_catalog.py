@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from data_schemas.sidecar import load, save, sidecar_path
-from tests.viewer.conftest import TASK, make_sidecar, write_episode, write_labeled
+from tests.support.review_episodes import TASK, make_sidecar, write_episode, write_labeled
 from viewer.catalog import Catalog, CatalogError
 from viewer.edits import accept
 from viewer.frames import EpisodePool

@@ -8,7 +8,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from tests.viewer.conftest import TASK
+from tests.support.review_episodes import TASK
 from viewer.cli import main
 
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from data_schemas.sidecar import dumps, loads
-from tests.viewer.conftest import SEC, make_sidecar
+from tests.support.review_episodes import SEC, make_sidecar
 from viewer import edits
 
 NOW = datetime(2026, 12, 13, 1, 30, 0, 123456, tzinfo=UTC)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tests.viewer.conftest import CAMERAS, SEC, write_episode
+from tests.support.review_episodes import CAMERAS, SEC, write_episode
 from viewer.frames import LRU, EpisodePool
 
 

@@ -16,7 +16,7 @@ from data_schemas.messages import COMPRESSED_IMAGE, JOINT_STATE, compressed_imag
 from data_schemas.readers import open_episode
 from data_schemas.tasks import get_task
 from data_schemas.writer import McapEpisodeWriter
-from tests.viewer.conftest import CAMERA_MESSAGE, SEC, TASK, frame_jpeg
+from tests.support.review_episodes import CAMERA_MESSAGE, SEC, TASK, frame_jpeg
 from viewer.app import ReviewApp
 from viewer.catalog import Catalog
 from viewer.robot import JointTrack, UrdfError, forward_kinematics, parse_urdf

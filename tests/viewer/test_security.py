@@ -16,7 +16,7 @@ import websockets.asyncio.client as ws_client
 from websockets.exceptions import InvalidStatus
 
 from data_schemas.tasks import get_task
-from tests.viewer.conftest import CAMERA_MESSAGE, TASK
+from tests.support.review_episodes import CAMERA_MESSAGE, TASK
 from viewer.app import ReviewApp
 from viewer.catalog import Catalog
 from viewer.security import OriginPolicy, bind_warning, is_loopback, start_server

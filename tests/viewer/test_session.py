@@ -9,7 +9,7 @@ import pytest
 from data_schemas.readers import open_episode
 from data_schemas.sidecar import load, overwrite, save, sidecar_path
 from tests.episode_factory import FORMATS, Format
-from tests.viewer.conftest import CAMERAS, SEC, TASK, make_sidecar, write_labeled
+from tests.support.review_episodes import CAMERAS, SEC, TASK, make_sidecar, write_labeled
 from viewer.catalog import Catalog
 from viewer.frames import EpisodePool
 from viewer.session import Session
