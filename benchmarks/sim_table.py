@@ -13,6 +13,8 @@ The headline is the success rate with its Wilson 95% interval; the score (the ta
 metric) is second. The latency ablation (the paper's reason for the mask) rides along:
 `bpp` (its default Delta: 0 s, the stub labeled the demos) is evaluated at detector latency
 0 s (matched) and 3 s, and `bpp_d3` (Delta = 3 s, a remote VLM's) at 3 s (matched) and 0 s.
+`--runs ...,naive_frozen` adds the paper's frozen-encoder ablation (its appendix Table 3):
+naive with the image encoders of the `current` run, frozen (`--init-encoder --freeze-encoder`).
 Step cost per method is each run's own clock (metrics.jsonl); runs trained at different
 times share the machine with different jobs, so benchmarks/train_step.py (interleaved
 steps in one process) is the clean measure of `bpp/current` and `naive/bpp`.
