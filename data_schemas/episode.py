@@ -12,7 +12,7 @@ import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, overload
+from typing import Any, Protocol, overload, runtime_checkable
 
 import numpy as np
 
@@ -76,6 +76,15 @@ class EpisodeReader(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class HashesContent(Protocol):
+    """A reader (factory) whose episodes are not plain files or folders (a LeRobot episode
+    is rows of shared files), so it defines the content hash sidecars record itself."""
+
+    @staticmethod
+    def content_sha256(path: Path) -> str: ...
 
 
 @overload

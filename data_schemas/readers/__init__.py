@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from data_schemas.episode import Episode, EpisodeReader
+from data_schemas.episode import Episode, EpisodeReader, HashesContent
 from data_schemas.errors import EpisodeError
 from data_schemas.readers.aloha_hdf5 import AlohaHdf5Reader, is_aloha
 from data_schemas.readers.lerobot import (
@@ -70,8 +70,7 @@ def content_sha256(path: Path) -> str | None:
     reader class, for episodes that are not plain files or folders), else None."""
     fmt = format_of(path)
     factory = all_readers()[fmt][1] if fmt is not None else None
-    hook = getattr(factory, "content_sha256", None)
-    return hook(path) if hook is not None else None
+    return factory.content_sha256(path) if isinstance(factory, HashesContent) else None
 
 
 @functools.cache
