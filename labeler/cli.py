@@ -77,16 +77,19 @@ def plan_run(f: LabelFlags) -> RunPlan:
         cache_path = f.cache or default_cache_path()
     elif f.batch:
         raise _Usage("--batch keeps its answers in the response cache; drop --no-cache")
+    # Only a plain local run prints the cost line (the quota, batch and Ray paths never have).
     scaled = f.executor != "local" or f.batch or f.rpd is not None or f.spread_days
-    cost = RunCost(
-        f.vlm,
-        backend.model,
-        f.media_resolution,
-        f.reasoning_effort,
-        task.full_prompt,
-        price_in=f.price_in,
-        price_out=f.price_out,
-    )
+    cost = None
+    if not scaled:
+        cost = RunCost(
+            f.vlm,
+            backend.model,
+            f.media_resolution,
+            f.reasoning_effort,
+            task.full_prompt,
+            price_in=f.price_in,
+            price_out=f.price_out,
+        )
     return RunPlan(
         f.label_config(task),
         f.vlm,
@@ -101,7 +104,7 @@ def plan_run(f: LabelFlags) -> RunPlan:
         poll_s=f.poll_interval,
         ray_address=f.ray_address,
         quiet=f.quiet,
-        cost=None if scaled else cost,
+        cost=cost,
     )
 
 

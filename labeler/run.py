@@ -58,8 +58,7 @@ class RunPlan:
     poll_s: float = 30.0
     ray_address: str | None = None
     quiet: bool = False
-    #: The cost line printed after the summary; None prints none (the quota, batch and Ray
-    #: paths have never printed one).
+    #: The cost line printed after the summary; None prints none.
     cost: RunCost | None = None
 
 
