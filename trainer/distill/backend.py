@@ -18,8 +18,7 @@ import cv2
 import numpy as np
 
 from data_schemas.errors import BppError
-from labeler.vlm import BackendConfig
-from labeler.vlm.base import RequestRejected, VlmReply, VlmRequest
+from labeler.vlm.base import BackendConfig, RequestRejected, VlmReply, VlmRequest
 from trainer.distill.artifact import load_detector
 
 if TYPE_CHECKING:
