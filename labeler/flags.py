@@ -1,5 +1,6 @@
-"""The `bpp-label` flags as one frozen dataclass: each field is one flag, its metadata the
-help, so a new flag is one field, and the parser is generated from the fields.
+"""The `bpp-label` flags as one frozen dataclass (`LabelFlags`): each field is one flag, its
+metadata the help, so a new flag is one field, and the parser is generated from the fields
+(`add_flags`; `bpp-label score` builds its `ScoreFlags` the same way).
 
 Field names are the flag names (`task_file` is `--task-file`); the annotation gives the
 type (`bool`: a switch, `tuple[str, ...]`: repeatable, `Literal[...]`: the choices). Help
