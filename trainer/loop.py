@@ -165,6 +165,10 @@ def load_episodes(
     cameras: tuple[str, ...] | None = None,
 ) -> tuple[list[EpisodeArrays], tuple[str, ...]]:
     """Every readable episode under `paths`, as arrays; bad ones are reported and skipped."""
+    # A PATH the user named that does not exist is a typo, not a smaller dataset: refuse.
+    missing = next((p for p in paths if not p.exists()), None)
+    if missing is not None:
+        raise DatasetError(f"{missing}: no such file or folder; check the PATH")
     found = discover_items(paths)
     for msg in found.problems:  # a path or folder that cannot be searched: one warning each
         log.warning(msg)

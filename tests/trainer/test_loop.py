@@ -138,6 +138,14 @@ def test_usage_errors_and_missing_episodes(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
 
 
+def test_a_missing_path_beside_good_ones_is_refused_not_skipped(dataset_dir, tmp_path, capsys):
+    """A mistyped PATH would silently train on less data; it stops the run instead."""
+    typo = tmp_path / "episodes_typo"
+    args = ["--task", "fixed_password", "--method", "current", "--out", str(tmp_path / "r")]
+    assert main([str(dataset_dir), str(typo), *args]) == 1
+    assert f"{typo}: no such file or folder" in capsys.readouterr().err
+
+
 def test_loader_workers_give_the_same_batches(dataset_dir, tmp_path):
     a, b = tmp_path / "w0", tmp_path / "w1"
     assert _run(dataset_dir, a, "--steps", "3", "--num-workers", "0", method="current") == 0
