@@ -36,3 +36,7 @@ class BatchStateError(BppError):
 
 class ExportError(BppError):
     """An export cannot be written (destination exists, unsupported input, ...)."""
+
+
+class ScoreError(BppError):
+    """A reference or detector result is missing or unreadable for one episode."""

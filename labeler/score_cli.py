@@ -48,13 +48,13 @@ from data_schemas.readers import discover_items
 from data_schemas.tasks import Task, get_task
 from labeler import scoring
 from labeler.cache import default_cache_path
-from labeler.errors import RunStopped
+from labeler.errors import RunStopped, ScoreError
 from labeler.flags import add_flags, flag, flag_set, from_namespace
 from labeler.records import LabelConfig
 from labeler.report import printable, usage_error
 from labeler.run import BAD, RunPlan, run
 from labeler.schedule import effective_answers
-from labeler.scoring import ScoreError, ground_truth_of
+from labeler.scoring import ground_truth_of
 from labeler.vlm import configured, make_backend
 from labeler.vlm.base import BackendConfig
 from labeler.vlm.pricing import (

@@ -29,16 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from data_schemas.errors import BppError
 from data_schemas.readers import open_episode
 from data_schemas.sidecar import Answer
 from data_schemas.tasks import Task
+from labeler.errors import ScoreError
 
 NS_PER_S = 1_000_000_000
-
-
-class ScoreError(BppError):
-    """A reference or detector result is missing or unreadable for one episode."""
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import torch
 from safetensors.torch import load_file
 
 from tests.reliability.conftest import DENSE
-from tests.trainer.conftest import TINY, make_dataset_dir, write_episode, write_sidecar
+from tests.trainer.factory import TINY, make_dataset_dir, write_episode, write_sidecar
 from trainer.checkpoint import INDEX, CheckpointError, load_checkpoint
 from trainer.cli import EXIT_NONFINITE, main
 from trainer.policy import load_policy

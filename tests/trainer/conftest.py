@@ -8,11 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-# tests/reliability/test_checkpoints.py (not trainer-owned) still imports the writers from
-# here; they live in tests/trainer/factory.py.
-from tests.trainer.factory import TINY, make_dataset_dir, write_episode, write_sidecar
-
-__all__ = ["TINY", "make_dataset_dir", "write_episode", "write_sidecar"]
+from tests.trainer.factory import make_dataset_dir
 
 # pytest -n 2 on two cores: one torch thread per worker avoids oversubscription stalls.
 torch.set_num_threads(1)
