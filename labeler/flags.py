@@ -3,22 +3,24 @@ metadata the help, so a new flag is one field, and the parser is generated from 
 (`add_flags`; `bpp-label score` builds its `ScoreFlags` the same way).
 
 Field names are the flag names (`task_file` is `--task-file`); the annotation gives the
-type (`bool`: a switch, `tuple[str, ...]`: repeatable, `Literal[...]`: the choices). Help
-texts may name `{backends}` and `{cache}`, filled in when the parser is built (the VLM
-backends installed, the default cache path). DESIGN.md fixes the flag names.
+type, choices and action as `data_schemas.cli_flags` maps them (`bool`: a switch,
+`tuple[str, ...]`: repeatable, `Literal[...]`: the choices), and each flag defaults to its
+field's default. Help texts may name `{backends}` and `{cache}`, filled in when the parser
+is built (the VLM backends installed, the default cache path). DESIGN.md fixes the flag
+names.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import types
 import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, TypeVar, cast, dataclass_transform
+from typing import Any, TypeVar, cast, dataclass_transform
 
+from data_schemas.cli_flags import flag_kwargs, namespace_values, parser_default
 from data_schemas.tasks import Task
 from labeler.executors.base import ExecutorName
 from labeler.records import LabelConfig
@@ -201,37 +203,17 @@ def add_flags(p: argparse.ArgumentParser, cls: type, fill: Mapping[str, str]) ->
         kw: dict[str, Any] = {"help": meta["help"].format(**fill)}
         if meta["metavar"] is not None:
             kw["metavar"] = meta["metavar"]
-        if meta["choices"] is not None:
-            kw["choices"] = meta["choices"]
-        hint = hints[f.name]
         if f.name == "paths":
             p.add_argument("paths", nargs="+", type=Path, **kw)
             continue
+        kw |= flag_kwargs(hints[f.name], f.default, f"{cls.__name__}.{f.name}")
+        kw["default"] = parser_default(f.default)
+        if meta["choices"] is not None:
+            kw["choices"] = meta["choices"]
         names = [n for n in (meta["short"], "--" + f.name.replace("_", "-")) if n]
-        if hint is bool:
-            p.add_argument(*names, action="store_true", **kw)
-            continue
-        if typing.get_origin(hint) is tuple:
-            p.add_argument(*names, action="append", default=[], **kw)
-            continue
-        kw["default"] = f.default
-        base = _non_none(hint)
-        if typing.get_origin(base) is Literal:
-            kw["choices"] = typing.get_args(base)
-        elif base is not str:
-            kw["type"] = base
         p.add_argument(*names, **kw)
-
-
-def _non_none(hint: Any) -> Any:
-    """`X` for `X | None`, else `hint`."""
-    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
-        (base,) = (a for a in typing.get_args(hint) if a is not type(None))
-        return base
-    return hint
 
 
 def from_namespace(cls: type[T], ns: argparse.Namespace) -> T:
     """The `cls` instance of the parsed arguments `ns` (repeatable flags as tuples)."""
-    values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cast(Any, cls))}
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    return cls(**namespace_values(ns, (f.name for f in dataclasses.fields(cast(Any, cls)))))

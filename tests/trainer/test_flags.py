@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import pytest
 
+from data_schemas.cli_flags import field_docs
 from trainer.cli import parser
 from trainer.config import TrainConfig
-from trainer.flags import Flag, add_config_flags, config_overrides, field_docs
+from trainer.flags import Flag, add_config_flags, config_overrides
 
 
 def _actions() -> dict[str, argparse.Action]:
