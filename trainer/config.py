@@ -18,8 +18,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
+from data_schemas.records import decode
 from trainer.history import VLM_LATENCY_S
-from trainer.records import decode
 
 Method = Literal["current", "naive", "ptp", "bpp", "oracle"]
 

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from data_schemas.episode import newest_at_or_before
+from data_schemas.records import decode
 from data_schemas.tasks import Task
 from trainer.batch import Batch
 from trainer.config import DAMAGED_RUN, TrainConfig
@@ -37,7 +38,6 @@ from trainer.history import (
     task_window,
     window_size,
 )
-from trainer.records import decode
 
 
 @dataclass(frozen=True)

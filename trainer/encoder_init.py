@@ -15,9 +15,9 @@ import torch
 from torch import nn
 
 from data_schemas.errors import BppError
+from data_schemas.records import RecordError
 from trainer.checkpoint import INDEX, load_checkpoint
 from trainer.config import TrainConfig
-from trainer.records import RecordError
 
 #: Config fields that decide the encoders' shapes and what their inputs look like.
 _MUST_MATCH = ("backbone", "encoder_width", "image_size")

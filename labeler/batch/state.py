@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from data_schemas.files import atomic_write
+from data_schemas.records import decode
 from labeler.errors import BatchStateError
 
 
@@ -42,6 +43,26 @@ def keys_digest(keys: Iterable[str]) -> str:
     return h.hexdigest()
 
 
+_FIX = "delete it to submit the jobs again (jobs already submitted are then paid twice)"
+
+
+def _read(path: Path) -> dict[str, JobRecord]:
+    """The jobs filed in `path`. Raises BatchStateError naming the file, the job and the
+    field that does not decode."""
+    where = f"{path}: unreadable batch job state"
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise BatchStateError(f"{where} ({type(e).__name__}); {_FIX}") from None
+    jobs = raw.get("jobs") if isinstance(raw, dict) else None
+    if not isinstance(jobs, dict):
+        raise BatchStateError(f"{where}: no 'jobs' object; {_FIX}")
+    return {
+        d: decode(JobRecord, r, f"{where}: job {d[:12]}", _FIX, error=BatchStateError)
+        for d, r in jobs.items()
+    }
+
+
 class BatchState:
     """digest of request keys -> `JobRecord`, persisted at `path`."""
 
@@ -49,14 +70,7 @@ class BatchState:
         self.path = path
         self._jobs: dict[str, JobRecord] = {}
         if path.exists():
-            try:
-                raw = json.loads(path.read_text())
-                self._jobs = {d: JobRecord(**r) for d, r in raw["jobs"].items()}
-            except (OSError, ValueError, KeyError, TypeError) as e:
-                raise BatchStateError(
-                    f"{path}: unreadable batch job state ({type(e).__name__}); delete it to "
-                    "submit the jobs again (jobs already submitted are then paid twice)"
-                ) from None
+            self._jobs = _read(path)
 
     def get(self, digest: str) -> JobRecord | None:
         return self._jobs.get(digest)

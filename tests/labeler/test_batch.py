@@ -15,8 +15,9 @@ import pytest
 
 from data_schemas import sidecar as sc
 from data_schemas.readers import open_episode
-from labeler.batch.state import BatchState, state_path
+from labeler.batch.state import BatchState, JobRecord, state_path
 from labeler.cli import main
+from labeler.errors import BatchStateError
 from tests.episode_factory import NS
 from tests.support.batch_servers import FakeGeminiBatchServer, FakeOpenAIBatchServer
 
@@ -194,3 +195,33 @@ def test_scale_flags_must_be_positive(make_episode, flags, capsys) -> None:
     ep = make_episode("ep", "mcap")
     assert main([str(ep), *TASK, *flags, "-q"]) == 2
     assert "must be positive" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("body", "names"),
+    [
+        ("{not json", "JSONDecodeError"),
+        ('{"jobs": []}', "no 'jobs' object"),
+        ('{"jobs": {"abcdef0123456789": {"provider": "gemini"}}}', "missing field 'job_id'"),
+        (
+            '{"jobs": {"abcdef0123456789": {"provider": "gemini", "job_id": "b/1", "model": "m",'
+            ' "n_requests": "ten", "submitted": 0}}}',
+            "job abcdef012345: field 'n_requests': expected an integer",
+        ),
+    ],
+)
+def test_a_damaged_job_state_names_the_file_the_job_and_the_field(tmp_path, body, names):
+    path = tmp_path / "cache.sqlite.batches.json"
+    path.write_text(body)
+    with pytest.raises(BatchStateError) as e:
+        BatchState(path)
+    msg = str(e.value)
+    assert msg.startswith(f"{path}: unreadable batch job state") and names in msg
+    assert "delete it to submit the jobs again" in msg
+
+
+def test_job_state_round_trips(tmp_path):
+    path = tmp_path / "s.json"
+    rec = JobRecord("openai", "batch_1", "gpt", 12, 1700000000.5)
+    BatchState(path).put("d" * 64, rec)
+    assert BatchState(path).get("d" * 64) == rec

@@ -1,4 +1,4 @@
-"""The trainer's JSON records decode field by field (trainer/records.py)."""
+"""The project's JSON records decode field by field (data_schemas/records.py)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,11 @@ import json
 
 import pytest
 
+from data_schemas.records import RecordError
 from trainer.config import PRESETS, TrainConfig
 from trainer.dataset import Stats
 from trainer.distill.artifact import DetectorSpec
 from trainer.distill.errors import DistillError
-from trainer.records import RecordError
 
 STATS = Stats((0.0, 1.0), (1.0, 2.0), (0.5,), (1.0,), 2, 0, 3, 0, 4.0, 1.0, 50.0, 15.0)
 

@@ -26,11 +26,11 @@ import torch
 
 from data_schemas.episode import match_cameras
 from data_schemas.images import ImageFrame, encode_jpeg
+from data_schemas.records import decode
 from trainer.checkpoint import atomic_bytes
 from trainer.distill.errors import DistillError
 from trainer.distill.model import PairClassifier, prepare_frame
 from trainer.model import DEPTHS
-from trainer.records import decode
 
 FORMAT = "bpp.detector/1"
 WEIGHTS = "model.safetensors"

@@ -1,6 +1,7 @@
-"""One decoder for the trainer's own JSON records (the run config and stats in config.json
-and checkpoint.json, detector.json): frozen dataclasses checked field by field against
-their annotations, with errors that name the file and the field.
+"""One decoder for the project's own JSON records (the run config and stats in config.json
+and checkpoint.json, detector.json, the labeler's batch job state): frozen dataclasses
+checked field by field against their annotations, with errors that name the file and the
+field. It lives in data_schemas, the lowest layer, so every package can decode with it.
 
 `decode(cls, obj, where, fix)` accepts JSON as `to_json` wrote it: lists for tuple fields,
 ints for float fields. Keys the dataclass does not have are ignored (a newer version wrote
