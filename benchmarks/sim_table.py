@@ -21,9 +21,11 @@ steps in one process) is the clean measure of `bpp/current` and `naive/bpp`.
 
 Budgets (demos, model, steps, evaluation episodes):
 - tiny: 3 demos, a tiny model, 5 steps, 2 short episodes (a smoke test, ~2 min);
-- cpu:  150 demos at 32 px, preset `cpu` (its steps), the top camera, 50 episodes per
+- cpu:  150 demos at 32 px, preset `small` (its steps), the top camera, 50 episodes per
         evaluation;
-- full: 200 demos at 96 px, preset `small` with 6000 steps, 50 episodes.
+- defaults: the user's path with no flags: 150 demos at bpp-sim's default 128 px, every
+        camera, preset `small` (it trains at 32 px), 50 episodes;
+- full: 200 demos at 96 px, preset `medium` (its steps), every camera, 50 episodes.
 
 Work files go under --work/BUDGET (default runs/sim_table); finished runs are reused when
 their evaluation matches the settings.
@@ -61,7 +63,7 @@ class Budget:
     demos: int
     image_size: int
     episodes: int
-    preset: str = "cpu"
+    preset: str = "small"
     steps: int | None = None
     train_flags: tuple[str, ...] = ()
     eval_flags: tuple[str, ...] = ()
@@ -70,8 +72,10 @@ class Budget:
 
 BUDGETS = {
     "tiny": Budget(3, 48, 2, "small", 5, tuple(TINY_MODEL), ("--max-steps", "100"), gate=False),
-    "cpu": Budget(150, 32, 50, train_flags=("--cameras", "/cam_top/image/compressed")),
-    "full": Budget(200, 96, 50, "small", 6000),
+    "cpu": Budget(150, 32, 50, "small", train_flags=("--cameras", "/cam_top/image/compressed")),
+    # What a user gets with no flags: bpp-sim's default 128 px, every camera, --preset small.
+    "defaults": Budget(150, 128, 50, "small"),
+    "full": Budget(200, 96, 50, "medium"),
 }
 
 
@@ -173,19 +177,29 @@ def _target_steps(spec: RunSpec, b: Budget) -> int:
     return PRESETS[b.preset].steps
 
 
+#: Beside each finished run: the bpp-train arguments it was trained with.
+TRAINED_WITH = "sim_table_args.json"
+
+
 def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
-    """Train `spec` (reused when already trained to the budget's step)."""
+    """Train `spec` (reused when already trained to the budget's step with the same
+    arguments, so a changed preset or flag never reuses a stale run)."""
     run = work / task / spec.name
     steps = _target_steps(spec, b)
-    if _trained_step(run) == steps:
-        return run
-    if run.exists():
-        shutil.rmtree(run)
     args = ["--task", task, "--method", spec.method, "--out", str(run), "--preset", b.preset]
     args += ["--steps", str(steps), "--threads", "1", *spec.flags, *b.train_flags]
     if spec.frozen_from:
         args += ["--init-encoder", str(work / task / spec.frozen_from), "--freeze-encoder"]
+    try:
+        same = json.loads((run / TRAINED_WITH).read_text()) == args
+    except (OSError, ValueError):
+        same = False
+    if same and _trained_step(run) == steps:
+        return run
+    if run.exists():
+        shutil.rmtree(run)
     _run(_py("trainer.cli", str(demos), *args), work / task / f"{spec.name}.log")
+    (run / TRAINED_WITH).write_text(json.dumps(args) + "\n")
     return run
 
 

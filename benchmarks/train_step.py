@@ -11,7 +11,7 @@ other jobs on a shared machine skew all methods alike and as little as possible.
 
     .venv/bin/python benchmarks/train_step.py [--rounds 20] [--groups 1,8] [--bf16]
         [--precision fp32|bf16] [--threads N] [--episodes 12]
-        [--data DEMOS --task variable_password --preset cpu --camera TOPIC]
+        [--data DEMOS --task variable_password --preset small --camera TOPIC]
 """
 
 from __future__ import annotations

@@ -1,15 +1,14 @@
 """Training configuration: one frozen dataclass, named presets in Python (no YAML).
 
 `PRESETS["paper"]` follows the paper's appendix (ResNet34 per camera, 7-layer 512-wide
-transformer decoder, 8 heads, dropout 0.1, chunk 50, 224 px). `PRESETS["cpu"]` is the
-smallest that learns the sim memory tasks on two cores (32 px, ResNet10 at width 8,
-64 wide, lr 1e-3; benchmarks/sim_table.py --budget cpu). `PRESETS["small"]` keeps the
-same structure at a size that trains in minutes on two CPU cores (ResNet10 at 16 channels,
-96 px, 2 layers x 128 wide; ~0.1-0.15 s per step of 32 on 2 cores). For bpp the small
-preset draws samples in runs of 8 per episode (`episode_group`) so the keyframes of a batch
-repeat and are encoded once: bpp costs 1.23x current instead of 1.43x
-(benchmarks/train_step.py); the other methods shuffle plainly. The paper preset keeps
-plain shuffling.
+transformer decoder, 8 heads, dropout 0.1, chunk 50, 224 px). `PRESETS["small"]`, the
+default, keeps the same structure at the smallest size measured to learn the sim memory
+tasks on two CPU cores (32 px, ResNet10 at width 8, 2 layers x 64 wide, 8,000 steps at lr
+1e-3; benchmarks/sim_table.py --budget defaults). `PRESETS["medium"]` doubles the widths at
+96 px for tasks that need finer detail. `cpu` is small's earlier name. For keyframe methods
+(bpp) the CPU presets draw samples in runs of 8 per episode (`episode_group`) so the
+keyframes of a batch repeat and are encoded once (benchmarks/train_step.py); the other
+methods shuffle plainly. The paper preset keeps plain shuffling.
 """
 
 from __future__ import annotations
@@ -204,32 +203,12 @@ PRESETS: dict[str, TrainConfig] = {
         ckpt_every=5000,
         num_workers=4,
     ),
+    # The default, measured to learn the sim memory tasks end to end on a 2-core CPU
+    # (benchmarks/sim_table.py --budget cpu and --budget defaults, docs/sim_table.md): 32
+    # px frames give one image token per camera, and lr 1e-3 reached in 4k steps what 3e-4
+    # reached in 8k. About 10 minutes a run on two cores.
     "small": TrainConfig(
         preset="small",
-        image_size=96,
-        backbone="resnet10",
-        encoder_width=16,
-        d_model=128,
-        n_layers=2,
-        n_heads=4,
-        dropout=0.0,
-        chunk=50,
-        steps=2000,
-        batch_size=32,
-        lr=3e-4,
-        warmup_steps=100,
-        ema_decay=0.995,
-        log_every=10,
-        ckpt_every=500,
-        num_workers=0,
-        episode_group=8,
-        val_fraction=0.05,
-    ),
-    # Measured to learn the sim memory tasks end to end on a 2-core CPU within an hour
-    # (benchmarks/sim_table.py --budget cpu): 32 px frames give one image token per
-    # camera, and lr 1e-3 reached in 4k steps what 3e-4 reached in 8k.
-    "cpu": TrainConfig(
-        preset="cpu",
         image_size=32,
         backbone="resnet10",
         encoder_width=8,
@@ -249,7 +228,35 @@ PRESETS: dict[str, TrainConfig] = {
         episode_group=8,
         val_fraction=0.05,
     ),
+    # The same structure at 96 px with twice the widths, for tasks whose details a 32 px
+    # frame loses (digit caps, lemons). Its schedule is small's; it is not yet measured to
+    # learn closed loop at it (the 2,000-step lr 3e-4 schedule it had did not).
+    "medium": TrainConfig(
+        preset="medium",
+        image_size=96,
+        backbone="resnet10",
+        encoder_width=16,
+        d_model=128,
+        n_layers=2,
+        n_heads=4,
+        dropout=0.0,
+        chunk=50,
+        steps=8000,
+        batch_size=32,
+        lr=1e-3,
+        warmup_steps=100,
+        ema_decay=0.995,
+        log_every=10,
+        ckpt_every=1000,
+        num_workers=0,
+        episode_group=8,
+        val_fraction=0.05,
+    ),
 }
+
+
+#: `cpu` was small's name before it became the default; earlier commands keep working.
+PRESETS["cpu"] = PRESETS["small"].replace(preset="cpu")
 
 
 def make_config(preset: str = "small", **overrides: Any) -> TrainConfig:
