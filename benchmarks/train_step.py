@@ -96,6 +96,22 @@ def measure(runs: dict[tuple[int, str], dict[str, Any]], rounds: int) -> None:
             run["times"].append(time.perf_counter() - t)
 
 
+def as_trained(
+    runs: dict[tuple[int, str], dict[str, Any]], methods: list[str], preset: str
+) -> None:
+    """The ratios as bpp-train runs them: each method at the episode_group its preset gives
+    it (bpp groups its samples, the others shuffle plainly), where that group was measured."""
+    group = {m: make_config(preset, method=m).episode_group for m in methods}
+    step = {m: min(runs[(g, m)]["times"]) for m, g in group.items() if (g, m) in runs}
+    if not {"current", "naive", "bpp"} <= step.keys():
+        return
+    at = ", ".join(f"{m} at episode_group {group[m]}" for m in ("current", "naive", "bpp"))
+    print(
+        f"\nas trained ({at}): naive / bpp = {step['naive'] / step['bpp']:.2f} (goal >= 1.7); "
+        f"bpp / current = {step['bpp'] / step['current']:.2f} (goal <= 1.3)"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=6, help="distinct batches per method")
@@ -165,6 +181,7 @@ def main() -> int:
                 f"(goal >= 1.7); bpp / current = {res['bpp']['step_s'] / base:.2f} "
                 "(goal <= 1.3)"
             )
+    as_trained(runs, methods, args.preset)
     if bf16:
         print(f"\nbf16 autocast vs {args.precision} (episode_group={groups[-1]})")
         for m in bf16:

@@ -206,7 +206,7 @@ PRESETS: dict[str, TrainConfig] = {
     # The default, measured to learn the sim memory tasks end to end on a 2-core CPU
     # (benchmarks/sim_table.py --budget cpu and --budget defaults, docs/sim_table.md): 32
     # px frames give one image token per camera, and lr 1e-3 reached in 4k steps what 3e-4
-    # reached in 8k. About 10 minutes a run on two cores.
+    # reached in 8k. About 12 minutes a run on two cores (naive 20).
     "small": TrainConfig(
         preset="small",
         image_size=32,

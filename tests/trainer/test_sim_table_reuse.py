@@ -49,3 +49,18 @@ def test_reuse_needs_same_arguments(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     (run / st.TRAINED_WITH).unlink()  # a run from before the record: not trusted
     st.train("variable_password", spec, tmp_path / "demos", other, tmp_path)
     assert len(calls) == 3
+
+
+def test_defaults_budget_is_the_users_path() -> None:
+    """The `defaults` budget, whose table the README quotes as "no flags at all", must be
+    what bpp-sim record, bpp-train and bpp-eval do when given no options."""
+    from sim.cli import _parser as sim_parser
+    from trainer.cli import parser as train_parser
+
+    st = _sim_table()
+    b = st.BUDGETS["defaults"]
+    recorded = sim_parser().parse_args(["record", "variable_password", "out", "-n", "1"])
+    trained = train_parser().parse_args(["d", "--task", "t", "--method", "bpp", "--out", "r"])
+    assert b.image_size == recorded.image_size
+    assert b.preset == trained.preset and b.steps is None
+    assert b.train_flags == () and b.eval_flags == ()
