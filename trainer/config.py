@@ -228,33 +228,14 @@ PRESETS: dict[str, TrainConfig] = {
         episode_group=8,
         val_fraction=0.05,
     ),
-    # The same structure at 96 px with twice the widths, for tasks whose details a 32 px
-    # frame loses (digit caps, lemons). Its schedule is small's; it is not yet measured to
-    # learn closed loop at it (the 2,000-step lr 3e-4 schedule it had did not).
-    "medium": TrainConfig(
-        preset="medium",
-        image_size=96,
-        backbone="resnet10",
-        encoder_width=16,
-        d_model=128,
-        n_layers=2,
-        n_heads=4,
-        dropout=0.0,
-        chunk=50,
-        steps=8000,
-        batch_size=32,
-        lr=1e-3,
-        warmup_steps=100,
-        ema_decay=0.995,
-        log_every=10,
-        ckpt_every=1000,
-        num_workers=0,
-        episode_group=8,
-        val_fraction=0.05,
-    ),
 }
 
 
+#: Small's structure and schedule at 96 px with twice the widths, for tasks whose details a
+#: 32 px frame loses (digit caps, lemons). Measured: docs/sim_table.md.
+PRESETS["medium"] = PRESETS["small"].replace(
+    preset="medium", image_size=96, encoder_width=16, d_model=128
+)
 #: `cpu` was small's name before it became the default; earlier commands keep working.
 PRESETS["cpu"] = PRESETS["small"].replace(preset="cpu")
 
