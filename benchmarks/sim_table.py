@@ -177,29 +177,49 @@ def _target_steps(spec: RunSpec, b: Budget) -> int:
     return PRESETS[b.preset].steps
 
 
-#: Beside each finished run: the bpp-train arguments it was trained with.
+#: Beside each finished run: what it was trained with (`trained_with`).
 TRAINED_WITH = "sim_table_args.json"
 
 
+def _record(run: Path) -> Any:
+    try:
+        return json.loads((run / TRAINED_WITH).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def trained_with(spec: RunSpec, b: Budget, work: Path, task: str, steps: int) -> dict[str, Any]:
+    """What decides a run's weights, free of where the work folder is: the bpp-train
+    arguments, the preset's values (an edited preset is another run) and, for a frozen
+    run, the record and step of the run its encoders come from."""
+    from trainer.config import PRESETS
+
+    args = ["--task", task, "--method", spec.method, "--preset", b.preset, "--steps", str(steps)]
+    key: dict[str, Any] = {"args": [*args, *spec.flags, *b.train_flags]}
+    key["preset"] = PRESETS[b.preset].to_json()
+    if spec.frozen_from:
+        source = work / task / spec.frozen_from
+        key["encoder_from"] = {"record": _record(source), "step": _trained_step(source)}
+    return key
+
+
 def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
-    """Train `spec` (reused when already trained to the budget's step with the same
-    arguments, so a changed preset or flag never reuses a stale run)."""
+    """Train `spec`, or reuse it when it was trained to the budget's step with the same
+    `trained_with`. A run that does not match is moved to NAME.replaced, not deleted."""
     run = work / task / spec.name
     steps = _target_steps(spec, b)
-    args = ["--task", task, "--method", spec.method, "--out", str(run), "--preset", b.preset]
-    args += ["--steps", str(steps), "--threads", "1", *spec.flags, *b.train_flags]
-    if spec.frozen_from:
-        args += ["--init-encoder", str(work / task / spec.frozen_from), "--freeze-encoder"]
-    try:
-        same = json.loads((run / TRAINED_WITH).read_text()) == args
-    except (OSError, ValueError):
-        same = False
-    if same and _trained_step(run) == steps:
+    key = trained_with(spec, b, work, task, steps)
+    if _record(run) == key and _trained_step(run) == steps:
         return run
     if run.exists():
-        shutil.rmtree(run)
+        aside = run.with_name(run.name + ".replaced")
+        shutil.rmtree(aside, ignore_errors=True)
+        run.rename(aside)
+    args = [*key["args"], "--out", str(run), "--threads", "1"]
+    if spec.frozen_from:
+        args += ["--init-encoder", str(work / task / spec.frozen_from), "--freeze-encoder"]
     _run(_py("trainer.cli", str(demos), *args), work / task / f"{spec.name}.log")
-    (run / TRAINED_WITH).write_text(json.dumps(args) + "\n")
+    (run / TRAINED_WITH).write_text(json.dumps(key) + "\n")
     return run
 
 

@@ -94,7 +94,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     from trainer.checkpoint import NonFiniteError
-    from trainer.loop import train
+    from trainer.loop import saved_config, train
 
     overrides = config_overrides(args, FLAGS)
     if args.encoder_init:  # the run is found again from any working directory
@@ -106,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         task = get_task(args.task, args.task_file)
         cfg = make_config(args.preset, task=task.name, **overrides)
+        saved = saved_config(args.out) if args.resume else None
+        if saved is not None:  # a resume keeps the run's own schedule unless a flag says
+            cfg = saved.replace(**{k: v for k, v in overrides.items() if v is not None})
+            cfg = cfg.replace(task=task.name)
         for name in ("steps", "batch_size", "image_size", "chunk", "log_every", "ckpt_every"):
             if getattr(cfg, name) < 1:
                 print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)

@@ -56,7 +56,10 @@ PREDICTIONS: tuple[Prediction, ...] = get_args(Prediction)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything that decides what a run computes. Saved as JSON in the run folder."""
+    """Everything that decides what a run computes. Saved as JSON in the run folder.
+
+    The field defaults are only a base (tests build small configs from them); runs start
+    from a preset (`make_config`), and bpp-train's default preset is `small`."""
 
     #: Task name (data_schemas.tasks); selects history horizon/stride and the sidecars.
     task: str = "drawer_search"

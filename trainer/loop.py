@@ -418,6 +418,15 @@ def _train(
     return RunResult(step=stop, last_loss=last["loss"])
 
 
+def saved_config(run_dir: Path) -> TrainConfig | None:
+    """The config of the run saved in `run_dir`, or None when there is none to read (the
+    resume itself then reports why)."""
+    try:
+        return TrainConfig.from_json(read_index(run_dir).get("config"), str(run_dir))
+    except (BppError, OSError, ValueError, AttributeError):
+        return None
+
+
 def _resumed(run_dir: Path, cfg: TrainConfig) -> tuple[TrainConfig, Stats, tuple[str, ...]]:
     """The config, stats and cameras of the run saved in `run_dir`, with the settings that
     may change on resume (how long to train, how to log, where) taken from `cfg`."""

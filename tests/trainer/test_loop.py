@@ -73,6 +73,22 @@ def test_resume_continues_exactly(dataset_dir, tmp_path):
     assert _run(dataset_dir, split, *args, "--resume", method="naive") == 1
 
 
+def test_resume_keeps_the_runs_own_schedule(dataset_dir, tmp_path):
+    """A bare --resume continues the saved run's steps and checkpoint cadence, not the
+    default preset's (whose 8,000 steps would re-stretch the run's lr schedule)."""
+    run = tmp_path / "run"
+    assert _run(dataset_dir, run, "--steps", "6", "--ckpt-every", "5", "--stop-at", "3") == 0
+    assert main([str(dataset_dir), "--task", "fixed_password", "--method", "bpp", "--out",
+                 str(run), "--resume"]) == 0  # fmt: skip
+    assert load_checkpoint(run).step == 6
+    assert [r["step"] for r in _metrics(run) if "loss" in r] == list(range(6))
+    cfg = json.loads((run / "config.json").read_text())["config"]
+    assert (cfg["steps"], cfg["ckpt_every"], cfg["image_size"]) == (6, 5, 32)
+    # A flag given on resume still changes what it names.
+    assert _run(dataset_dir, run, "--steps", "7", "--resume") == 0
+    assert load_checkpoint(run).step == 7
+
+
 def _nan_dataset(root: Path) -> Path:
     d = root / "nan_eps"
     d.mkdir()

@@ -1,17 +1,23 @@
-"""benchmarks/sim_table.py reuses a finished run only when it was trained with the same
-arguments: a changed preset or flag must retrain, never report a stale run."""
+"""benchmarks/sim_table.py: a finished run is reused only when it was trained with the same
+arguments and preset values (never a stale run under a new name), a run that does not
+match is set aside rather than deleted, and the `defaults` budget runs exactly what a user
+types with no options."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 from types import ModuleType
 
 import pytest
 
+from trainer.config import PRESETS
+
 ROOT = Path(__file__).resolve().parents[2]
+TASK = "variable_password"
 
 
 def _sim_table() -> ModuleType:
@@ -23,44 +29,113 @@ def _sim_table() -> ModuleType:
     return mod
 
 
-def test_reuse_needs_same_arguments(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+class FakeTools:
+    """Stands in for bpp-sim, bpp-label, bpp-train and bpp-eval: records each command line
+    and writes what the real tool would leave behind for sim_table to read."""
+
+    def __init__(self) -> None:
+        self.calls: list[list[str]] = []
+
+    def trains(self) -> list[list[str]]:
+        return [c for c in self.calls if "trainer.cli" in c]
+
+    def __call__(self, cmd: list[str], log: Path) -> None:
+        self.calls.append(cmd)
+        if "trainer.cli" in cmd:
+            out = Path(cmd[cmd.index("--out") + 1])
+            out.mkdir(parents=True)
+            step = int(cmd[cmd.index("--steps") + 1])
+            (out / "checkpoint.json").write_text(json.dumps({"step": step}))
+            (out / "metrics.jsonl").write_text(
+                json.dumps({"step": step - 1, "loss": 0.1, "time_s": 1.0}) + "\n"
+            )
+        elif "sim.cli" in cmd:
+            demos = Path(cmd[cmd.index("record") + 2])
+            demos.mkdir(parents=True)
+            for i in range(int(cmd[cmd.index("-n") + 1])):
+                (demos / f"ep_{i}.mcap").write_bytes(b"")
+        elif "trainer.eval_cli" in cmd:
+            doc = {"policy_step": 8000, "episodes": 50, "success_rate": 1.0, "score": 1.0}
+            doc |= {"success_ci95": [0.9, 1.0], "score_ci95": [0.9, 1.0], "detector": {}}
+            Path(cmd[cmd.index("--out") + 1]).write_text(json.dumps(doc))
+
+
+def test_reuse_needs_same_arguments_and_preset(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     st = _sim_table()
-    calls: list[list[str]] = []
+    tools = FakeTools()
+    monkeypatch.setattr(st, "_run", tools)
+    spec, b = st.RunSpec("oracle", "oracle"), st.BUDGETS["cpu"]
+    demos = tmp_path / "demos"
+    run = st.train(TASK, spec, demos, b, tmp_path)
+    st.train(TASK, spec, demos, b, tmp_path)
+    assert len(tools.trains()) == 1  # same arguments, same step: reused
 
-    def fake_run(cmd: list[str], log: Path) -> None:
-        """Stands in for bpp-train: a run folder whose checkpoint is at --steps."""
-        calls.append(cmd)
-        out = Path(cmd[cmd.index("--out") + 1])
-        out.mkdir(parents=True)
-        step = int(cmd[cmd.index("--steps") + 1])
-        (out / "checkpoint.json").write_text(json.dumps({"step": step}))
-
-    monkeypatch.setattr(st, "_run", fake_run)
-    spec = st.RunSpec("oracle", "oracle")
-    b = st.BUDGETS["cpu"]
-    run = st.train("variable_password", spec, tmp_path / "demos", b, tmp_path)
-    st.train("variable_password", spec, tmp_path / "demos", b, tmp_path)
-    assert len(calls) == 1  # same arguments, same step: reused
+    # The same work folder spelled another way is the same run.
+    monkeypatch.chdir(tmp_path.parent)
+    st.train(TASK, spec, demos, b, Path(os.path.relpath(tmp_path)))
+    assert len(tools.trains()) == 1
 
     other = st.Budget(**{**st.asdict(b), "preset": "medium"})
-    st.train("variable_password", spec, tmp_path / "demos", other, tmp_path)
-    assert len(calls) == 2 and "medium" in calls[1]  # another preset: retrained
+    st.train(TASK, spec, demos, other, tmp_path)
+    assert len(tools.trains()) == 2 and "medium" in tools.trains()[1]
+    # The run it replaced is set aside, not deleted.
+    assert (run.with_name("oracle.replaced") / "checkpoint.json").exists()
+
+    # An edited preset under an unchanged name is another run too.
+    monkeypatch.setitem(PRESETS, "medium", PRESETS["medium"].replace(lr=5e-4))
+    st.train(TASK, spec, demos, other, tmp_path)
+    assert len(tools.trains()) == 3
 
     (run / st.TRAINED_WITH).unlink()  # a run from before the record: not trusted
-    st.train("variable_password", spec, tmp_path / "demos", other, tmp_path)
-    assert len(calls) == 3
+    st.train(TASK, spec, demos, other, tmp_path)
+    assert len(tools.trains()) == 4
 
 
-def test_defaults_budget_is_the_users_path() -> None:
-    """The `defaults` budget, whose table the README quotes as "no flags at all", must be
-    what bpp-sim record, bpp-train and bpp-eval do when given no options."""
+def test_frozen_run_follows_its_encoder_source(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    st = _sim_table()
+    tools = FakeTools()
+    monkeypatch.setattr(st, "_run", tools)
+    b, demos = st.BUDGETS["cpu"], tmp_path / "demos"
+    current = st.RunSpec("current", "current")
+    frozen = st.RunSpec("naive_frozen", "naive", frozen_from="current")
+    st.train(TASK, current, demos, b, tmp_path)
+    st.train(TASK, frozen, demos, b, tmp_path)
+    st.train(TASK, frozen, demos, b, tmp_path)
+    assert len(tools.trains()) == 2
+    # The source retrained (another preset): the frozen run's encoders are stale.
+    st.train(TASK, current, demos, st.Budget(**{**st.asdict(b), "preset": "medium"}), tmp_path)
+    st.train(TASK, frozen, demos, b, tmp_path)
+    assert len(tools.trains()) == 4
+
+
+def test_defaults_budget_runs_what_a_user_types(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The README quotes the `defaults` table as "no flags at all": its command lines may
+    add only where to write and how many threads and episodes to use."""
+    st = _sim_table()
+    tools = FakeTools()
+    monkeypatch.setattr(st, "_run", tools)
+    b = st.BUDGETS["defaults"]
+    demos = st.record_demos(TASK, b, tmp_path)
+    spec = st.RunSpec("bpp", "bpp")
+    run = st.train(TASK, spec, demos, b, tmp_path)
+    st.evaluate(run, spec, None, b)
+    record, label, train, ev = (c[2:] for c in tools.calls)
+    assert record == ["sim.cli", "record", TASK, str(demos), "-n", "150", "--image-size", "128"]
     from sim.cli import _parser as sim_parser
+
+    assert sim_parser().parse_args(record[1:]).image_size == 128  # bpp-sim's own default
+    assert label == ["labeler.cli", str(demos), "--task", TASK]
+    steps = str(PRESETS["small"].steps)
+    assert train == ["trainer.cli", str(demos), "--task", TASK, "--method", "bpp", "--preset",
+                     "small", "--steps", steps, "--out", str(run), "--threads", "1"]  # fmt: skip
     from trainer.cli import parser as train_parser
 
-    st = _sim_table()
-    b = st.BUDGETS["defaults"]
-    recorded = sim_parser().parse_args(["record", "variable_password", "out", "-n", "1"])
-    trained = train_parser().parse_args(["d", "--task", "t", "--method", "bpp", "--out", "r"])
-    assert b.image_size == recorded.image_size
-    assert b.preset == trained.preset and b.steps is None
-    assert b.train_flags == () and b.eval_flags == ()
+    assert train_parser().parse_args(train[1:]).preset == "small"  # bpp-train's default
+    assert ev == ["trainer.eval_cli", str(run), "--episodes", "50", "--out",
+                  str(run / "eval_latency_default.json"), "--videos", "1"]  # fmt: skip
