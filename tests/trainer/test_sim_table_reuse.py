@@ -60,12 +60,18 @@ class FakeTools:
             Path(cmd[cmd.index("--out") + 1]).write_text(json.dumps(doc))
 
 
-def test_reuse_needs_same_arguments_and_preset(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    st = _sim_table()
-    tools = FakeTools()
+@pytest.fixture
+def patched(monkeypatch: pytest.MonkeyPatch) -> tuple[ModuleType, FakeTools]:
+    """sim_table with its tool runner replaced by a FakeTools."""
+    st, tools = _sim_table(), FakeTools()
     monkeypatch.setattr(st, "_run", tools)
+    return st, tools
+
+
+def test_reuse_needs_same_arguments_and_preset(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    st, tools = patched
     spec, b = st.RunSpec("oracle", "oracle"), st.BUDGETS["cpu"]
     demos = tmp_path / "demos"
     run = st.train(TASK, spec, demos, b, tmp_path)
@@ -94,11 +100,9 @@ def test_reuse_needs_same_arguments_and_preset(
 
 
 def test_frozen_run_follows_its_encoder_source(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
 ) -> None:
-    st = _sim_table()
-    tools = FakeTools()
-    monkeypatch.setattr(st, "_run", tools)
+    st, tools = patched
     b, demos = st.BUDGETS["cpu"], tmp_path / "demos"
     current = st.RunSpec("current", "current")
     frozen = st.RunSpec("naive_frozen", "naive", frozen_from="current")
@@ -113,13 +117,11 @@ def test_frozen_run_follows_its_encoder_source(
 
 
 def test_defaults_budget_runs_what_a_user_types(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
 ) -> None:
     """The README quotes the `defaults` table as "no flags at all": its command lines may
     add only where to write and how many threads and episodes to use."""
-    st = _sim_table()
-    tools = FakeTools()
-    monkeypatch.setattr(st, "_run", tools)
+    st, tools = patched
     b = st.BUDGETS["defaults"]
     demos = st.record_demos(TASK, b, tmp_path)
     spec = st.RunSpec("bpp", "bpp")
