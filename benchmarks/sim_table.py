@@ -195,8 +195,7 @@ def trained_with(spec: RunSpec, b: Budget, work: Path, task: str, steps: int) ->
     from trainer.config import PRESETS
 
     args = ["--task", task, "--method", spec.method, "--preset", b.preset, "--steps", str(steps)]
-    key: dict[str, Any] = {"args": [*args, *spec.flags, *b.train_flags]}
-    key["preset"] = PRESETS[b.preset].to_json()
+    key = {"args": [*args, *spec.flags, *b.train_flags], "preset": PRESETS[b.preset].to_json()}
     if spec.frozen_from:
         source = work / task / spec.frozen_from
         key["encoder_from"] = {"record": _record(source), "step": _trained_step(source)}

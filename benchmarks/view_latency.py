@@ -52,6 +52,7 @@ from data_schemas.sidecar import (
 )
 from data_schemas.tasks import get_task
 from data_schemas.writer import McapEpisodeWriter
+from tests.support.review_episodes import CAMERA_MESSAGE
 from viewer.app import ClientView, ReviewApp
 from viewer.catalog import Catalog
 from viewer.frames import EpisodePool, to_jpeg
@@ -64,18 +65,6 @@ CAMS = (
     "/cam_right_wrist/image/compressed",
     "/cam_top/image/compressed",
 )
-CAMERA_MESSAGE = {
-    "type": "ViewerCameraMessage",
-    "wxyz": (1.0, 0.0, 0.0, 0.0),
-    "position": (3.0, 3.0, 3.0),
-    "fov": 1.0,
-    "near": 0.01,
-    "far": 100.0,
-    "image_height": 480,
-    "image_width": 640,
-    "look_at": (0.0, 0.0, 0.0),
-    "up_direction": (0.0, 0.0, 1.0),
-}
 
 
 def write_episode(path: Path, seconds: float, fps: float, size: tuple[int, int]) -> int:

@@ -94,7 +94,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     from trainer.checkpoint import NonFiniteError
-    from trainer.loop import saved_config, train
+    from trainer.loop import train
 
     overrides = config_overrides(args, FLAGS)
     if args.encoder_init:  # the run is found again from any working directory
@@ -106,15 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         task = get_task(args.task, args.task_file)
         cfg = make_config(args.preset, task=task.name, **overrides)
-        saved = saved_config(args.out) if args.resume else None
-        if saved is not None:  # a resume keeps the run's own schedule unless a flag says
-            cfg = saved.replace(**{k: v for k, v in overrides.items() if v is not None})
-            cfg = cfg.replace(task=task.name)
         for name in ("steps", "batch_size", "image_size", "chunk", "log_every", "ckpt_every"):
             if getattr(cfg, name) < 1:
                 print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
                 return 2
-        result = train(args.paths, cfg, task, args.out, resume=args.resume, stop_at=args.stop_at)
+        given = frozenset(k for k, v in overrides.items() if v is not None)
+        result = train(args.paths, cfg, task, args.out, args.resume, args.stop_at, given=given)
     except NonFiniteError as e:
         print(f"bpp-train: stopped: {e}", file=sys.stderr)
         return EXIT_NONFINITE

@@ -360,6 +360,12 @@ class RunResult:
     last_loss: float
 
 
+#: The run's schedule, which a resume keeps unless the user sets it again (`given`).
+RESUMABLE = frozenset({"steps", "log_every", "ckpt_every"})
+#: Where this invocation runs: always this invocation's. Everything else is the saved run's.
+MACHINE = ("num_workers", "device")
+
+
 def train(
     paths: list[Path],
     cfg: TrainConfig,
@@ -367,12 +373,15 @@ def train(
     run_dir: Path,
     resume: bool = False,
     stop_at: int | None = None,
+    given: frozenset[str] = RESUMABLE,
 ) -> RunResult:
-    """Train (or continue) a run in `run_dir`. Raises BppError/NonFiniteError."""
+    """Train (or continue) a run in `run_dir`. On resume, the `RESUMABLE` fields named in
+    `given` (the flags the user set) and the `MACHINE` ones come from `cfg`, the rest from
+    the saved run. Raises BppError/NonFiniteError."""
     probe = resolve_device(cfg)
     info = ddp.init(probe.type)
     try:
-        return _train(paths, cfg, task, run_dir, resume, stop_at, info)
+        return _train(paths, cfg, task, run_dir, resume, stop_at, info, given)
     finally:
         ddp.shutdown(info)
 
@@ -385,6 +394,7 @@ def _train(
     resume: bool,
     stop_at: int | None,
     info: ddp.DistInfo,
+    given: frozenset[str],
 ) -> RunResult:
     device = resolve_device(cfg, info.local_rank)
     if cfg.batch_size % info.world:
@@ -393,7 +403,7 @@ def _train(
     stats: Stats | None = None
     cameras: tuple[str, ...] | None = None
     if resume:
-        cfg, stats, cameras = _resumed(run_dir, cfg)
+        cfg, stats, cameras = _resumed(run_dir, cfg, given)
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir(run_dir)
     if not info.is_main:
         ddp.barrier(info)  # rank 0 builds the frame cache first
@@ -418,18 +428,12 @@ def _train(
     return RunResult(step=stop, last_loss=last["loss"])
 
 
-def saved_config(run_dir: Path) -> TrainConfig | None:
-    """The config of the run saved in `run_dir`, or None when there is none to read (the
-    resume itself then reports why)."""
-    try:
-        return TrainConfig.from_json(read_index(run_dir).get("config"), str(run_dir))
-    except (BppError, OSError, ValueError, AttributeError):
-        return None
-
-
-def _resumed(run_dir: Path, cfg: TrainConfig) -> tuple[TrainConfig, Stats, tuple[str, ...]]:
-    """The config, stats and cameras of the run saved in `run_dir`, with the settings that
-    may change on resume (how long to train, how to log, where) taken from `cfg`."""
+def _resumed(
+    run_dir: Path, cfg: TrainConfig, given: frozenset[str]
+) -> tuple[TrainConfig, Stats, tuple[str, ...]]:
+    """The config, stats and cameras of the run saved in `run_dir`, with the `MACHINE`
+    settings and those `RESUMABLE` ones named in `given` (set by the user, not by a preset)
+    taken from `cfg`: a bare resume continues the run's own schedule."""
     meta = read_index(run_dir)
     saved = TrainConfig.from_json(meta.get("config"), f"{run_dir / INDEX}: config")
     if (saved.method, saved.task) != (cfg.method, cfg.task):
@@ -438,14 +442,7 @@ def _resumed(run_dir: Path, cfg: TrainConfig) -> tuple[TrainConfig, Stats, tuple
             f"{cfg.method} of {cfg.task}; pass the same --method/--task or "
             "another --out"
         )
-    # Only how long to train and how to log may change on resume; the rest is the run's.
-    cfg = saved.replace(
-        steps=cfg.steps,
-        log_every=cfg.log_every,
-        ckpt_every=cfg.ckpt_every,
-        num_workers=cfg.num_workers,
-        device=cfg.device,
-    )
+    cfg = saved.replace(**{name: getattr(cfg, name) for name in (*MACHINE, *RESUMABLE & given)})
     stats = Stats.from_json(meta.get("stats"), f"{run_dir / INDEX}: stats")
     return cfg, stats, tuple(meta["cameras"])
 
