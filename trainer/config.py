@@ -49,6 +49,8 @@ Backbone = Literal["resnet10", "resnet18", "resnet34"]
 BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
 Precision = Literal["auto", "bf16", "fp32"]
 HistoryWindow = Literal["data", "paper"]
+#: How naive/PTP window slots before the episode start are filled (`TrainConfig.history_pad`).
+HistoryPad = Literal["replicate", "mask"]
 #: What the denoiser outputs (trainer/diffusion.py says why `sample` is the default).
 Prediction = Literal["sample", "epsilon"]
 PREDICTIONS: tuple[Prediction, ...] = get_args(Prediction)
@@ -110,6 +112,14 @@ class TrainConfig:
     history_window: HistoryWindow = "data"
     #: Naive/PTP window stride, seconds; None uses the task's `history_stride_s`.
     history_stride_s: float | None = None
+    #: Window slots before the episode start: `replicate` shows the first frame there and
+    #: treats every slot alike, so the window's inputs are a function of the frames alone;
+    #: `mask` hides them from attention and feeds the occupied-slot vector to the global
+    #: conditioning, which hands the policy the elapsed time (an ablation).
+    history_pad: HistoryPad = "replicate"
+    #: Feed the occupied keyframe slots (how many keyframes were detected) to the global
+    #: conditioning beside the padding mask; off is the ablation without the count vector.
+    keyframe_count_cond: bool = True
     #: Weight of the PTP past-action loss.
     ptp_weight: float = 1.0
     #: DDPM diffusion steps used in training.
@@ -184,7 +194,13 @@ class TrainConfig:
 #: The fix a damaged run record's error names.
 DAMAGED_RUN = "the run folder is damaged; restore it or train again"
 #: Values of fields added later, for configs saved before them (so old runs still load).
-LEGACY: dict[str, Any] = {"prediction": "epsilon", "global_cond": False, "history_window": "paper"}
+LEGACY: dict[str, Any] = {
+    "prediction": "epsilon",
+    "global_cond": False,
+    "history_window": "paper",
+    "history_pad": "mask",
+    "keyframe_count_cond": True,
+}
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(

@@ -6,7 +6,9 @@ vector, and the next `chunk` actions (the first action at or after t onwards, pa
 the last action and masked at the end). History by method:
 
 - `current`: none;
-- `naive`: frames at t - k * stride, k = T..1 (masked before the episode start);
+- `naive`: frames at t - k * stride, k = T..1; slots before the episode start show the
+  first frame (`history_pad="replicate"`, the default, all slots valid) or are masked
+  (`"mask"`, the ablation whose validity vector is the elapsed time);
 - `ptp`: the naive window plus the actions at the window times (auxiliary targets);
 - `bpp`: frames at the latency-masked keyframes K_t^Delta, padded to the dataset's
   maximum keyframe count with a mask;
@@ -165,7 +167,8 @@ class TrainingDataset:
             for i, t in enumerate(ts):
                 if T:
                     wt, wv = naive_window(int(t), horizon, stride, e.start_ns)
-                    hv[i] = wv
+                    # Clamped times already point at the first frame: replicate padding.
+                    hv[i] = wv if cfg.history_pad == "mask" else True
                     ha[i] = np.maximum(newest_at_or_before(e.action_times, wt), 0)
                     for c in range(self.n_cams):
                         hist[i, :, c] = self._frame_ids(ei, c, wt)

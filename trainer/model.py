@@ -13,11 +13,15 @@ and cross-attend to the memory; padded history/keyframe tokens are hidden with a
 padding mask. Output: the denoiser's prediction (x0 or epsilon, `cfg.prediction`) per query.
 
 Global conditioning (`cfg.global_cond`): an MLP of [proprio, task vector, oracle, occupied
-keyframe slots, occupied history slots] plus the timestep embedding is added to every
-query, as DiT/diffusion-policy FiLM conditioning does. Tokens alone gave the decoder one
-task token among dozens it could average away; measured, the policy then ignored the
-password (benchmarks/policy_probes.py). The occupied-slot mask is what the padding mask
-already tells attention, as a plain vector: how many keyframes the policy has been given.
+keyframe slots (`keyframe_count_cond`), occupied history slots (`history_pad="mask"` only)]
+plus the timestep embedding is added to every query, as DiT/diffusion-policy FiLM
+conditioning does. Tokens alone gave the decoder one task token among dozens it could
+average away; measured, the policy then ignored the password (benchmarks/policy_probes.py).
+The occupied keyframe slots are what the padding mask already tells attention, as a plain
+vector: how many keyframes the policy has been given. The occupied history slots are the
+elapsed time (a 14 s window over 12 s episodes fills one slot a second), a clock that the
+scripted tempo turns into the task state; so by default window slots before the episode
+start replicate the first frame and are neither masked nor counted (`history_pad`).
 
 PTP (paper sec. 5, after Torne et al.): the policy head predicts the past actions at the
 history window's times as extra action queries beside the future chunk, denoised jointly;
@@ -122,7 +126,11 @@ class Policy(nn.Module):
         self.hist_emb = nn.Parameter(torch.randn(max(self.T, 1), d) * 0.02) if self.T else None
         self.kf_emb = nn.Parameter(torch.randn(max(self.K, 1), d) * 0.02) if self.K else None
         self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
-        n_cond = stats.proprio_dim + stats.task_dim + stats.oracle_dim + self.K + self.T
+        #: Which slot masks enter the global conditioning (see the module docstring).
+        self.count_kf = bool(self.K) and cfg.keyframe_count_cond
+        self.count_hist = bool(self.T) and cfg.history_pad == "mask"
+        n_cond = stats.proprio_dim + stats.task_dim + stats.oracle_dim
+        n_cond += self.K * self.count_kf + self.T * self.count_hist
         self.cond_mlp = (
             nn.Sequential(nn.Linear(n_cond, d), nn.SiLU(), nn.Linear(d, d))
             if cfg.global_cond
@@ -198,9 +206,9 @@ class Policy(nn.Module):
                 flat.append(batch["task"])
             if self.oracle_proj is not None:
                 flat.append(batch["oracle"])
-            if self.K:
+            if self.count_kf:
                 flat.append(batch["kf_valid"].to(batch["proprio"].dtype))
-            if self.T:
+            if self.count_hist:
                 flat.append(batch["hist_valid"].to(batch["proprio"].dtype))
             cond = self.cond_mlp(torch.cat(flat, 1))
         return torch.cat(parts, 1), torch.cat(masks, 1), cond

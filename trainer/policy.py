@@ -15,7 +15,8 @@ Keyframes at inference are all keyframes detected so far (no latency mask; the p
 K_t), oldest first; beyond the training maximum only the first ones are used. `naive` and
 `ptp` policies keep their own history buffer: pass `t_s` (seconds since `reset`) to `act`,
 and call `observe(obs_images, t_s)` for frames seen between `act` calls so the strided
-window can be filled (missing slots are masked, as at an episode start in training).
+window can be filled (slots before the first observed frame show that frame, or are masked
+for runs trained with `history_pad="mask"`, as at an episode start in training).
 `oracle` policies need `oracle=` (the one-hot task state). Weights are the EMA weights;
 actions are sampled with DDIM (`inference_steps`, default 10).
 """
@@ -194,6 +195,10 @@ class LoadedPolicy:
             )
             bt = np.asarray([b[0] for b in self._buffer], np.int64)
             idx = newest_at_or_before(bt, times)
+            if self.train_cfg.history_pad == "replicate":
+                # Clamped times find the first buffered frame: every slot is a real frame.
+                idx = np.maximum(idx, 0)
+                valid = np.ones_like(valid)
             for j in range(c.history_len):
                 ok = bool(valid[j]) and idx[j] >= 0
                 hist_valid[j] = ok

@@ -48,9 +48,17 @@ def test_sample_shapes_and_masks_per_method(dataset_dir, tmp_path, method):
     assert batch["cur"].shape == (8, 2) and len(batch["frames"]) == 2
     assert batch["frames"][0].shape[1:] == (32, 32, 3)
     if method in ("naive", "ptp"):
-        assert not ds[0]["hist_valid"].any()  # t = episode start: all history is padding
-        assert ds[44]["hist_valid"].sum() == 2  # t = 2.93 s: only t-1 s and t-2 s exist
+        # Replicate padding: slots before the start show the first frame and count as real.
+        assert ds[0]["hist_valid"].all() and (ds[0]["hist"] == ds[0]["cur"]).all()
+        assert ds[44]["hist_valid"].all()
+        assert (ds[44]["hist"][0] == ds[0]["cur"]).all()  # t-3 s < start: the first frame
         assert batch["past_actions"].shape == (8, T, 3)
+
+
+def test_mask_padding_ablation_marks_slots_before_the_start(dataset_dir, tmp_path):
+    ds, _ = _ds(dataset_dir, tmp_path, "naive", history_pad="mask")
+    assert not ds[0]["hist_valid"].any()  # t = episode start: all history is padding
+    assert ds[44]["hist_valid"].sum() == 2  # t = 2.93 s: only t-1 s and t-2 s exist
 
 
 def test_bpp_keyframes_are_latency_masked(dataset_dir, tmp_path):

@@ -129,9 +129,10 @@ def test_old_runs_load_with_the_objective_they_were_trained_with(tmp_path: Path)
     from trainer.config import TrainConfig
 
     old = TrainConfig().to_json()
-    for k in ("prediction", "global_cond", "history_window"):
+    for k in ("prediction", "global_cond", "history_window", "history_pad"):
         old.pop(k)
     cfg = TrainConfig.from_json(old, "config")
     assert (cfg.prediction, cfg.global_cond, cfg.history_window) == ("epsilon", False, "paper")
+    assert cfg.history_pad == "mask"  # naive runs saved before it kept their validity vector
     new = TrainConfig.from_json(TrainConfig().to_json(), "config")
     assert (new.prediction, new.global_cond, new.history_window) == ("sample", True, "data")

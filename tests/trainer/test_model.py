@@ -106,6 +106,12 @@ def test_global_conditioning_reaches_every_query():
         assert not torch.allclose(a, m(more_kf, noisy, k))
     legacy = Policy(_tiny("bpp", global_cond=False), stats, n_cams=1)
     assert legacy.cond_mlp is None and legacy.observation(base)[2] is None
+    # The ablation without the count vector: only the padding mask tells the count.
+    torch.manual_seed(0)
+    blind = Policy(_tiny("bpp", keyframe_count_cond=False), stats, n_cams=1).eval()
+    assert blind.cond_mlp is not None and blind.cond_mlp[0].in_features == 2 + 4
+    with torch.no_grad():
+        assert torch.equal(blind.observation(base)[2], blind.observation(more_kf)[2])
 
 
 def test_ptp_predicts_past_actions_as_extra_queries():

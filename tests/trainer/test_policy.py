@@ -16,8 +16,10 @@ from trainer.cli import main
 def runs(dataset_dir, tmp_path_factory):
     root = tmp_path_factory.mktemp("policy_runs")
     out = {}
-    for method in ("bpp", "naive", "oracle"):
-        out[method] = root / method
+    for name in ("bpp", "naive", "oracle", "naive_mask"):
+        method = name.split("_")[0]
+        extra = ["--history-pad", "mask"] if name == "naive_mask" else []
+        out[name] = root / name
         assert (
             main(
                 [
@@ -27,10 +29,11 @@ def runs(dataset_dir, tmp_path_factory):
                     "--method",
                     method,
                     "--out",
-                    str(out[method]),
+                    str(out[name]),
                     *TINY,
                     "--steps",
                     "3",
+                    *extra,
                 ]
             )
             == 0
@@ -88,3 +91,20 @@ def test_naive_policy_buffers_history_and_oracle_needs_its_vector(runs):
     assert o.act(_imgs(o.config.cameras), [0, 0, 0], [1, 0], oracle=[0, 1, 0]).shape == (8, 3)
     with pytest.raises(PolicyInputError, match="missing camera"):
         o.act({}, [0, 0, 0], [1, 0], oracle=[0, 1, 0])
+
+
+def test_naive_window_hands_the_policy_no_clock(runs):
+    """The same frames at two elapsed times: with replicate padding (the default) the
+    policy's inputs, and so its chunk under the same noise, are identical; the mask ablation
+    tells the two apart through its validity vector, which is the elapsed time."""
+    import trainer
+
+    for name, same in (("naive", True), ("naive_mask", False)):
+        p = trainer.load_policy(runs[name])
+        chunks = []
+        for t_act in (1.0, 3.0):  # a 3 s window: two slots before the start, then none
+            p.reset(seed=4)
+            for i in range(int(t_act / 0.5)):
+                p.observe(_imgs(p.config.cameras, 7), t_s=i * 0.5)
+            chunks.append(p.act(_imgs(p.config.cameras, 7), [0, 0, 0], [1, 0], t_s=t_act))
+        assert np.array_equal(chunks[0], chunks[1]) == same, name

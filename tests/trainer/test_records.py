@@ -42,7 +42,11 @@ def test_a_missing_field_is_an_error_unless_it_has_a_default() -> None:
     with pytest.raises(RecordError, match="stats: missing field 'task_dim'"):
         Stats.from_json(d, "stats")
     assert TrainConfig.from_json({"method": "ptp"}, "c") == TrainConfig(
-        method="ptp", prediction="epsilon", global_cond=False, history_window="paper"
+        method="ptp",
+        prediction="epsilon",
+        global_cond=False,
+        history_window="paper",
+        history_pad="mask",
     )  # fields saved runs lacked take their legacy values, the rest the defaults
 
 
