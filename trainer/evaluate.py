@@ -25,7 +25,9 @@ from data_schemas.errors import BppError
 from data_schemas.files import atomic_write
 from data_schemas.tasks import Task, get_task
 from trainer.detector import DetectorSettings, make_detector
+from trainer.provenance import code_version
 from trainer.rollout import EpisodeResult, RolloutConfig, run_episode
+from trainer.shifts import HANDOVER_STYLE, ShiftDriver, ShiftName, check_task
 
 if TYPE_CHECKING:
     from sim.env import SimEnv
@@ -51,6 +53,8 @@ class EvalSettings:
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     #: Render size, px; None: the size the run's demos were recorded at (else the policy's).
     image_size: int | None = None
+    #: Shifted evaluation (`trainer.shifts`): none, handover or freeze.
+    shift: ShiftName = "none"
     #: Episodes to save as MP4 + filmstrip in RUN_DIR/eval_media/.
     videos: int = 0
     out: Path | None = None
@@ -123,6 +127,23 @@ def matched_detector(
     return det.with_run_latency(run_latency_s)
 
 
+def shift_record(name: ShiftName, results: list[EpisodeResult]) -> dict[str, Any]:
+    """What eval.json says of the shift: its name, the held-out style of a handover, and
+    how many episodes each scripted choice (presses before the hand-back or the freeze)
+    got."""
+    counts: dict[str, int] = {}
+    for r in results:
+        if r.shift is not None:
+            key = str(r.shift["press"])
+            counts[key] = counts.get(key, 0) + 1
+    doc: dict[str, Any] = {"name": name}
+    if name == "handover":
+        doc |= {"style": HANDOVER_STYLE, "episodes_by_presses": counts}
+    elif name == "freeze":
+        doc |= {"episodes_by_press": counts, "drift": "odd seeds"}
+    return doc
+
+
 def summarize(results: list[EpisodeResult], seed: int) -> dict[str, Any]:
     """Score, success rate and their 95% intervals over `results`."""
     n = len(results)
@@ -169,6 +190,7 @@ def evaluate(
     detector = make_detector(det_settings, task) if pc.needs.keyframes else None
     env = make_env(pc.task, seed=settings.seed, image_size=size)
     try:
+        check_task(settings.shift, env.spec)
         results, media = _rollouts(env, policy, task, settings, detector, run_dir)
     finally:
         env.close()
@@ -183,6 +205,7 @@ def evaluate(
         "policy_step": step,
         **summarize(results, settings.seed),
         "seed": settings.seed,
+        "shift": shift_record(settings.shift, results),
         "detector": settings.detector.to_json() if pc.needs.keyframes else None,
         "rollout": {
             "execute_steps": settings.rollout.execute_steps or pc.chunk,
@@ -198,6 +221,7 @@ def evaluate(
         "wall_s": round(time.perf_counter() - t0, 2),
         "policy_s": round(sum(r.policy_s for r in results), 2),
         "host": {"python": platform.python_version(), "torch": torch.__version__},
+        "code": code_version(),
     }
     atomic_write_json(settings.out or run_dir / "eval.json", doc)
     return doc, results
@@ -225,7 +249,8 @@ def _rollouts(
             keep_frames=keep,
             query_rate_hz=settings.rollout.query_rate_hz,
         )
-        res = run_episode(env, policy, task, settings.seed + i, cfg, detector)
+        shift = ShiftDriver(settings.shift) if settings.shift != "none" else None
+        res = run_episode(env, policy, task, settings.seed + i, cfg, detector, shift)
         if keep:
             from trainer.media import save_episode_media
 

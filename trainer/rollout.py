@@ -14,6 +14,10 @@ Per 50 Hz control step at sim time t:
 Frames the policy sees are JPEG round-tripped at the recording quality, so they match the
 recorded frames it was trained on. History methods (naive/ptp) get every new camera frame
 through `policy.observe` (the camera rate); oracle policies get `Observation.oracle`.
+
+A shift (`trainer.shifts.ShiftDriver`) may take the controls for scripted segments: the
+detector and the policy's history go on seeing every frame, the policy is not asked to act,
+and once control comes back it plans a fresh chunk.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from trainer.detector import (
     next_query_due,
 )
 from trainer.policy import PolicyConfig
+from trainer.shifts import ShiftDriver
 
 #: Default open-loop steps per chunk: None, the whole chunk (50 steps = 1 s at 50 Hz).
 #: Measured on variable_password (the small preset, 8000 steps, 50 held-out episodes): the
@@ -104,9 +109,19 @@ class EpisodeResult:
     policy_s: float
     frames: list[tuple[int, dict[str, np.ndarray]]] = field(default_factory=list)
     keyframe_images: list[dict[str, np.ndarray]] = field(default_factory=list)
+    #: The episode's shift (`ShiftPlan.to_json`), the control steps it scripted, and the
+    #: episode times (s) when it handed control back and when the policy first acted.
+    shift: dict[str, Any] | None = None
+    scripted_steps: int = 0
+    handback_s: float | None = None
+    first_act_s: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
+            "shift": self.shift,
+            "scripted_steps": self.scripted_steps,
+            "handback_s": self.handback_s,
+            "first_act_s": self.first_act_s,
             "seed": self.seed,
             "score": self.score,
             "success": self.success,
@@ -158,8 +173,10 @@ def run_episode(
     seed: int,
     cfg: RolloutConfig,
     detector: Detector | None,
+    shift: ShiftDriver | None = None,
 ) -> EpisodeResult:
-    """Roll out `policy` on episode `seed` of `env`; `detector` is needed by bpp only."""
+    """Roll out `policy` on episode `seed` of `env`; `detector` is needed by bpp only;
+    `shift` scripts the segments of a shifted evaluation."""
     t_wall = time.perf_counter()
     if policy.config.needs.keyframes and detector is None:
         raise ValueError(f"{policy.config.method} rollouts need a detector")
@@ -167,6 +184,10 @@ def run_episode(
     policy.reset(seed)
     if detector is not None:
         detector.start_episode(seed)
+    if shift is not None:
+        shift.start(env, seed)
+    last_action = np.asarray(env.data.ctrl, np.float64).copy()
+    first_act_s: float | None = None
     tracker = OnlineKeyframes(cap=task.max_keyframes)
     rate = cfg.query_rate_hz or task.rate_hz
     frames = _Frames(cfg.jpeg_quality)
@@ -196,6 +217,15 @@ def run_episode(
         if env.done or steps >= limit:
             break
         t_s = obs.t_ns / 1e9
+        scripted = shift.override(env, last_action) if shift is not None else None
+        if scripted is not None:
+            if fresh and policy.config.history_len:
+                policy.observe(_cams(frames.images, policy), t_s)
+            chunk = None  # the policy plans afresh once it has the controls back
+            obs = env.step(scripted)
+            last_action = scripted
+            steps += 1
+            continue
         if chunk is None or in_chunk >= min(cfg.execute_steps or len(chunk), len(chunk)):
             t0 = time.perf_counter()
             chunk = policy.act(
@@ -209,8 +239,10 @@ def run_episode(
             policy_s += time.perf_counter() - t0
             calls += 1
             in_chunk = 0
+            first_act_s = t_s if first_act_s is None else first_act_s
         elif fresh and policy.config.history_len:
             policy.observe(_cams(frames.images, policy), t_s)
+        last_action = np.asarray(chunk[in_chunk], np.float64)
         obs = env.step(chunk[in_chunk])
         in_chunk += 1
         steps += 1
@@ -229,7 +261,15 @@ def run_episode(
         policy_s=policy_s,
         frames=kept,
         keyframe_images=kf_images if cfg.keep_frames else [],
+        shift=shift.plan.to_json() if shift is not None and shift.name != "none" else None,
+        scripted_steps=shift.scripted_steps if shift is not None else 0,
+        handback_s=_seconds(shift.handback_ns) if shift is not None else None,
+        first_act_s=first_act_s,
     )
+
+
+def _seconds(t_ns: int | None) -> float | None:
+    return None if t_ns is None else round(t_ns / 1e9, 3)
 
 
 def latch(held: Mapping[str, bool], signals: Mapping[str, bool]) -> dict[str, bool]:
