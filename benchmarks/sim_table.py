@@ -25,10 +25,21 @@ Budgets (demos, model, steps, evaluation episodes):
         evaluation;
 - defaults: the user's path with no flags: 150 demos at bpp-sim's default 128 px, every
         camera, preset `small` (it trains at 32 px), 50 episodes;
-- full: 200 demos at 96 px, preset `medium` (its steps), every camera, 50 episodes.
+- full: 200 demos at 96 px, preset `medium` (its steps), every camera, 50 episodes;
+- shift: Table A of the shifted-history comparison (benchmarks/shift_report.py): 150 demos
+        of bpp-sim's default operator mix at 32 px, the top camera, preset `small`; oracle,
+        current, naive and bpp (two training seeds each), ptp; every run evaluated on
+        `--shift none`, `handover` and `freeze` with 50 episodes each, beside the scripted
+        expert with privileged state; seeds pooled; the pre-registered rule's verdict.
+        Written to docs/sim_table_shift.{md,json,png}.
 
-Work files go under --work/BUDGET (default runs/sim_table); finished runs are reused when
-their evaluation matches the settings.
+cpu and full record the original `steady` operator (their tables were measured on it);
+defaults and shift record what bpp-sim records by default (the training mix of styles).
+
+Work files go under --work/BUDGET (default runs/sim_table). A run is reused only when it was
+trained with the same arguments, preset values and source code (trainer.provenance's
+digest of the packages' sources); an evaluation only when its arguments, the policy's step
+and the source digest match. Tables print the commit they were made at.
 """
 
 from __future__ import annotations
@@ -48,6 +59,9 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))  # shift_report beside this file
+import shift_report  # noqa: E402
+
 METHODS = ("current", "naive", "ptp", "bpp", "oracle")
 SIM_TASKS = ("fixed_password", "variable_password", "ingredient_insertion", "drawer_search")
 TINY_MODEL = [
@@ -68,14 +82,31 @@ class Budget:
     train_flags: tuple[str, ...] = ()
     eval_flags: tuple[str, ...] = ()
     gate: bool = True
+    #: `bpp-sim record --styles`; None: bpp-sim's default (the training mix).
+    styles: str | None = "steady"
+    #: `bpp-eval --shift` values each run is evaluated on.
+    shifts: tuple[str, ...] = ("none",)
+    #: Runs when --runs is not given; None: every run but the optional ones.
+    runs: tuple[str, ...] | None = None
 
 
 BUDGETS = {
     "tiny": Budget(3, 48, 2, "small", 5, tuple(TINY_MODEL), ("--max-steps", "100"), gate=False),
     "cpu": Budget(150, 32, 50, "small", train_flags=("--cameras", "/cam_top/image/compressed")),
     # What a user gets with no flags: bpp-sim's default 128 px, every camera, --preset small.
-    "defaults": Budget(150, 128, 50, "small"),
+    "defaults": Budget(150, 128, 50, "small", styles=None),
     "full": Budget(200, 96, 50, "medium"),
+    "shift": Budget(
+        150,
+        32,
+        50,
+        "small",
+        train_flags=("--cameras", "/cam_top/image/compressed"),
+        styles=None,
+        shifts=shift_report.SHIFTS,
+        # Longest first (naive and ptp encode a window), so two jobs finish together.
+        runs=("naive", "naive_s1", "ptp", "oracle", "current", "bpp", "bpp_s1"),
+    ),
 }
 
 
@@ -91,6 +122,8 @@ class RunSpec:
     #: Run (of the same task, trained in the first phase) whose image encoders this one
     #: starts from, frozen: the paper's frozen-encoder ablation (its appendix Table 3).
     frozen_from: str | None = None
+    #: The Table A row whose seeds this run pools into (None: its own name).
+    pool: str | None = None
 
 
 RUNS = (
@@ -102,9 +135,22 @@ RUNS = (
     RunSpec("bpp", "bpp", latencies=(None, 3.0)),
     RunSpec("bpp_d3", "bpp", ("--latency", "3"), latencies=(None, 0.0)),
     RunSpec("naive_frozen", "naive", frozen_from="current"),
+    # Second training seeds, pooled with the first in Table A.
+    RunSpec("naive_s1", "naive", ("--seed", "1"), pool="naive"),
+    RunSpec("bpp_s1", "bpp", ("--seed", "1"), latencies=(None, 3.0), pool="bpp"),
+    # Ablations: naive with the validity vector (the elapsed-time clock), bpp without the
+    # keyframe-count vector.
+    RunSpec("naive_clock", "naive", ("--history-pad", "mask")),
+    RunSpec("bpp_nocount", "bpp", ("--no-keyframe-count-cond",)),
 )
-#: Ablations run only when --runs names them.
-OPTIONAL = ("naive_frozen",)
+#: Ablations and extra seeds run only when --runs (or the budget) names them.
+OPTIONAL = ("naive_frozen", "naive_s1", "bpp_s1", "naive_clock", "bpp_nocount")
+#: What Table A calls a run: the stub's keyframes are the simulator's truth.
+LABELS = {
+    "bpp": "bpp (oracle keyframes)",
+    "bpp_nocount": "bpp, no count vector (oracle keyframes)",
+    "naive_clock": "naive with the clock (validity vector)",
+}
 
 
 @dataclass
@@ -114,6 +160,8 @@ class EvalRow:
     run: str
     method: str
     latency: str
+    shift: str = "none"
+    episodes: int = 0
     success_rate: float = float("nan")
     success_ci95: list[float] = field(default_factory=list)
     score: float = float("nan")
@@ -140,15 +188,23 @@ def _run(cmd: list[str], log: Path) -> None:
 
 
 def record_demos(task: str, b: Budget, work: Path) -> Path:
-    """`b.demos` successful expert demos of `task` (reused when already recorded)."""
+    """`b.demos` successful expert demos of `task` (reused when recorded with the same
+    arguments and source code)."""
+    from trainer.provenance import code_version
+
     demos = work / task / "demos"
+    args = ["record", task, str(demos), "-n", str(b.demos), "--image-size", str(b.image_size)]
+    if b.styles is not None:
+        args += ["--styles", b.styles]
+    key = {"args": args[1:2] + args[3:], "code": code_version()["source_sha256"]}
+    stamp = work / task / "demos.json"
     have = sorted(demos.glob("*.mcap")) if demos.is_dir() else []
-    if len(have) < b.demos:
+    if len(have) < b.demos or _read_json(stamp) != key:
         if demos.exists():
             shutil.rmtree(demos)
         t0 = time.perf_counter()
-        args = ["record", task, str(demos), "-n", str(b.demos), "--image-size", str(b.image_size)]
         _run(_py("sim.cli", *args), work / task / "record.log")
+        stamp.write_text(json.dumps(key) + "\n")
         print(f"{task}: recorded {b.demos} demos in {time.perf_counter() - t0:.0f} s", flush=True)
     t0 = time.perf_counter()
     _run(_py("labeler.cli", str(demos), "--task", task), work / task / "label.log")
@@ -181,21 +237,35 @@ def _target_steps(spec: RunSpec, b: Budget) -> int:
 TRAINED_WITH = "sim_table_args.json"
 
 
-def _record(run: Path) -> Any:
+def _read_json(path: Path) -> Any:
     try:
-        return json.loads((run / TRAINED_WITH).read_text())
+        return json.loads(path.read_text())
     except (OSError, ValueError):
         return None
 
 
+def _record(run: Path) -> Any:
+    """The run's `trained_with` key as saved (without the commit, which is not matched)."""
+    doc = _read_json(run / TRAINED_WITH)
+    if isinstance(doc, dict):
+        doc.pop("commit", None)
+    return doc
+
+
 def trained_with(spec: RunSpec, b: Budget, work: Path, task: str, steps: int) -> dict[str, Any]:
     """What decides a run's weights, free of where the work folder is: the bpp-train
-    arguments, the preset's values (an edited preset is another run) and, for a frozen
-    run, the record and step of the run its encoders come from."""
+    arguments, the preset's values (an edited preset is another run), the source code's
+    digest and, for a frozen run, the record and step of the run its encoders come from.
+    The commit is recorded for the reader, not matched (a docs commit changes no run)."""
     from trainer.config import PRESETS
+    from trainer.provenance import code_version
 
     args = ["--task", task, "--method", spec.method, "--preset", b.preset, "--steps", str(steps)]
-    key = {"args": [*args, *spec.flags, *b.train_flags], "preset": PRESETS[b.preset].to_json()}
+    key: dict[str, Any] = {
+        "args": [*args, *spec.flags, *b.train_flags],
+        "preset": PRESETS[b.preset].to_json(),
+        "code": code_version()["source_sha256"],
+    }
     if spec.frozen_from:
         source = work / task / spec.frozen_from
         key["encoder_from"] = {"record": _record(source), "step": _trained_step(source)}
@@ -210,6 +280,9 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     key = trained_with(spec, b, work, task, steps)
     if _record(run) == key and _trained_step(run) == steps:
         return run
+    from trainer.provenance import code_version
+
+    commit = code_version()["commit"]
     if run.exists():
         aside = run.with_name(run.name + ".replaced")
         shutil.rmtree(aside, ignore_errors=True)
@@ -218,34 +291,41 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     if spec.frozen_from:
         args += ["--init-encoder", str(work / task / spec.frozen_from), "--freeze-encoder"]
     _run(_py("trainer.cli", str(demos), *args), work / task / f"{spec.name}.log")
-    (run / TRAINED_WITH).write_text(json.dumps(key) + "\n")
+    (run / TRAINED_WITH).write_text(json.dumps({**key, "commit": commit}) + "\n")
     return run
 
 
-def evaluate(run: Path, spec: RunSpec, latency: float | None, b: Budget) -> EvalRow:
-    """Evaluate `run` at detector `latency` (reused when its eval JSON matches)."""
+def evaluate(
+    run: Path, spec: RunSpec, latency: float | None, b: Budget, shift: str = "none"
+) -> EvalRow:
+    """Evaluate `run` at detector `latency` on `shift`; reused only when the saved
+    evaluation had the same bpp-eval arguments, policy step and source digest."""
+    from trainer.provenance import code_version
+
     tag = "default" if latency is None else f"{latency:g}"
-    out = run / f"eval_latency_{tag}.json"
-    step = _trained_step(run)
-    doc: dict[str, Any] | None = None
-    try:
-        doc = json.loads(out.read_text())
-        if doc.get("policy_step") != step or doc.get("episodes") != b.episodes:
-            doc = None
-    except (OSError, ValueError):
-        doc = None
+    name = f"eval_latency_{tag}" if shift == "none" else f"eval_{shift}_latency_{tag}"
+    out = run / f"{name}.json"
+    ev = ["--episodes", str(b.episodes), "--videos", "1" if shift == "none" else "0"]
+    if shift != "none":  # bpp-eval's default is none: the user's line names no shift
+        ev += ["--shift", shift]
+    if latency is not None:
+        ev += ["--detector-latency", f"{latency:g}"]
+    ev += list(b.eval_flags)
+    key = {"args": ev, "policy_step": _trained_step(run), "code": code_version()["source_sha256"]}
+    doc = _read_json(out) if _read_json(run / f"{name}.key.json") == key else None
     t0 = time.perf_counter()
-    if doc is None:
-        ev = [str(run), "--episodes", str(b.episodes), "--out", str(out), "--videos", "1"]
-        if latency is not None:
-            ev += ["--detector-latency", f"{latency:g}"]
-        _run(_py("trainer.eval_cli", *ev, *b.eval_flags), run.parent / f"{spec.name}.log")
+    if not isinstance(doc, dict):
+        cmd = _py("trainer.eval_cli", str(run), *ev, "--out", str(out))
+        _run(cmd, run.parent / f"{spec.name}.log")
         doc = json.loads(out.read_text())
+        (run / f"{name}.key.json").write_text(json.dumps(key) + "\n")
     det = doc.get("detector") or {}
     row = EvalRow(
         spec.name,
         spec.method,
         f"{det['latency_s']:g} s" if "latency_s" in det else "",
+        shift,
+        int(doc["episodes"]),
         doc["success_rate"],
         doc["success_ci95"],
         doc["score"],
@@ -261,14 +341,17 @@ def evaluate(run: Path, spec: RunSpec, latency: float | None, b: Budget) -> Eval
 
 def train_and_eval(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> list[EvalRow]:
     """Train one run and evaluate it at each of its latencies; errors become rows."""
+    # A shifted table evaluates every run at its own (matched) latency only.
+    lats = spec.latencies if b.shifts == ("none",) else (None,)
     try:
         run = train(task, spec, demos, b, work)
-        rows = [evaluate(run, spec, lat, b) for lat in spec.latencies]
+        rows = [evaluate(run, spec, lat, b, sh) for sh in b.shifts for lat in lats]
     except Exception as e:  # one run failing must not lose the others' results
         return [EvalRow(spec.name, spec.method, "", error=str(e))]
     for r in rows:  # one write per line: runs finish on several threads
         sys.stdout.write(
-            f"{task:18s} {r.run:8s} latency {r.latency or '-':6s} success {r.success_rate:.2f} "
+            f"{task:18s} {r.run:8s} shift {r.shift:8s} latency {r.latency or '-':6s} "
+            f"success {r.success_rate:.2f} "
             f"[{r.success_ci95[0]:.2f}, {r.success_ci95[1]:.2f}] score {r.score:.3f} "
             f"train {r.train_s:.0f} s ({r.step_ms:.0f} ms/step) eval {r.eval_s:.0f} s\n"
         )
@@ -287,12 +370,24 @@ def step_ratios(rows: list[EvalRow]) -> dict[str, float]:
     return {"bpp/current": ratio("bpp", "current"), "naive/bpp": ratio("naive", "bpp")}
 
 
-def markdown(results: dict[str, list[EvalRow]], b: Budget, cmd: str, wall_s: float) -> str:
+def markdown(
+    results: dict[str, list[EvalRow]],
+    b: Budget,
+    cmd: str,
+    wall_s: float,
+    experts: dict[str, dict[str, shift_report.Cell]] | None = None,
+) -> str:
+    from trainer.provenance import code_version
+
+    code = code_version()
+    dirty = " with uncommitted changes" if code["dirty"] else ""
     lines = [
         "# Simulation comparison at CPU scale",
         "",
         f"Reproduce: `{cmd}` (this invocation: {wall_s / 60:.0f} min wall; runs already "
-        "trained and evaluated to these settings are reused).",
+        "trained and evaluated to these settings are reused). Code: commit "
+        f"`{(code['commit'] or 'unknown')[:12]}`{dirty}, sources sha256 "
+        f"`{code['source_sha256'][:12]}`.",
         "",
         f"{b.demos} expert demos per task at {b.image_size} px (stub-labeled keyframes), "
         f"preset `{b.preset}`, {b.episodes} evaluation episodes per row (seeds from 100000, "
@@ -300,17 +395,29 @@ def markdown(results: dict[str, list[EvalRow]], b: Budget, cmd: str, wall_s: flo
         "headline; score = the task's metric (bootstrap 95% interval). Latency: the "
         "detector's at evaluation (bpp-eval defaults it to the run's training Delta).",
         "",
-        "| task | run | method | detector latency | success [95% CI] | score [95% CI] | "
-        "train s | ms/step | eval s |",
-        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    if b.shifts != ("none",):
+        for task, rows in results.items():
+            lines += [f"## Table A: {task}", "", "Seeds pooled: success [Wilson 95%] · score.", ""]
+            lines += shift_report.markdown(
+                table_a(rows), (experts or {}).get(task, {}), LABELS, task
+            )
+            lines.append("")
+        lines += ["## Every evaluation", ""]
+    lines += [
+        "| task | run | method | shift | detector latency | success [95% CI] | "
+        "score [95% CI] | train s | ms/step | eval s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for task, rows in results.items():
         for r in rows:
+            label = LABELS.get(r.run, r.run)
             if r.error:
-                lines.append(f"| {task} | {r.run} | {r.method} | | error: {r.error} | | | | |")
+                lines.append(f"| {task} | {label} | {r.method} | | | error: {r.error} | | | | |")
                 continue
             lines.append(
-                f"| {task} | {r.run} | {r.method} | {r.latency} | **{r.success_rate:.2f}** "
+                f"| {task} | {label} | {r.method} | {r.shift} | {r.latency} | "
+                f"**{r.success_rate:.2f}** "
                 f"[{r.success_ci95[0]:.2f}, {r.success_ci95[1]:.2f}] | {r.score:.3f} "
                 f"[{r.score_ci95[0]:.2f}, {r.score_ci95[1]:.2f}] | {r.train_s:.0f} | "
                 f"{r.step_ms:.0f} | {r.eval_s:.0f} |"
@@ -320,11 +427,69 @@ def markdown(results: dict[str, list[EvalRow]], b: Budget, cmd: str, wall_s: flo
         lines.append(
             f"{task}: step cost from the runs' own clocks (other jobs share the machine, so "
             f"`benchmarks/train_step.py` is the clean measure): bpp/current "
-            f"{ratios['bpp/current']:.2f}x, naive/bpp {ratios['naive/bpp']:.2f}x (paper: "
-            "1.29x and 2.18x training hours)."
+            f"{ratios['bpp/current']:.2f}x, naive/bpp {ratios['naive/bpp']:.2f}x (paper's "
+            "training hours: bpp/current 12.84/9.95 = 1.29x, naive/bpp 21.67/12.84 = 1.69x)."
         )
         lines.append("")
     return "\n".join(lines) + "\n"
+
+
+def table_a(rows: list[EvalRow]) -> dict[str, dict[str, shift_report.Cell]]:
+    """Rows pooled over training seeds: Table A's cells by row name, then shift. Only
+    evaluations at the run's own latency count (a shifted budget has no others)."""
+    pool_of = {s.name: s.pool or s.name for s in RUNS}
+    by: dict[str, dict[str, list[tuple[float, float, int]]]] = {}
+    for r in rows:
+        if r.error:
+            continue
+        cell = by.setdefault(pool_of.get(r.run, r.run), {}).setdefault(r.shift, [])
+        cell.append((r.success_rate, r.score, r.episodes))
+    return {
+        run: {sh: shift_report.pool(ev) for sh, ev in cells.items()} for run, cells in by.items()
+    }
+
+
+def expert_gate(task: str, b: Budget) -> dict[str, shift_report.Cell]:
+    """The scripted expert with privileged state on each shift (physics only): the shift
+    is recoverable if it succeeds. Same seeds as the evaluations."""
+    from data_schemas.tasks import get_task
+    from sim.env import make_env
+    from trainer.evaluate import DEFAULT_SEED
+    from trainer.probes import expert_config
+    from trainer.rollout import RolloutConfig, run_episode
+    from trainer.shifts import ShiftDriver, StateExpert
+
+    env = make_env(task, render=False)
+    out = {}
+    try:
+        for shift in b.shifts:
+            res = [
+                run_episode(
+                    env,
+                    StateExpert(env, expert_config(env, 5)),
+                    get_task(task),
+                    DEFAULT_SEED + i,
+                    RolloutConfig(),
+                    None,
+                    ShiftDriver(shift),  # type: ignore[arg-type]
+                )
+                for i in range(b.episodes)
+            ]
+            out[shift] = shift_report.pool(
+                [
+                    (
+                        sum(r.success for r in res) / len(res),
+                        sum(r.score for r in res) / len(res),
+                        len(res),
+                    )
+                ]
+            )
+            print(
+                f"{task}: scripted expert, shift {shift}: success {out[shift].rate:.2f}", flush=True
+            )
+    finally:
+        env.close()
+    return out
 
 
 def plot(results: dict[str, list[EvalRow]], path: Path) -> None:
@@ -337,7 +502,12 @@ def plot(results: dict[str, list[EvalRow]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.6), squeeze=False)
     for ax, (task, rows) in zip(axes[0], results.items(), strict=True):
         ok = [r for r in rows if not r.error]
-        labels = [f"{r.run}\n@{r.latency}" if r.latency else r.run for r in ok]
+        labels = [
+            f"{r.run}\n{r.shift}"
+            if r.shift != "none"
+            else (f"{r.run}\n@{r.latency}" if r.latency else r.run)
+            for r in ok
+        ]
         ys = [r.success_rate for r in ok]
         err = np.asarray(
             [[y - r.success_ci95[0], r.success_ci95[1] - y] for y, r in zip(ys, ok, strict=True)]
@@ -352,19 +522,26 @@ def plot(results: dict[str, list[EvalRow]], path: Path) -> None:
     plt.close(fig)
 
 
+def _code() -> dict[str, Any]:
+    from trainer.provenance import code_version
+
+    return code_version()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--budget", choices=sorted(BUDGETS), default="cpu")
     p.add_argument("--tasks", default="variable_password", help="comma-separated sim tasks")
-    default_runs = ",".join(s.name for s in RUNS if s.name not in OPTIONAL)
     p.add_argument(
-        "--runs", default=default_runs, help=f"runs to include (also: {', '.join(OPTIONAL)})"
+        "--runs",
+        help="runs to include (default: the budget's; else all but: " + ", ".join(OPTIONAL) + ")",
     )
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "sim_table")
     p.add_argument("--docs", type=Path, default=ROOT / "docs", help="where tables/plots go")
     p.add_argument("--jobs", type=int, default=2, help="runs trained/evaluated at once")
     p.add_argument("--steps", type=int, help="override the budget's training steps")
     p.add_argument("--episodes", type=int, help="override the budget's evaluation episodes")
+    p.add_argument("--demos", type=int, help="override the budget's demo count (smoke runs)")
     p.add_argument("--no-gate", action="store_true", help="go on when the oracle fails")
     args = p.parse_args(argv)
     b = BUDGETS[args.budget]
@@ -372,21 +549,35 @@ def main(argv: list[str] | None = None) -> int:
         b = Budget(**{**asdict(b), "steps": args.steps})
     if args.episodes:
         b = Budget(**{**asdict(b), "episodes": args.episodes})
+    if args.demos:
+        b = Budget(**{**asdict(b), "demos": args.demos})
     tasks = [t for t in args.tasks.split(",") if t]
     bad = [t for t in tasks if t not in SIM_TASKS]
     if bad:
         print(f"sim_table: unknown sim task {bad[0]}; known: {', '.join(SIM_TASKS)}")
         return 2
-    wanted = set(args.runs.split(","))
-    specs = [s for s in RUNS if s.name in wanted]
+    default_runs = b.runs or tuple(s.name for s in RUNS if s.name not in OPTIONAL)
+    wanted = args.runs.split(",") if args.runs else list(default_runs)
+    unknown = [w for w in wanted if w not in {s.name for s in RUNS}]
+    if unknown:
+        print(f"sim_table: unknown run {unknown[0]}; known: {', '.join(s.name for s in RUNS)}")
+        return 2
+    by_name = {s.name: s for s in RUNS}
+    specs = [by_name[w] for w in wanted]  # in the order given: longest first pays
+    shifted = b.shifts != ("none",)
+    experts: dict[str, dict[str, shift_report.Cell]] = {}
     t_start = time.perf_counter()
     results: dict[str, list[EvalRow]] = {}
     work = args.work / args.budget
     gate_failed = False
     for task in tasks:
         demos = record_demos(task, b, work)
+        if shifted:
+            experts[task] = expert_gate(task, b)
         rows: list[EvalRow] = []
-        first = [s for s in specs if s.name in ("oracle", "current")]
+        # A shifted table gates afterwards (oracle >= 0.8 on every shift, in its verdict)
+        # and trains longest first; the others gate on the oracle before the rest.
+        first = [] if shifted else [s for s in specs if s.name in ("oracle", "current")]
         rest = [s for s in specs if s not in first]
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
             for part in (first, rest):
@@ -407,8 +598,9 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t_start
     cmd = "python benchmarks/sim_table.py " + " ".join(argv if argv is not None else sys.argv[1:])
     args.docs.mkdir(parents=True, exist_ok=True)
-    md = markdown(results, b, cmd.strip(), wall)
-    (args.docs / "sim_table.md").write_text(md)
+    md = markdown(results, b, cmd.strip(), wall, experts)
+    stem = "sim_table_shift" if shifted else "sim_table"
+    (args.docs / f"{stem}.md").write_text(md)
     doc = {
         "budget": args.budget,
         "settings": asdict(b),
@@ -416,14 +608,30 @@ def main(argv: list[str] | None = None) -> int:
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "wall_s": round(wall, 1),
         "gate_failed": gate_failed,
+        "code": _code(),
         "host": {"python": platform.python_version(), "cpus": os.cpu_count()},
         "tasks": {
             t: {"rows": [asdict(r) for r in rows], "step_ratios": step_ratios(rows)}
             for t, rows in results.items()
         },
     }
-    (args.docs / "sim_table.json").write_text(json.dumps(doc, indent=1) + "\n")
-    plot(results, args.docs / "sim_table.png")
+    if shifted:
+        doc["table_a"] = {
+            t: {
+                "expert": {k: asdict(v) for k, v in experts.get(t, {}).items()},
+                "rows": {
+                    run: {k: {**asdict(v), "rate": v.rate, "ci95": v.ci} for k, v in cells.items()}
+                    for run, cells in table_a(rows).items()
+                },
+                "verdict": shift_report.verdict(
+                    table_a(rows).get("naive", {}), table_a(rows).get("bpp", {})
+                ),
+                "rule": shift_report.RULE,
+            }
+            for t, rows in results.items()
+        }
+    (args.docs / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    plot(results, args.docs / f"{stem}.png")
     for task in tasks:
         strip = work / task / "bpp" / "eval_media"
         for png in sorted(strip.glob("filmstrip_*.png"))[:1]:

@@ -139,5 +139,62 @@ def test_defaults_budget_runs_what_a_user_types(
     from trainer.cli import parser as train_parser
 
     assert train_parser().parse_args(train[1:]).preset == "small"  # bpp-train's default
-    assert ev == ["trainer.eval_cli", str(run), "--episodes", "50", "--out",
-                  str(run / "eval_latency_default.json"), "--videos", "1"]  # fmt: skip
+    assert ev == ["trainer.eval_cli", str(run), "--episodes", "50", "--videos", "1",
+                  "--out", str(run / "eval_latency_default.json")]  # fmt: skip
+
+
+def test_an_evaluation_is_reused_only_for_the_same_arguments_step_and_code(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    st, tools = patched
+    b, spec = st.BUDGETS["shift"], st.RunSpec("naive", "naive")
+    run = st.train(TASK, spec, tmp_path / "demos", b, tmp_path)
+
+    def evals() -> list[list[str]]:
+        return [c for c in tools.calls if "trainer.eval_cli" in c]
+
+    st.evaluate(run, spec, None, b, "handover")
+    st.evaluate(run, spec, None, b, "handover")
+    assert len(evals()) == 1 and "--shift" in evals()[0] and "handover" in evals()[0]
+    st.evaluate(run, spec, None, b, "freeze")  # another shift: another evaluation
+    assert len(evals()) == 2
+    import trainer.provenance as prov
+
+    other = {**prov.code_version(), "source_sha256": "0" * 64}
+    monkeypatch.setattr(prov, "code_version", lambda: other)
+    st.evaluate(run, spec, None, b, "handover")  # the code changed: evaluated again
+    assert len(evals()) == 3
+    st.train(TASK, spec, tmp_path / "demos", b, tmp_path)  # and the run retrained
+    assert len(tools.trains()) == 2
+
+
+def test_table_a_pools_seeds_and_applies_the_preregistered_rule() -> None:
+    st = _sim_table()
+    sr = sys.modules["shift_report"]
+    rows = []
+    for run, rates in (
+        ("naive", (0.8, 0.3, 0.3)),
+        ("naive_s1", (0.7, 0.2, 0.4)),
+        ("bpp", (0.8, 0.7, 0.8)),
+        ("bpp_s1", (0.8, 0.8, 0.7)),
+    ):
+        for shift, r in zip(sr.SHIFTS, rates, strict=True):
+            rows.append(st.EvalRow(run, run.split("_")[0], "", shift, 50, r, [], r, []))
+    table = st.table_a(rows)
+    assert set(table) == {"naive", "bpp"}
+    cell = table["naive"]["handover"]
+    assert (cell.successes, cell.episodes, cell.seeds) == (25, 100, 2)
+    assert sr.verdict(table["naive"], table["bpp"]) == "reproduced"
+    level = {s: sr.Cell(40, 50, 0.9, 1) for s in sr.SHIFTS}
+    assert sr.verdict(level, level) == "refuted at this scale"
+    ahead = {**level, "handover": sr.Cell(48, 50, 1.0, 1)}  # one shift only
+    assert sr.verdict(level, ahead) == "inconclusive"
+    assert sr.verdict({}, level) == "not measured"
+
+
+def test_memoryless_ceilings_of_variable_password() -> None:
+    _sim_table()
+    c = sys.modules["shift_report"].memoryless_ceilings()
+    assert round(c["success_deterministic"], 2) == 0.41
+    assert round(c["score_deterministic"], 2) == 0.85
+    assert 0.41 < c["success_stochastic"] < 1.0

@@ -1,0 +1,167 @@
+"""Table A of `benchmarks/sim_table.py --budget shift`: methods against shifted histories.
+
+Pure helpers: seeds pooled into one success rate per method, the memoryless ceilings of
+variable_password, the pre-registered decision rule, and the markdown table. The rule was
+fixed before any shifted evaluation was run (the issue on shifted histories), and is printed
+with the table:
+
+- *reproduced*: bpp - naive >= 0.15 on both shifts, with separated 95% intervals, while
+  |bpp - naive| < 0.15 in distribution;
+- *refuted at this scale*: naive >= bpp - 0.05 on both shifts;
+- otherwise *inconclusive*.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+
+#: The shifts of Table A, in column order (trainer/shifts.py).
+SHIFTS = ("none", "handover", "freeze")
+#: The decision rule's thresholds (success-rate differences).
+MARGIN = 0.15
+TIE = 0.05
+RULE = (
+    f"reproduced if bpp - naive >= {MARGIN} on both handover and freeze with separated 95% "
+    f"intervals while |bpp - naive| < {MARGIN} in distribution; refuted at this scale if "
+    f"naive >= bpp - {TIE} on both shifts; otherwise inconclusive"
+)
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval for k successes out of n (n > 0)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One method on one shift, pooled over its training seeds."""
+
+    successes: int
+    episodes: int
+    score: float
+    seeds: int
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else float("nan")
+
+    @property
+    def ci(self) -> tuple[float, float]:
+        return wilson(self.successes, self.episodes)
+
+
+def pool(evals: list[tuple[float, float, int]]) -> Cell:
+    """One cell from the evaluations of a method's seeds: (success_rate, score, episodes)
+    each; successes are summed, the score is the episode-weighted mean."""
+    n = sum(e for _, _, e in evals)
+    k = sum(round(r * e) for r, _, e in evals)
+    score = sum(s * e for _, s, e in evals) / n if n else float("nan")
+    return Cell(k, n, score, len(evals))
+
+
+def verdict(naive: dict[str, Cell], bpp: dict[str, Cell]) -> str:
+    """The pre-registered rule on pooled cells keyed by shift name."""
+    shifted = ("handover", "freeze")
+    if any(s not in naive or s not in bpp for s in (*shifted, "none")):
+        return "not measured"
+    gaps = {s: bpp[s].rate - naive[s].rate for s in SHIFTS}
+    separated = all(bpp[s].ci[0] > naive[s].ci[1] for s in shifted)
+    if all(gaps[s] >= MARGIN for s in shifted) and separated and abs(gaps["none"]) < MARGIN:
+        return "reproduced"
+    if all(naive[s].rate >= bpp[s].rate - TIE for s in shifted):
+        return "refuted at this scale"
+    return "inconclusive"
+
+
+def memoryless_ceilings(digits: str = "123", length: int = 4) -> dict[str, float]:
+    """What a policy without memory can reach on variable_password (every password of
+    `length` digits equally likely; the hand hovers over the button it pressed last, so a
+    memoryless policy knows the password and that button, not how many presses are done).
+
+    `success_deterministic`: passwords whose presses follow from (button -> next) alone;
+    `success_stochastic`: the best randomized policy (per state, the successors drawn in
+    proportion to how often the password needs them); `score_deterministic`: the best
+    deterministic policy's mean Hamming score, per password."""
+    pws = ["".join(p) for p in itertools.product(digits, repeat=length)]
+    det = sto = score = 0.0
+    for pw in pws:
+        states = ["start", *pw[:-1]]
+        need: dict[str, Counter[str]] = defaultdict(Counter)
+        for s, nxt in zip(states, pw, strict=True):
+            need[s][nxt] += 1
+        det += all(len(c) == 1 for c in need.values())
+        p = 1.0
+        for c in need.values():
+            n = sum(c.values())
+            p *= math.prod((k / n) ** k for k in c.values())
+        sto += p
+        score += max(_hamming_of(policy, pw) for policy in _policies(digits))
+    n = len(pws)
+    return {
+        "success_deterministic": det / n,
+        "success_stochastic": sto / n,
+        "score_deterministic": score / n,
+    }
+
+
+def _policies(digits: str) -> list[dict[str, str]]:
+    keys = ["start", *digits]
+    return [dict(zip(keys, c, strict=True)) for c in itertools.product(digits, repeat=len(keys))]
+
+
+def _hamming_of(policy: dict[str, str], pw: str) -> float:
+    state, hits = "start", 0
+    for want in pw:
+        state = policy[state]
+        hits += state == want
+    return hits / len(pw)
+
+
+def _fmt(c: Cell | None) -> str:
+    if c is None or not c.episodes:
+        return "—"
+    lo, hi = c.ci
+    return f"**{c.rate:.2f}** [{lo:.2f}, {hi:.2f}] · {c.score:.3f}"
+
+
+def markdown(
+    table: dict[str, dict[str, Cell]],
+    expert: dict[str, Cell],
+    labels: dict[str, str],
+    task: str,
+) -> list[str]:
+    """Table A's lines for one task: rows = runs (seeds pooled), columns = shifts."""
+    head = "| run | seeds | " + " | ".join(f"`{s}`: success [95% CI] · score" for s in SHIFTS)
+    lines = [head + " |", "|---|---|" + "---|" * len(SHIFTS)]
+    lines.append(
+        "| scripted expert (privileged state) | — | "
+        + " | ".join(_fmt(expert.get(s)) for s in SHIFTS)
+        + " |"
+    )
+    for run, cells in table.items():
+        seeds = max((c.seeds for c in cells.values()), default=0)
+        lines.append(
+            f"| {labels.get(run, run)} | {seeds} | "
+            + " | ".join(_fmt(cells.get(s)) for s in SHIFTS)
+            + " |"
+        )
+    if task == "variable_password":
+        c = memoryless_ceilings()
+        lines += [
+            "",
+            f"Memoryless ceilings (no policy without memory can beat them): success "
+            f"{c['success_deterministic']:.2f} deterministic, {c['success_stochastic']:.2f} "
+            f"randomized; score {c['score_deterministic']:.3f} (best deterministic).",
+        ]
+    rule = verdict(table.get("naive", {}), table.get("bpp", {}))
+    lines += ["", f"Pre-registered rule: {RULE}.", "", f"**Verdict: {rule}.**"]
+    return lines
