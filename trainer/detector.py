@@ -201,7 +201,7 @@ class VlmDetector:
             )
         try:
             flags = BackendConfig(model=settings.model, base_url=settings.base_url)
-            self.backend = make_backend(settings.vlm, configured(settings.vlm, flags))
+            self.backend = make_backend(settings.vlm, configured(settings.vlm, flags, task))
         except KeyError as e:
             raise DetectorError(str(e.args[0])) from None
         except (ValueError, BppError) as e:  # e.g. no --model for an OpenAI-compatible server

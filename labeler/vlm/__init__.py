@@ -65,9 +65,17 @@ def api_key_from_env(backend: str) -> str | None:
 
 def configured(vlm: str, cfg: BackendConfig, task: Task | None = None) -> BackendConfig:
     """`cfg` (settings from flags) completed for backend `vlm`: its key from the environment,
-    never from a flag, and the stub's ground-truth signal from `task`."""
-    signal = task.signal if task is not None else cfg.stub_signal
-    return dataclasses.replace(cfg, api_key=api_key_from_env(vlm), stub_signal=signal)
+    never from a flag, and from `task` the stub's ground-truth signal and the task's name
+    and prompt hash (a detector trained for one task refuses another)."""
+    if task is None:
+        return dataclasses.replace(cfg, api_key=api_key_from_env(vlm))
+    return dataclasses.replace(
+        cfg,
+        api_key=api_key_from_env(vlm),
+        stub_signal=task.signal,
+        task_name=task.name,
+        task_prompt_sha256=task.prompt_sha256,
+    )
 
 
 def make_backend(name: str, cfg: BackendConfig) -> VlmBackend:

@@ -88,6 +88,10 @@ class BackendConfig:
     seed: int = 0
     #: Stub: the ground-truth signal it answers from (the task's `signal`).
     stub_signal: str | None = None
+    #: The task being labeled or evaluated (name, prompt sha256); a backend trained for
+    #: one task (the distilled detector) refuses another. None: not told.
+    task_name: str | None = None
+    task_prompt_sha256: str | None = None
     #: Longest side of images sent, px; None sends recorded JPEG bytes untouched.
     max_image_side: int | None = None
     #: Image detail the model reads: "low" | "medium" | "high"; None: the provider's default

@@ -185,3 +185,43 @@ def test_batches_balance_classes_and_favour_reviewed_episodes() -> None:
     assert p[5] == pytest.approx(3 * p[0]) and p[3] == pytest.approx(3 * p[1])
     only_no = draw_probabilities(np.zeros(3, np.float32), np.array([1, 1, 2], np.float32))
     assert only_no == pytest.approx([0.25, 0.25, 0.5])
+
+
+def test_distill_refuses_a_width_no_detector_may_have_before_reading(
+    tmp_path, make_episode, capsys
+) -> None:
+    make_episode("ep", "mcap", folder=tmp_path)  # unlabeled: the width is refused first
+    argv = [str(tmp_path), "--task", TASK, "--out", str(tmp_path / "d")]
+    assert distill_main([*argv, "--width", "100000"]) == 1
+    err = capsys.readouterr().err
+    assert "--width is 100000" in err and "smaller --width" in err
+    assert not (tmp_path / "d").exists()
+
+
+def test_spec_fields_are_checked_one_by_one() -> None:
+    from trainer.distill.artifact import DetectorSpec
+
+    task = get_task(TASK)
+    good = DetectorSpec(
+        task=TASK,
+        prompt_sha256=task.prompt_sha256,
+        cameras=(WRIST,),
+        selectors=task.cameras,
+        use_previous=True,
+        image_size=48,
+        backbone="resnet10",
+        width=8,
+        rate_hz=2.0,
+        weights_sha256="0" * 64,
+    ).to_json()
+    assert DetectorSpec.from_json(good, "d.json").threshold == 0.5
+    for field, value in [
+        ("threshold", float("nan")),
+        ("threshold", 0.0),
+        ("rate_hz", float("inf")),
+        ("width", 513),
+        ("cameras", [WRIST, WRIST]),
+        ("backbone", "resnet1000"),
+    ]:
+        with pytest.raises(DistillError, match=rf"d.json: field '{field}' .*re-run bpp-distill"):
+            DetectorSpec.from_json({**good, field: value}, "d.json")

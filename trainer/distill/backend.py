@@ -7,6 +7,10 @@ weights' sha256 is part of `params()`, so a retrained detector never reuses cach
 Registered as `detector` in the `bpp.vlm_backends` entry-point group (pyproject.toml), so
 the labeler lists and builds it without importing the trainer. Listing backends does not
 load it; choosing it does (and with it torch).
+
+A detector distilled for another task (name or prompt) than the one being labeled or
+evaluated is refused when the backend is built; an episode without the cameras the detector
+needs is refused in `prepare` (one line naming both sets: asking again cannot help).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from data_schemas.errors import BppError
+from data_schemas.errors import BppError, EpisodeError
 from labeler.vlm.base import BackendConfig, RequestRejected, VlmReply, VlmRequest
 from trainer.distill.artifact import load_detector
 
@@ -41,6 +45,8 @@ class DetectorBackend:
         if not cfg.model:
             raise BppError("--vlm detector needs --model DIR, a folder written by bpp-distill")
         self.detector = load_detector(Path(cfg.model))
+        if cfg.task_name is not None:
+            self.detector.check_task(cfg.task_name, cfg.task_prompt_sha256 or "")
         self.model = str(cfg.model)
 
     def params(self) -> dict[str, str]:
@@ -52,7 +58,17 @@ class DetectorBackend:
         }
 
     def prepare(self, episode: Episode, episode_key: str) -> None:
-        pass
+        """Refuse an episode that cannot feed the detector's cameras (every query of it
+        would be rejected, and labeling it again would not change that)."""
+        det = self.detector
+        every = episode.all_image_topics()
+        if all(c in every for c in det.cameras) or det.choose(episode.image_topics()) is not None:
+            return
+        raise EpisodeError(
+            f"{episode.path}: the detector {det.folder} needs cameras {list(det.cameras)} "
+            f"(or {len(det.cameras)} matching {list(det.spec.selectors)}); the episode has "
+            f"{every or 'none'}. Distill a detector for these cameras or use another --vlm"
+        )
 
     async def ask(self, request: VlmRequest, timeout_s: float) -> VlmReply:
         current = {p.camera: _decode(p.jpeg) for p in request.images if p.role == "current"}

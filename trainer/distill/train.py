@@ -23,7 +23,7 @@ from trainer.distill.artifact import DetectorSpec, save_detector
 from trainer.distill.data import EpisodeSamples, episode_samples, labeled_episodes, split_episodes
 from trainer.distill.errors import DistillError
 from trainer.distill.evaluate import HeldOut, evaluate_episode
-from trainer.distill.model import PairClassifier
+from trainer.distill.model import PairClassifier, architecture_problem
 
 
 @dataclass(frozen=True)
@@ -165,6 +165,16 @@ def _ms_per_query(model: PairClassifier, probe: EpisodeSamples) -> float:
     return 1000.0 * float(np.median(lat)) if lat else 0.0
 
 
+def _check_architecture(n_cams: int, cfg: DistillConfig) -> None:
+    """Refuse a detector that `load_detector` would refuse (`model.architecture_problem`)."""
+    problem = architecture_problem(n_cams, cfg.backbone, cfg.width)
+    if problem is not None:
+        name, why = problem
+        if name == "width":
+            raise DistillError(f"--width {why}; use a smaller --width")
+        raise DistillError(f"the labels' cameras: {why}; label fewer cameras (bpp-label --camera)")
+
+
 def distill(
     items: Sequence[tuple[Path, Path]],
     task: Task,
@@ -175,7 +185,9 @@ def distill(
     log: Callable[[str], None] = print,
 ) -> DistillResult:
     """Train a detector for `task` on the labeled episodes in `items` = (episode, root) and
-    save it to `out`. Raises `DistillError` when there is nothing to train on."""
+    save it to `out`. Raises `DistillError` when there is nothing to train on, or for an
+    architecture larger than a detector may be (checked before anything is read)."""
+    _check_architecture(1, cfg)
     pairs, skipped = labeled_episodes(items, task, labels_dir)
     if not pairs:
         raise DistillError(
@@ -183,6 +195,7 @@ def distill(
             f"{task.name})"
         )
     cameras, samples = _samples(pairs, task, cfg.image_size, skipped)
+    _check_architecture(len(cameras), cfg)
     held = split_episodes([e.sha256 for e in samples], cfg.val_fraction, cfg.seed)
     train = [e for e, h in zip(samples, held, strict=True) if not h]
     val = [e for e, h in zip(samples, held, strict=True) if h]
