@@ -24,12 +24,15 @@
   become `foxglove.CompressedVideo` messages (see `labeler.video_packets`), or JPEG
   CompressedImage where Foxglove cannot play the codec.
 
-Outputs appear only when complete (temp name, then rename).
+Outputs appear only when complete (temp name, then rename); a failed write (disk full,
+read-only destination) is one `ExportError` line and leaves nothing behind: the temp file
+and the folders the export created are removed.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
@@ -121,6 +124,48 @@ def _clone_or_copy(src: str, dst: str) -> object:
     return dst
 
 
+def _new_folders(folder: Path) -> list[Path]:
+    """The folders `folder.mkdir(parents=True)` would create, deepest first."""
+    out: list[Path] = []
+    while not folder.exists() and folder != folder.parent:
+        out.append(folder)
+        folder = folder.parent
+    return out
+
+
+def _undo(tmp: Path, folders: Sequence[Path]) -> None:
+    """Remove a failed export's temp file (or tree) and the empty folders it created."""
+    if tmp.is_dir() and not tmp.is_symlink():
+        shutil.rmtree(tmp, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+    for d in folders:
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+def write_error(out: Path, e: OSError, source: Path | None = None) -> ExportError:
+    """One line for an OS error met while exporting to `out` (the source `source` could not
+    be read when the error names it), with the fix where there is one."""
+    what, code = e.strerror or type(e).__name__, e.errno
+    if isinstance(e, shutil.Error) and e.args and isinstance(e.args[0], list) and e.args[0]:
+        why = str(e.args[0][0][-1])  # copytree collects (src, dst, why) per failed file
+        m = re.match(r"\[Errno (\d+)\] ([^:]*)", why)
+        what, code = (m.group(2), int(m.group(1))) if m else (why[:200], None)
+    named = Path(os.fsdecode(e.filename)) if e.filename is not None else None
+    if source is not None and named is not None and named.is_relative_to(source):
+        return ExportError(f"{source}: cannot read it ({what}); {out} was not written")
+    hint = {
+        errno.ENOSPC: "; the disk is full: free space or pick another --dest",
+        errno.EDQUOT: "; over the disk quota: free space or pick another --dest",
+        errno.EROFS: "; read-only file system: pick another --dest",
+        errno.EACCES: "; check the permissions or pick another --dest",
+        errno.EPERM: "; check the permissions or pick another --dest",
+    }.get(code or 0, "")
+    return ExportError(f"{out}: not exported ({what}); nothing was left behind{hint}")
+
+
 def _replace(path: Path, data: bytes) -> None:
     """Write `data` at `path` through a new inode (temp file, then rename)."""
     tmp = path.with_name(f".{path.name}.part")
@@ -146,18 +191,21 @@ def export_lerobot(
     events = _keyframe_events(root, episodes)
     # (episode_index, frame_index) of every keyframe row
     marked = {(e["episode_index"], e["frame_index"]) for e in events}
-    out.parent.mkdir(parents=True, exist_ok=True)
+    folders = _new_folders(out.parent)
     tmp = out.with_name(f".{out.name}.part")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    shutil.copytree(root, tmp, copy_function=_clone_or_copy)
     try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        shutil.copytree(root, tmp, copy_function=_clone_or_copy)
         for f in sorted((tmp / "data").rglob("*.parquet")):
             _mark_rows(f, col, marked, events if _declares_language(info) else None, task)
         _write_meta(tmp, info, col, len(marked), events)
         os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException as e:
+        _undo(tmp, folders)
+        if isinstance(e, OSError):  # shutil.Error (a failed copytree) is one too
+            raise write_error(out, e, root) from None
         raise
     return out, len(events)
 
@@ -449,9 +497,10 @@ def export_mcap(episode: Path, sc: Sidecar, out: Path) -> Path:
     `/bpp/keyframes/events` `foxglove.Event` channel and the `bpp.keyframes` metadata."""
     if out.exists():
         raise ExportError(f"{out}: already exists; remove it or pick another --dest")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    folders = _new_folders(out.parent)
     tmp = out.with_name(f".{out.name}.part")
     try:
+        out.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "wb") as o:
             if episode.is_file() and episode.suffix == ".mcap":
                 _copy_mcap(episode, sc, o)
@@ -460,9 +509,10 @@ def export_mcap(episode: Path, sc: Sidecar, out: Path) -> Path:
             o.flush()
             os.fsync(o.fileno())
         os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+    except BaseException as e:
+        _undo(tmp, folders)
+        if isinstance(e, OSError):
+            raise write_error(out, e, episode) from None
         raise
     return out
 

@@ -10,6 +10,8 @@ and writes `DIR/<dataset name>/`, a copy with the `bpp_keyframe_<task>` column;
 channel (see `labeler.export`). Sidecars are read next to the episodes, or under `--out`
 as `bpp-label --out` wrote them. A sidecar must describe the episode's current bytes
 (sha256); episodes without one are reported (LeRobot: exported with no keyframes marked).
+A `--dest` inside a source folder is refused (the next `bpp-label` of that folder would
+find the copies as episodes and pay to label them).
 
 Exit status: 0 every episode exported with its keyframes; 1 some episode had no usable
 sidecar or failed (the others are still written); 2 usage error.
@@ -63,6 +65,17 @@ def _sidecar(ep: Path, task: str, out: Path | None, root: Path) -> tuple[sc.Side
     return side, ""
 
 
+def _sources_holding(dest: Path, paths: Sequence[Path]) -> list[Path]:
+    """The folders among `paths` (searched folders, bag folders) that hold `dest`."""
+    where = dest.resolve()
+    return [p for p in dict.fromkeys(paths) if p.is_dir() and where.is_relative_to(p.resolve())]
+
+
+def _under_any(ep: Path, folders: Sequence[Path]) -> bool:
+    where = ep.resolve()
+    return any(where.is_relative_to(f.resolve()) for f in folders)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     if not args.task and not args.task_file:
@@ -104,10 +117,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             except BppError as e:
                 report(str(e))
                 continue
+            except OSError as e:  # reading the source (writing is ExportError)
+                report(f"{ds_root}: {e.strerror or e}; not exported")
+                continue
             written += 1
             print(f"{out}: {len(labeled)} episodes, {n} keyframes")
     else:
+        refused = _sources_holding(args.dest, args.paths)
+        for src in refused:
+            report(
+                f"{args.dest}: inside the source folder {src}; pick a --dest outside it (the "
+                f"next bpp-label {src} would read the copies as episodes)"
+            )
         for ep, root in items:
+            if refused and _under_any(ep, refused):
+                continue
             try:
                 side, why = _sidecar(ep, task, args.out, root)
                 if side is None:
@@ -119,6 +143,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 export_mcap(ep, side, out)
             except BppError as e:
                 report(str(e))
+                continue
+            except OSError as e:  # reading the source (writing is ExportError)
+                report(f"{ep}: {e.strerror or e}; not exported")
                 continue
             written += 1
             print(f"{out}: {len(side.keyframes)} keyframes")

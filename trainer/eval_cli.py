@@ -13,6 +13,7 @@ Exit status: 0 evaluated; 1 an error (not a sim task, no checkpoint, detector fa
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -21,6 +22,7 @@ from data_schemas.errors import BppError
 from trainer.detector import DETECTOR_NAMES, DetectorSettings
 from trainer.evaluate import DEFAULT_SEED, EvalSettings
 from trainer.rollout import DEFAULT_EXECUTE_STEPS, RolloutConfig
+from trainer.shifts import SHIFTS
 
 
 def parser() -> argparse.ArgumentParser:
@@ -66,6 +68,15 @@ def parser() -> argparse.ArgumentParser:
         help="actions of each chunk run open-loop before re-planning "
         "(default: the whole chunk, the measured best; see trainer/rollout.py)",
     )
+    p.add_argument(
+        "--shift",
+        choices=SHIFTS,
+        default="none",
+        help="histories the demos do not cover (password tasks): handover = the held-out "
+        "searcher operator makes the first 1-2 presses, then the policy finishes; freeze = "
+        "a scripted 2-4 s hold (half the time drifting over a wrong button) after press 1 "
+        "or 2 of the policy's own rollout (default: none)",
+    )
     p.add_argument("--image-size", type=int, help="render size, px (default: the demos')")
     p.add_argument("--videos", type=int, default=0, help="save MP4 + filmstrip of K episodes")
     p.add_argument("--out", type=Path, help="eval JSON path (default RUN_DIR/eval.json)")
@@ -80,13 +91,51 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _number_problem(args: argparse.Namespace) -> str | None:
+    """Why a detector number flag cannot work (NaN, infinite, out of range), else None."""
+    latency = args.detector_latency
+    if latency is not None and not (math.isfinite(latency) and latency >= 0):
+        return f"--detector-latency must be a finite number of seconds >= 0, got {latency}"
+    for flag, p in (("--detector-fpr", args.detector_fpr), ("--detector-fnr", args.detector_fnr)):
+        if not 0.0 <= p <= 1.0:
+            return f"{flag} must be a probability within [0, 1], got {p}"
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        return f"--timeout must be a finite number of seconds > 0, got {args.timeout}"
+    return None
+
+
+def _destination_problem(args: argparse.Namespace) -> str | None:
+    """Why eval.json (--out, else RUN_DIR/eval.json) or RUN_DIR/eval_media cannot be
+    written, checked before any rollout (so no evaluation is run only to be lost), else
+    None. A RUN_DIR that is not a folder is left to the evaluation to report."""
+    run = args.run_dir
+    targets: list[tuple[Path, str, str]] = []  # (file to write, what it is, the fix)
+    if args.out is not None:
+        targets.append((args.out, f"--out {args.out}", "pick another --out"))
+    elif run.is_dir():
+        targets.append((run / "eval.json", f"{run / 'eval.json'}", "pass --out FILE"))
+    if args.videos > 0 and run.is_dir():
+        targets.append((run / "eval_media" / "x", f"{run / 'eval_media'}", "drop --videos"))
+    for path, what, fix in targets:
+        if path.is_dir():
+            return f"{what}: is a folder; name a file for the results"
+        folder = path.parent
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        if not folder.is_dir():
+            return f"{what}: {folder} is a file, not a folder; {fix}"
+        if not os.access(folder, os.W_OK | os.X_OK):
+            return f"{what}: cannot write in {folder}; {fix}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     for name in ("episodes", "execute_steps"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             print(f"bpp-eval: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
             return 2
-    if args.detector_rate is not None and args.detector_rate <= 0:
+    if args.detector_rate is not None and not args.detector_rate > 0:  # NaN too
         print("bpp-eval: --detector-rate must be positive", file=sys.stderr)
         return 2
     if args.max_steps is not None and args.max_steps < 1:
@@ -94,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.videos < 0:
         print("bpp-eval: --videos must not be negative", file=sys.stderr)
+        return 2
+    problem = _number_problem(args) or _destination_problem(args)
+    if problem is not None:
+        print(f"bpp-eval: {problem}", file=sys.stderr)
         return 2
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -121,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             query_rate_hz=args.detector_rate,
         ),
         image_size=args.image_size,
+        shift=args.shift,
         videos=args.videos,
         out=args.out,
         device=args.device,
@@ -137,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{args.run_dir}: {doc['task']} {doc['method']} score {doc['score']:.3f} "
         f"[{lo:.3f}, {hi:.3f}] success {doc['success_rate']:.2f} over {doc['episodes']} "
-        f"episodes ({doc['wall_s']:.0f} s)"
+        f"episodes, shift {doc['shift']['name']} ({doc['wall_s']:.0f} s)"
     )
     return 0
 

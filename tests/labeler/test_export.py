@@ -407,3 +407,22 @@ def test_keyframes_land_in_lerobots_language_events_column_when_declared(tmp_pat
     rows2 = pq.read_table(sorted((again / "ds" / "data").rglob("*.parquet"))[0]).to_pylist()
     ours2 = {(r["episode_index"], r["frame_index"]): r["language_events"] for r in rows2}
     assert ours2[(0, 3)] == [speech] and len(ours2[(0, 10)]) == 1
+
+
+def test_lerobot_export_on_a_full_disk_is_one_line_and_leaves_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tests.reliability.helpers import fill, tmpfs
+
+    root = write_lerobot(tmp_path / "src" / "ds", LeRobotSpec())
+    write_keyframes(root / "episode_000000", TASK, (NS,), tmp_path / "sc", root)
+    with tmpfs(1024) as small:
+        fill(small)
+        dest = small / "exports"
+        args = ["export", str(root), "--task", TASK, "--to", "lerobot", "--dest", str(dest)]
+        rc = label_main([*args, "--out", str(tmp_path / "sc")])
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if "episode_000001" not in ln]
+        assert rc == 1 and len(lines) == 1, err
+        assert str(dest / "ds") in lines[0] and "disk is full" in lines[0], err
+        assert sorted(p.name for p in small.iterdir()) == ["filler"]
