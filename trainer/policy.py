@@ -100,6 +100,8 @@ class LoadedPolicy:
         self._gen = torch.Generator().manual_seed(seed)
         self._buffer: list[tuple[int, dict[str, np.ndarray]]] = []
         self._last_t: int | None = None
+        #: The network input of the latest `act` (a batch of one), for probes.
+        self.last_input: PolicyInput | None = None
 
     def reseed(self, seed: int) -> None:
         """Reseed the sampler only (the history buffer stays): equal seeds, equal noise."""
@@ -165,6 +167,7 @@ class LoadedPolicy:
             for i, k in enumerate(list(keyframe_images)[: c.max_keyframes])
         ]
         batch = self._policy_input(cur, *self._history(t_ns, cur), kfs, p, tv, ov)
+        self.last_input = batch
         memory, pad, cond = self.model.observation(batch)
 
         def model_fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:

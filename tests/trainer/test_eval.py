@@ -251,3 +251,50 @@ def test_the_stub_sees_an_event_that_began_and_ended_between_two_queries():
         held = latch(held, {"button_pressed": down})
     assert held == {"button_pressed": True}
     assert latch({}, {"button_pressed": False}) == {"button_pressed": False}
+
+
+@pytest.mark.slow
+def test_bpp_eval_shift_is_recorded_and_the_policy_acts_after_the_handover(runs):
+    doc = _eval(runs["naive"], "--shift", "handover", "--max-steps", "700")
+    assert doc["shift"]["name"] == "handover" and doc["shift"]["style"] == "searcher"
+    assert sum(doc["shift"]["episodes_by_presses"].values()) == 2
+    assert doc["code"]["source_sha256"] and "commit" in doc["code"]
+    for r in doc["results"]:
+        assert r["shift"]["press"] in (1, 2) and r["scripted_steps"] > 0
+        if r["first_act_s"] is not None:  # the policy acted only once it had the controls
+            assert r["first_act_s"] >= r["handback_s"]
+    plain = _eval(runs["naive"])
+    assert plain["shift"] == {"name": "none"}
+    assert all(r["shift"] is None and r["scripted_steps"] == 0 for r in plain["results"])
+
+
+@pytest.mark.slow
+def test_feature_probe_collects_press_counts_as_an_operator_drives(runs):
+    """trainer/feature_probe.py: the policy watches a scripted operator, its features are
+    recorded with the true press count (every count 0..4 appears, in order)."""
+    from sim.env import make_env
+    from trainer.feature_probe import ProbeSet, Shadow, fit_probe
+    from trainer.policy import load_policy
+    from trainer.rollout import RolloutConfig, run_episode
+
+    pol = load_policy(runs["naive"])
+    env = make_env("variable_password", image_size=48)
+    out = ProbeSet()
+    try:
+        run_episode(env, Shadow(env, pol, "quick", out), VP, 300_000, RolloutConfig(), None)
+    finally:
+        env.close()
+    x, y = out.arrays()
+    assert x.shape == (len(y), 2 * pol.train_cfg.d_model) and np.isfinite(x).all()
+    assert set(y.tolist()) == {0, 1, 2, 3, 4} and (np.diff(y) >= 0).all()
+    assert fit_probe(x, y, 5).accuracy(x, y) > np.bincount(y).max() / len(y)
+
+
+def test_fit_probe_separates_linearly_separable_counts():
+    from trainer.feature_probe import fit_probe
+
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, 4, 400)
+    x = np.c_[y + rng.normal(0, 0.1, 400), rng.normal(0, 1, (400, 3))]
+    probe = fit_probe(x[:300], y[:300], 4)
+    assert probe.accuracy(x[300:], y[300:]) > 0.95
