@@ -165,3 +165,22 @@ def markdown(
     rule = verdict(table.get("naive", {}), table.get("bpp", {}))
     lines += ["", f"Pre-registered rule: {RULE}.", "", f"**Verdict: {rule}.**"]
     return lines
+
+
+def markdown_data(table: dict[str, dict[str, Cell]], base_n: int) -> list[str]:
+    """Table B's lines: rows = demo counts, columns = (method, shift). A run trained on the
+    budget's own `base_n` demos is named by its method; others `METHOD_nN`."""
+    runs = sorted({int(r.rsplit("_n", 1)[1]) for r in table if "_n" in r} | {base_n})
+    cols = [(m, s) for m in ("naive", "bpp") for s in ("none", "handover")]
+    lines = [
+        "| demos | " + " | ".join(f"{m} `{s}`" for m, s in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    for n in runs:
+        cells = []
+        for m, s in cols:
+            name = m if n == base_n else f"{m}_n{n}"
+            cells.append(_fmt(table.get(name, {}).get(s)))
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    lines += ["", "One training seed per cell; bpp with oracle keyframes (the stub's)."]
+    return lines

@@ -88,6 +88,15 @@ class Budget:
     shifts: tuple[str, ...] = ("none",)
     #: Runs when --runs is not given; None: every run but the optional ones.
     runs: tuple[str, ...] | None = None
+    #: Demos recorded (runs train on the first `demos`, or a run's own `RunSpec.demos`);
+    #: None: `demos`.
+    record_n: int | None = None
+    #: Work subfolder shared with another budget (its demos and runs); None: the name.
+    work_name: str | None = None
+
+    @property
+    def recorded(self) -> int:
+        return self.record_n or self.demos
 
 
 BUDGETS = {
@@ -106,8 +115,19 @@ BUDGETS = {
         shifts=shift_report.SHIFTS,
         # Longest first (naive and ptp encode a window), so two jobs finish together.
         runs=("naive", "naive_s1", "ptp", "oracle", "current", "bpp", "bpp_s1"),
+        record_n=450,  # Table B trains on 50, 150 and 450 of these
     ),
 }
+#: Table B, data efficiency: naive and bpp trained on 50, 150 and 450 of the shift budget's
+#: demos (the 150 runs are Table A's first seeds), in distribution and on handover.
+BUDGETS["data"] = Budget(
+    **{
+        **asdict(BUDGETS["shift"]),
+        "shifts": ("none", "handover"),
+        "runs": ("naive_n450", "naive_n50", "bpp_n450", "bpp_n50", "naive", "bpp"),
+        "work_name": "shift",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -124,6 +144,8 @@ class RunSpec:
     frozen_from: str | None = None
     #: The Table A row whose seeds this run pools into (None: its own name).
     pool: str | None = None
+    #: Train on the first N recorded demos (None: the budget's `demos`).
+    demos: int | None = None
 
 
 RUNS = (
@@ -142,9 +164,24 @@ RUNS = (
     # keyframe-count vector.
     RunSpec("naive_clock", "naive", ("--history-pad", "mask")),
     RunSpec("bpp_nocount", "bpp", ("--no-keyframe-count-cond",)),
+    # Table B: the same methods on fewer and more demos.
+    RunSpec("naive_n50", "naive", demos=50),
+    RunSpec("bpp_n50", "bpp", demos=50),
+    RunSpec("naive_n450", "naive", demos=450),
+    RunSpec("bpp_n450", "bpp", demos=450),
 )
 #: Ablations and extra seeds run only when --runs (or the budget) names them.
-OPTIONAL = ("naive_frozen", "naive_s1", "bpp_s1", "naive_clock", "bpp_nocount")
+OPTIONAL = (
+    "naive_frozen",
+    "naive_s1",
+    "bpp_s1",
+    "naive_clock",
+    "bpp_nocount",
+    "naive_n50",
+    "bpp_n50",
+    "naive_n450",
+    "bpp_n450",
+)
 #: What Table A calls a run: the stub's keyframes are the simulator's truth.
 LABELS = {
     "bpp": "bpp (oracle keyframes)",
@@ -193,19 +230,21 @@ def record_demos(task: str, b: Budget, work: Path) -> Path:
     from trainer.provenance import code_version
 
     demos = work / task / "demos"
-    args = ["record", task, str(demos), "-n", str(b.demos), "--image-size", str(b.image_size)]
+    args = ["record", task, str(demos), "-n", str(b.recorded), "--image-size", str(b.image_size)]
     if b.styles is not None:
         args += ["--styles", b.styles]
     key = {"args": args[1:2] + args[3:], "code": code_version()["source_sha256"]}
     stamp = work / task / "demos.json"
     have = sorted(demos.glob("*.mcap")) if demos.is_dir() else []
-    if len(have) < b.demos or _read_json(stamp) != key:
+    if len(have) < b.recorded or _read_json(stamp) != key:
         if demos.exists():
             shutil.rmtree(demos)
         t0 = time.perf_counter()
         _run(_py("sim.cli", *args), work / task / "record.log")
         stamp.write_text(json.dumps(key) + "\n")
-        print(f"{task}: recorded {b.demos} demos in {time.perf_counter() - t0:.0f} s", flush=True)
+        print(
+            f"{task}: recorded {b.recorded} demos in {time.perf_counter() - t0:.0f} s", flush=True
+        )
     t0 = time.perf_counter()
     _run(_py("labeler.cli", str(demos), "--task", task), work / task / "label.log")
     print(f"{task}: labeled with the stub in {time.perf_counter() - t0:.1f} s", flush=True)
@@ -266,10 +305,21 @@ def trained_with(spec: RunSpec, b: Budget, work: Path, task: str, steps: int) ->
         "preset": PRESETS[b.preset].to_json(),
         "code": code_version()["source_sha256"],
     }
+    if _n_demos(spec, b) < b.recorded:  # a subset: which demos is part of the run
+        key["demos"] = _n_demos(spec, b)
     if spec.frozen_from:
         source = work / task / spec.frozen_from
         key["encoder_from"] = {"record": _record(source), "step": _trained_step(source)}
     return key
+
+
+def _n_demos(spec: RunSpec, b: Budget) -> int:
+    return spec.demos or b.demos
+
+
+def _demo_files(demos: Path) -> list[Path]:
+    """The recorded demos in seed order (the first N are a recording of N)."""
+    return sorted(demos.glob("*.mcap"))
 
 
 def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
@@ -290,7 +340,9 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     args = [*key["args"], "--out", str(run), "--threads", "1"]
     if spec.frozen_from:
         args += ["--init-encoder", str(work / task / spec.frozen_from), "--freeze-encoder"]
-    _run(_py("trainer.cli", str(demos), *args), work / task / f"{spec.name}.log")
+    n = _n_demos(spec, b)
+    paths = [str(demos)] if n >= b.recorded else [str(p) for p in _demo_files(demos)[:n]]
+    _run(_py("trainer.cli", *paths, *args), work / task / f"{spec.name}.log")
     (run / TRAINED_WITH).write_text(json.dumps({**key, "commit": commit}) + "\n")
     return run
 
@@ -397,11 +449,15 @@ def markdown(
         "",
     ]
     if b.shifts != ("none",):
+        data = any(s.demos for s in RUNS if s.name in (b.runs or ()))
         for task, rows in results.items():
-            lines += [f"## Table A: {task}", "", "Seeds pooled: success [Wilson 95%] · score.", ""]
-            lines += shift_report.markdown(
-                table_a(rows), (experts or {}).get(task, {}), LABELS, task
-            )
+            if data:
+                lines += [f"## Table B, data efficiency: {task}", ""]
+                lines += shift_report.markdown_data(table_a(rows), b.demos)
+            else:
+                lines += [f"## Table A: {task}", "", "Seeds pooled: success [Wilson 95%] · score."]
+                gate = (experts or {}).get(task, {})
+                lines += ["", *shift_report.markdown(table_a(rows), gate, LABELS, task)]
             lines.append("")
         lines += ["## Every evaluation", ""]
     lines += [
@@ -568,7 +624,7 @@ def main(argv: list[str] | None = None) -> int:
     experts: dict[str, dict[str, shift_report.Cell]] = {}
     t_start = time.perf_counter()
     results: dict[str, list[EvalRow]] = {}
-    work = args.work / args.budget
+    work = args.work / (b.work_name or args.budget)
     gate_failed = False
     for task in tasks:
         demos = record_demos(task, b, work)
@@ -599,7 +655,7 @@ def main(argv: list[str] | None = None) -> int:
     cmd = "python benchmarks/sim_table.py " + " ".join(argv if argv is not None else sys.argv[1:])
     args.docs.mkdir(parents=True, exist_ok=True)
     md = markdown(results, b, cmd.strip(), wall, experts)
-    stem = "sim_table_shift" if shifted else "sim_table"
+    stem = {"shift": "sim_table_shift", "data": "sim_table_data"}.get(args.budget, "sim_table")
     (args.docs / f"{stem}.md").write_text(md)
     doc = {
         "budget": args.budget,

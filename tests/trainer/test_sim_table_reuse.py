@@ -198,3 +198,19 @@ def test_memoryless_ceilings_of_variable_password() -> None:
     assert round(c["success_deterministic"], 2) == 0.41
     assert round(c["score_deterministic"], 2) == 0.85
     assert 0.41 < c["success_stochastic"] < 1.0
+
+
+def test_table_b_runs_train_on_the_first_n_recorded_demos(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
+) -> None:
+    st, tools = patched
+    b = st.BUDGETS["data"]
+    assert b.recorded == 450 and b.demos == 150 and b.work_name == "shift"
+    demos = st.record_demos(TASK, b, tmp_path)
+    files = sorted(str(p) for p in demos.glob("*.mcap"))
+    by_name = {s.name: s for s in st.RUNS}
+    st.train(TASK, by_name["naive_n50"], demos, b, tmp_path)
+    st.train(TASK, by_name["naive"], demos, b, tmp_path)
+    small, base = (c[3 : c.index("--task")] for c in tools.trains())
+    assert small == files[:50] and base == files[:150]
+    assert st._record(tmp_path / TASK / "naive_n50")["demos"] == 50
