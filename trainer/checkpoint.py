@@ -7,7 +7,10 @@ normalization stats, the step, the optimizer's param groups, the EMA update coun
 RNG states (base64) and the data-order description. Every file is written atomically
 (temp + fsync + `os.replace`) and `checkpoint.json` last, so a run killed mid-save still
 has a complete, verifiable previous checkpoint; files of older steps are removed only
-after the new `checkpoint.json` is in place.
+after the new `checkpoint.json` is in place. A save that fails (disk full, a read-only
+folder) removes what it wrote and raises `RunWriteError`, whose message names the folder,
+the checkpoint that is still intact and the fix. Files get mode 0666 less the umask, like
+every other file of the run.
 
 Loading verifies each tensor file's sha256 and refuses anything that is not a
 safetensors file (pickles, torch.save zips, bogus headers) with `CheckpointError`. Nothing
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import errno
 import hashlib
 import json
 import os
@@ -29,7 +33,8 @@ from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as safetensors_bytes
 
 from data_schemas.errors import BppError
 from data_schemas.files import atomic_write
@@ -52,6 +57,31 @@ class CheckpointError(BppError):
 
 class NonFiniteError(BppError):
     """A loss, gradient, batch or weight is NaN or infinite."""
+
+
+class RunWriteError(BppError):
+    """The run folder could not be written (disk full, quota, read-only, permissions)."""
+
+
+def write_failure(run_dir: Path, what: str, e: OSError) -> RunWriteError:
+    """One line for `e`, raised while writing `what` into `run_dir`: the cause, the
+    checkpoint that is still intact, and the fix."""
+    if e.errno in (errno.ENOSPC, errno.EDQUOT):
+        cause = "disk full"
+    else:
+        cause = (e.strerror or str(e)).lower()
+    try:
+        step = read_index(run_dir).get("step")
+    except CheckpointError:
+        step = None
+    if isinstance(step, int):
+        kept, then = f"the checkpoint at step {step} is intact", "continue with --resume"
+    else:
+        kept, then = "no checkpoint was saved", "train again"
+    return RunWriteError(
+        f"{run_dir}: {cause} while writing {what}; {kept}. Free space there (or fix the "
+        f"folder) and {then}"
+    )
 
 
 @dataclass(frozen=True)
@@ -87,18 +117,10 @@ def atomic_bytes(path: Path, data: bytes) -> None:
 
 
 def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> str:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        digest = _sha256(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return digest
+    """Write `tensors` to `path` atomically (mode 0666 less the umask); their sha256."""
+    data = safetensors_bytes({k: v.detach().contiguous().cpu() for k, v in tensors.items()})
+    atomic_write(path, data)
+    return hashlib.sha256(data).hexdigest()
 
 
 def flatten_optimizer(sd: dict[str, Any]) -> tuple[dict[str, torch.Tensor], list[dict[str, Any]]]:
@@ -170,18 +192,35 @@ def save_checkpoint(
                 f"{run_dir}: {kind} tensor {bad} is not finite at step {step}; "
                 "not saving. Lower --lr or check the data"
             )
-    files = {}
-    for kind, tensors in kinds.items():
-        name = f"{kind}-{step:08d}.safetensors"
-        files[kind] = {"name": name, "sha256": _save_tensors(run_dir / name, tensors)}
-    _fsync_dir(run_dir)
-    index = {"format": FORMAT, "step": step, "files": files, **meta}
-    atomic_bytes(run_dir / INDEX, json.dumps(index, indent=1, allow_nan=False).encode())
+    files: dict[str, dict[str, str]] = {}
+    try:
+        for kind, tensors in kinds.items():
+            name = f"{kind}-{step:08d}.safetensors"
+            files[kind] = {"name": name, "sha256": _save_tensors(run_dir / name, tensors)}
+        _fsync_dir(run_dir)
+        index = {"format": FORMAT, "step": step, "files": files, **meta}
+        atomic_bytes(run_dir / INDEX, json.dumps(index, indent=1, allow_nan=False).encode())
+    except OSError as e:
+        _remove_unlisted(run_dir, [f["name"] for f in files.values()])
+        raise write_failure(run_dir, f"the checkpoint at step {step}", e) from None
     keep = {f["name"] for f in files.values()}
     for p in run_dir.iterdir():
         if (_NAME.match(p.name) and p.name not in keep) or _TMP.match(p.name):
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
+
+
+def _remove_unlisted(run_dir: Path, names: list[str]) -> None:
+    """Remove the files `names` of a failed save that the index on disk does not list
+    (they only take space, and a full disk needs it)."""
+    try:
+        listed = {f.get("name") for f in read_index(run_dir).get("files", {}).values()}
+    except (CheckpointError, AttributeError):
+        listed = set()
+    for name in names:
+        if name not in listed:
+            with contextlib.suppress(OSError):
+                (run_dir / name).unlink()
 
 
 def read_index(run_dir: Path) -> dict[str, Any]:

@@ -1,8 +1,10 @@
 """`bpp-train`: train BPP or a baseline on recorded (and, for bpp, labeled) episodes.
 
-Exit status: 0 trained; 1 an error (bad episodes, missing sidecars, damaged checkpoint);
-2 usage error; 3 a NaN/inf loss, gradient, batch or weight stopped the run (nothing from
-that step is saved; the previous checkpoint stays valid).
+Exit status: 0 trained; 1 an error (bad episodes, missing sidecars, damaged checkpoint,
+a run folder in use or holding a run, a full disk); 2 usage error; 3 a NaN/inf loss,
+gradient, batch or weight stopped the run (nothing from that step is saved; the previous
+checkpoint stays valid); 130/143 SIGINT/SIGTERM stopped the run after saving a checkpoint
+of the step it was in.
 """
 
 from __future__ import annotations
@@ -11,11 +13,15 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from data_schemas.errors import BppError
 from data_schemas.tasks import get_task
 from trainer.config import PRESETS, TrainConfig, make_config
 from trainer.flags import Flag, add_config_flags, config_overrides
+
+if TYPE_CHECKING:
+    from trainer.preempt import StopRequest
 
 EXIT_ERROR = 1
 EXIT_NONFINITE = 3
@@ -46,6 +52,8 @@ FLAGS = (
     Flag("ptp_weight"),
     Flag("val_fraction"),
     Flag("history_window"),
+    Flag("history_pad"),
+    Flag("keyframe_count_cond"),
     Flag("encoder_init", "--init-encoder", metavar="RUN_DIR"),
     Flag("freeze_encoder"),
     Flag("history_horizon_s", "--history-horizon"),
@@ -64,7 +72,8 @@ def parser() -> argparse.ArgumentParser:
         prog="bpp-train",
         description=__doc__.split("\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="exit status: 0 ok, 1 error, 2 usage, 3 non-finite loss/gradient/batch/weights",
+        epilog="exit status: 0 ok, 1 error, 2 usage, 3 non-finite loss/gradient/batch/weights, "
+        "130/143 stopped by SIGINT/SIGTERM (a checkpoint of the step is saved)",
     )
     p.add_argument(
         "paths", nargs="+", type=Path, metavar="PATH", help="episodes or folders of episodes"
@@ -73,7 +82,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task-file", type=Path, help="custom task TOML")
     p.add_argument("--out", required=True, type=Path, metavar="RUN_DIR", help="run folder")
     p.add_argument("--preset", default="small", choices=sorted(PRESETS))
-    p.add_argument("--resume", action="store_true", help="continue RUN_DIR's last checkpoint")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue RUN_DIR's last checkpoint (without it, a RUN_DIR that holds a "
+        "trained run is refused)",
+    )
     p.add_argument(
         "--stop-at",
         type=int,
@@ -87,14 +101,35 @@ def parser() -> argparse.ArgumentParser:
         help="CPU threads for torch (default: torch's choice; 1 is faster on a "
         "machine shared with other jobs)",
     )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="stop (exit 1) if any episode cannot be used, instead of skipping it",
+    )
     add_config_flags(p, TrainConfig, FLAGS)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    from trainer.preempt import Interrupted, stop_signals
+
+    try:
+        # From the start: a SIGTERM while torch imports is one line too, not a bare 143.
+        with stop_signals() as signals:
+            return _main(args, signals)
+    except Interrupted as e:
+        print(f"bpp-train: {args.out}: {e.line()}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("bpp-train: interrupted; continue with --resume", file=sys.stderr)
+        return 130
+
+
+def _main(args: argparse.Namespace, signals: StopRequest) -> int:
     from trainer.checkpoint import NonFiniteError
     from trainer.loop import train
+    from trainer.run_folder import ResumeFlagError
 
     overrides = config_overrides(args, FLAGS)
     if args.encoder_init:  # the run is found again from any working directory
@@ -110,18 +145,38 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(cfg, name) < 1:
                 print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
                 return 2
+        if args.stop_at is not None and args.stop_at < 1:
+            print("bpp-train: --stop-at must be at least 1", file=sys.stderr)
+            return 2
         given = frozenset(k for k, v in overrides.items() if v is not None)
-        result = train(args.paths, cfg, task, args.out, args.resume, args.stop_at, given=given)
+        result = train(
+            args.paths,
+            cfg,
+            task,
+            args.out,
+            args.resume,
+            args.stop_at,
+            given=given,
+            strict=args.strict,
+            signals=signals,
+        )
+    except ResumeFlagError as e:
+        print(f"bpp-train: {e}", file=sys.stderr)
+        return 2
     except NonFiniteError as e:
         print(f"bpp-train: stopped: {e}", file=sys.stderr)
         return EXIT_NONFINITE
     except BppError as e:
         print(f"bpp-train: {e}", file=sys.stderr)
         return EXIT_ERROR
-    except KeyboardInterrupt:
-        print("bpp-train: interrupted; continue with --resume", file=sys.stderr)
-        return 130
-    if os.environ.get("RANK", "0") == "0":
+    if os.environ.get("RANK", "0") != "0":
+        return 0
+    if not result.trained:
+        print(
+            f"{args.out}: already trained to step {result.step}; nothing to do (pass --steps "
+            f"above {result.step} to train on)"
+        )
+    else:
         print(f"{args.out}: trained to step {result.step}, loss {result.last_loss:.4f}")
     return 0
 

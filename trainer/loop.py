@@ -9,16 +9,22 @@ run computes. The global torch RNG state is saved too (for anything outside the 
 Non-finite guard: a batch, loss, gradient or weight that is NaN/inf (or weights beyond
 `MAX_ABS_WEIGHT`, which is how lr = 1e6 shows after one update) raises `NonFiniteError`
 within the step it happens; the CLI exits with code 3 and nothing is saved from that step.
+
+The run folder is held by one trainer for the whole run and a trained run in it is only
+ever continued (`trainer.run_folder`); SIGTERM/SIGINT stop at a step boundary with a
+checkpoint of that step (`trainer.preempt`); a write that fails (disk full) stops the run
+with `RunWriteError`, the previous checkpoint intact.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Generator
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +43,7 @@ from trainer import ddp
 from trainer.batch import FLOAT_KEYS, Batch, to_device
 from trainer.checkpoint import (
     INDEX,
+    CheckpointError,
     NonFiniteError,
     atomic_bytes,
     flatten_optimizer,
@@ -46,6 +53,7 @@ from trainer.checkpoint import (
     save_checkpoint,
     set_rng_state,
     unflatten_optimizer,
+    write_failure,
 )
 from trainer.config import TrainConfig
 from trainer.dataset import BatchPlan, Stats, TrainingDataset, compute_stats
@@ -60,8 +68,10 @@ from trainer.episodes import (
 )
 from trainer.frame_cache import default_cache_dir
 from trainer.history import default_latency
-from trainer.metrics import plot_loss, trim_metrics
+from trainer.metrics import append_row, open_metrics, plot_loss, trim_metrics
 from trainer.model import Policy
+from trainer.preempt import Interrupted, StopRequest, agreed_signal, ignore_in_worker
+from trainer.run_folder import check_resume_stop, claim_all_ranks
 from trainer.validation import chunk_error, ema_copy
 
 log = logging.getLogger(__name__)
@@ -120,10 +130,12 @@ def build_datasets(
     cache_dir: Path,
     stats: Stats | None = None,
     cameras: tuple[str, ...] | None = None,
+    strict: bool = False,
 ) -> tuple[TrainingDataset, TrainingDataset | None, tuple[str, ...]]:
     """Training and held-out datasets (`cfg.val_fraction` of the episodes, evenly spread;
-    None when that is no episode). Statistics come from the training episodes only."""
-    eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras)
+    None when that is no episode). Statistics come from the training episodes only.
+    `strict`: an episode that cannot be used is an error instead of skipped."""
+    eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras, strict)
     cfg = with_latency(cfg, eps)
     val_ix = set(heldout_indices(len(eps), cfg.val_fraction))
     train_eps = [e for i, e in enumerate(eps) if i not in val_ix]
@@ -163,8 +175,11 @@ def load_episodes(
     task: Task,
     cache_dir: Path,
     cameras: tuple[str, ...] | None = None,
+    strict: bool = False,
 ) -> tuple[list[EpisodeArrays], tuple[str, ...]]:
-    """Every readable episode under `paths`, as arrays; bad ones are reported and skipped."""
+    """Every readable episode under `paths`, as arrays; bad ones are reported one line each
+    and skipped, with a count at the end ("N of M episodes skipped"); `strict` makes any
+    bad episode a DatasetError (after all are reported)."""
     # A PATH the user named that does not exist is a typo, not a smaller dataset: refuse.
     missing = next((p for p in paths if not p.exists()), None)
     if missing is not None:
@@ -197,9 +212,17 @@ def load_episodes(
             )
         except BppError as e:
             errors.append(str(e))
-            print(f"skipping: {e}", file=sys.stderr)
+            print(f"{'unusable' if strict else 'skipping'}: {e}", file=sys.stderr)
     if not eps or cameras is None:
         raise DatasetError(f"no usable episodes ({len(errors)} skipped); first: {errors[0]}")
+    if errors:
+        counted = f"{len(errors)} of {len(eps_paths)} episodes"
+        if strict:
+            raise DatasetError(
+                f"{counted} unusable (first: {errors[0]}); --strict allows none: fix or "
+                "remove them, or train without --strict to skip them"
+            )
+        print(f"bpp-train: {counted} skipped (first: {errors[0]})", file=sys.stderr)
     check_dims(eps)
     return eps, cameras
 
@@ -337,7 +360,7 @@ class Trainer:
 
 def _batches(
     ds: TrainingDataset, plan: BatchPlan, start: int, stop: int, workers: int
-) -> Iterator[Batch]:
+) -> Generator[Batch, None, None]:
     """Collated batches for steps [start, stop) in plan order."""
     if workers <= 0:
         for s in range(start, stop):
@@ -350,6 +373,7 @@ def _batches(
         collate_fn=ds.collate,
         num_workers=workers,
         persistent_workers=False,
+        worker_init_fn=ignore_in_worker,
     )
     yield from loader
 
@@ -358,6 +382,8 @@ def _batches(
 class RunResult:
     step: int
     last_loss: float
+    #: False when a resumed run was already at its last step (nothing trained or written).
+    trained: bool = True
 
 
 #: The run's schedule, which a resume keeps unless the user sets it again (`given`).
@@ -374,14 +400,20 @@ def train(
     resume: bool = False,
     stop_at: int | None = None,
     given: frozenset[str] = RESUMABLE,
+    strict: bool = False,
+    signals: StopRequest | None = None,
 ) -> RunResult:
     """Train (or continue) a run in `run_dir`. On resume, the `RESUMABLE` fields named in
     `given` (the flags the user set) and the `MACHINE` ones come from `cfg`, the rest from
-    the saved run. Raises BppError/NonFiniteError."""
+    the saved run. `strict`: refuse the run if any episode cannot be used. `signals`: the
+    signals seen (`trainer.preempt.stop_signals`); a signal during the steps ends the run
+    with a checkpoint of the step and `Interrupted`. Raises BppError/NonFiniteError/
+    Interrupted."""
     probe = resolve_device(cfg)
     info = ddp.init(probe.type)
     try:
-        return _train(paths, cfg, task, run_dir, resume, stop_at, info, given)
+        with claim_all_ranks(run_dir, resume, info, resolve_device(cfg, info.local_rank)):
+            return _train(paths, cfg, task, run_dir, resume, stop_at, info, given, strict, signals)
     finally:
         ddp.shutdown(info)
 
@@ -395,19 +427,26 @@ def _train(
     stop_at: int | None,
     info: ddp.DistInfo,
     given: frozenset[str],
+    strict: bool,
+    signals: StopRequest | None,
 ) -> RunResult:
     device = resolve_device(cfg, info.local_rank)
     if cfg.batch_size % info.world:
         raise BppError(f"--batch-size {cfg.batch_size} must divide by the {info.world} processes")
-    run_dir.mkdir(parents=True, exist_ok=True)
     stats: Stats | None = None
     cameras: tuple[str, ...] | None = None
     if resume:
-        cfg, stats, cameras = _resumed(run_dir, cfg, given)
+        cfg, stats, cameras, saved_step = _resumed(run_dir, cfg, given)
+        # Before anything is written: a run cannot train back to an earlier step.
+        check_resume_stop(run_dir, saved_step, cfg.steps, "--steps")
+        if stop_at is not None:
+            check_resume_stop(run_dir, saved_step, stop_at, "--stop-at")
+        if min(cfg.steps, stop_at if stop_at is not None else cfg.steps) == saved_step:
+            return RunResult(step=saved_step, last_loss=float("nan"), trained=False)
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir(run_dir)
     if not info.is_main:
         ddp.barrier(info)  # rank 0 builds the frame cache first
-    ds, val_ds, cameras = build_datasets(paths, cfg, task, cache_dir, stats, cameras)
+    ds, val_ds, cameras = build_datasets(paths, cfg, task, cache_dir, stats, cameras, strict)
     if info.is_main:
         ddp.barrier(info)
     cfg = ds.cfg  # latency resolved from the sidecars when not given
@@ -419,21 +458,25 @@ def _train(
     stop = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
     run = _Run(run_dir, task, info, device, trainer, ds, val_ds, cameras)
     if info.is_main:
-        run.write_config()
-        if resume:
-            trim_metrics(run.metrics_path, start)
-        elif run.metrics_path.exists():
-            run.metrics_path.unlink()
-    last = run.fit(start, stop, time_offset)
+        try:
+            run.write_config()
+            if resume:
+                trim_metrics(run.metrics_path, start)
+            elif run.metrics_path.exists():
+                run.metrics_path.unlink()
+        except OSError as e:
+            raise write_failure(run_dir, "config.json and metrics.jsonl", e) from None
+    last = run.fit(start, stop, time_offset, signals)
     return RunResult(step=stop, last_loss=last["loss"])
 
 
 def _resumed(
     run_dir: Path, cfg: TrainConfig, given: frozenset[str]
-) -> tuple[TrainConfig, Stats, tuple[str, ...]]:
+) -> tuple[TrainConfig, Stats, tuple[str, ...], int]:
     """The config, stats and cameras of the run saved in `run_dir`, with the `MACHINE`
     settings and those `RESUMABLE` ones named in `given` (set by the user, not by a preset)
-    taken from `cfg`: a bare resume continues the run's own schedule."""
+    taken from `cfg`: a bare resume continues the run's own schedule. Also the step of the
+    saved checkpoint."""
     meta = read_index(run_dir)
     saved = TrainConfig.from_json(meta.get("config"), f"{run_dir / INDEX}: config")
     if (saved.method, saved.task) != (cfg.method, cfg.task):
@@ -444,7 +487,10 @@ def _resumed(
         )
     cfg = saved.replace(**{name: getattr(cfg, name) for name in (*MACHINE, *RESUMABLE & given)})
     stats = Stats.from_json(meta.get("stats"), f"{run_dir / INDEX}: stats")
-    return cfg, stats, tuple(meta["cameras"])
+    step = meta.get("step")
+    if not isinstance(step, int) or step < 0:
+        raise CheckpointError(f"{run_dir / INDEX}: bad step {step!r}")
+    return cfg, stats, tuple(meta["cameras"]), step
 
 
 @dataclass
@@ -498,8 +544,16 @@ class _Run:
             f.write(json.dumps(row) + "\n")
 
     def checkpoint(self, step: int, elapsed: float) -> None:
+        """Validate, save the checkpoint of `step` and plot (main process). A failed write
+        raises RunWriteError with the previous checkpoint intact."""
         if not self.info.is_main:
             return
+        try:
+            self._checkpoint(step, elapsed)
+        except OSError as e:
+            raise write_failure(self.run_dir, f"the checkpoint at step {step}", e) from None
+
+    def _checkpoint(self, step: int, elapsed: float) -> None:
         self.validate(step, elapsed)
         cfg, t = self.cfg, self.trainer
         model_sd, ema_sd, opt_t, groups = t.state()
@@ -522,10 +576,13 @@ class _Run:
         save_checkpoint(self.run_dir, step, model_sd, ema_sd, opt_t, meta)
         plot_loss(self.run_dir)
 
-    def fit(self, start: int, stop: int, time_offset: float) -> dict[str, float]:
+    def fit(
+        self, start: int, stop: int, time_offset: float, signals: StopRequest | None = None
+    ) -> dict[str, float]:
         """Steps [start, stop): metrics every `log_every`, a checkpoint every `ckpt_every`
-        and at the end. `time_offset`: seconds trained before `start`. Returns the last
-        step's metrics."""
+        and at the end. `time_offset`: seconds trained before `start`. A signal noted in
+        `signals` ends the run after the step it came in, with a checkpoint of that step
+        (`Interrupted`). Returns the last step's metrics."""
         cfg, info = self.cfg, self.info
         plan = BatchPlan(
             len(self.ds),
@@ -547,8 +604,11 @@ class _Run:
             dynamic_ncols=True,
         )
         mark_t, mark_step = t0, start
+        saved, done, stopped_by = start, start, None
         batches = _batches(self.ds, plan, start, stop, cfg.num_workers)
-        with open(self.metrics_path, "a") if info.is_main else nullcontext() as mf:
+        deferred = signals.deferred() if signals is not None else nullcontext()
+        metrics = open_metrics(self.run_dir) if info.is_main else nullcontext()
+        with deferred, contextlib.closing(batches), metrics as mf:
             for step, batch in enumerate(batches, start):
                 last = self.trainer.step(to_device(batch, self.device), step)
                 bar.update(1)
@@ -564,12 +624,18 @@ class _Run:
                         "samples_per_s": round(rate, 2),
                     }
                     assert mf is not None
-                    mf.write(json.dumps(row) + "\n")
-                    mf.flush()
+                    append_row(mf, self.run_dir, row)
                     bar.set_postfix(loss=f"{last['loss']:.4f}", lr=f"{last['lr']:.2e}")
                 if done % cfg.ckpt_every == 0 and done != stop:
                     self.checkpoint(done, time_offset + time.perf_counter() - t0)
-        bar.close()
-        if stop > start:
-            self.checkpoint(stop, time_offset + time.perf_counter() - t0)
+                    saved = done
+                stopped_by = agreed_signal(signals, info, self.device)
+                if stopped_by is not None:
+                    break
+            bar.close()
+            if done > saved:  # the end, or the step a signal came in
+                self.checkpoint(done, time_offset + time.perf_counter() - t0)
+            stopped_by = stopped_by or agreed_signal(signals, info, self.device)
+        if stopped_by is not None:
+            raise Interrupted(stopped_by, done)
         return last

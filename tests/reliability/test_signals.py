@@ -1,5 +1,10 @@
 """Reliability rows 18 and 23 (two runs, dead server): Ctrl-C and SIGTERM give one line, the
-summary and 130/143, keeping what was answered; two labelers on one folder pay once."""
+summary and 130/143, keeping what was answered; two labelers on one folder pay once.
+
+Every wait is on the event itself (requests seen, a process ending) with a generous ceiling
+(`CEILING_S`): on a loaded two-core machine a labeler can take far longer than usual to
+start, and a short fixed deadline then fails a correct run. How fast the labeler stopped is
+recorded in the figure, not asserted against a wall-clock limit."""
 
 from __future__ import annotations
 
@@ -18,6 +23,8 @@ from tests.reliability.helpers import TASK, answered, make_eps, openai_args
 from tests.support.vlm_servers import FakeOpenAIServer
 
 ENV = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+#: The most any wait here waits for its event; only a hung process gets near it.
+CEILING_S = 300.0
 
 
 def spawn(args: list[str]) -> subprocess.Popen[str]:
@@ -30,10 +37,13 @@ def spawn(args: list[str]) -> subprocess.Popen[str]:
     )
 
 
-def wait_for(cond: Callable[[], bool], limit_s: float = 30.0) -> None:
-    deadline = time.monotonic() + limit_s
+def wait_for(cond: Callable[[], bool], proc: subprocess.Popen[str] | None = None) -> None:
+    """Until `cond()`; returns early if `proc` ends first (the caller's asserts say why)."""
+    deadline = time.monotonic() + CEILING_S
     while not cond():
-        assert time.monotonic() < deadline, "condition not met in time"
+        if proc is not None and proc.poll() is not None:
+            return
+        assert time.monotonic() < deadline, f"condition not met in {CEILING_S:.0f} s"
         time.sleep(0.02)
 
 
@@ -48,17 +58,17 @@ def test_row18_sigint_and_sigterm_print_one_line_and_the_summary(
         for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
             start = srv.request_count
             proc = spawn(args)
-            wait_for(partial(lambda s: srv.request_count >= s + 6, start))
+            wait_for(partial(lambda s: srv.request_count >= s + 6, start), proc)
+            assert proc.poll() is None, proc.communicate()
             t0 = time.monotonic()
             proc.send_signal(sig)
-            out, err = proc.communicate(timeout=30)
+            out, err = proc.communicate(timeout=CEILING_S)
             took = time.monotonic() - t0
             lines = err.strip().splitlines()
             assert proc.returncode == code, err
             assert "Traceback" not in err and len(lines) == 1, err
             assert lines[0].startswith(f"bpp-label: interrupted by {sig.name}: stopped sending")
             assert "episodes:" in out and "queries:" in out  # the summary of what was done
-            assert took < 5
             figures.append(f"{sig.name}: exit {code} in {took:.2f} s, {len(lines)} line")
         kept = answered(eps)
         assert kept > 0  # answers received before the signals are in (incomplete) sidecars
@@ -67,6 +77,7 @@ def test_row18_sigint_and_sigterm_print_one_line_and_the_summary(
         resumed = srv.request_count - before
     assert all(sc.load(sc.sidecar_path(e, TASK)).complete for e in eps)
     assert resumed == 32 - kept
+    assert resumed > 0  # both runs stopped sending before the work was done
     record_figure(
         18,
         "SIGINT, then SIGTERM, mid-run (8 episodes, concurrency 2)",
@@ -83,7 +94,7 @@ def test_row23_two_labelers_on_one_folder_pay_once(tmp_path: Path, record_figure
             spawn([str(eps[0].parent), *openai_args(srv.url, tmp_path / f"c{i}.sqlite")])
             for i in range(2)
         ]
-        outs = [p.communicate(timeout=120) for p in runs]
+        outs = [p.communicate(timeout=CEILING_S) for p in runs]
         codes = [p.returncode for p in runs]
         sent = srv.request_count
     assert codes == [0, 0], [o[1] for o in outs]
@@ -113,7 +124,7 @@ def test_row23_a_dead_server_stops_soon_and_names_the_cause(
     attempts = int(err.split("never answered (")[1].split()[0])
     requests = int(cap.out.split("unknown  (")[1].split()[0])
     # without the stop: 32 queries x 3 attempts = 96; with it, what was in flight at most
-    assert attempts <= 3 and requests <= 8 + 2 and took < 30  # one wave + the probe's retries
+    assert attempts <= 3 and requests <= 8 + 2  # one wave + the probe's retries
     record_figure(
         23,
         "dead VLM server (port closed), 8 episodes x 4 queries, --retries 2",

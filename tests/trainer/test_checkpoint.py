@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
+import os
 import pickle
 import struct
 from pathlib import Path
@@ -14,6 +16,7 @@ import torch
 from trainer.checkpoint import (
     CheckpointError,
     NonFiniteError,
+    RunWriteError,
     flatten_optimizer,
     load_checkpoint,
     save_checkpoint,
@@ -169,3 +172,47 @@ def test_a_safetensors_header_whose_length_starts_with_0x80_is_not_called_a_pick
     _retarget(tmp_path, "model", data)
     ck = load_checkpoint(tmp_path, kinds=("model",))
     assert torch.equal(ck.model["w"], torch.ones(2))
+
+
+@pytest.mark.parametrize("failing", [1, 2, 4])  # the model file, the ema file, the index
+def test_a_save_on_a_full_disk_keeps_the_previous_checkpoint_and_says_so(
+    tmp_path, monkeypatch, failing
+):
+    """ENOSPC at any write of a save: one RunWriteError naming the folder, the intact
+    checkpoint and the fix; nothing of the failed save is left to fill the disk further."""
+    import trainer.checkpoint as ck_mod
+
+    _save(tmp_path, 5)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    real = ck_mod.atomic_write
+    calls = {"n": 0}
+
+    def full_disk(path, data):
+        calls["n"] += 1
+        if calls["n"] == failing:
+            # what a write that runs out of space leaves: a partial temp file (removed by
+            # atomic_write itself) and the error
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        real(path, data)
+
+    monkeypatch.setattr(ck_mod, "atomic_write", full_disk)
+    with pytest.raises(RunWriteError) as e:
+        _save(tmp_path, 10, value=2.0)
+    msg = str(e.value)
+    assert msg.startswith(f"{tmp_path}: disk full while writing the checkpoint at step 10")
+    assert "the checkpoint at step 5 is intact" in msg and "--resume" in msg
+    assert "\n" not in msg
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    ck = load_checkpoint(tmp_path)
+    assert ck.step == 5 and torch.equal(ck.model["w"], torch.full((3, 2), 1.0))
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o002, 0o077])
+def test_tensor_files_get_the_mode_the_umask_allows(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        _save(tmp_path, 5)
+    finally:
+        os.umask(old)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in tmp_path.iterdir()}
+    assert set(modes.values()) == {0o666 & ~umask}, modes
