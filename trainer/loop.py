@@ -525,7 +525,10 @@ class _Run:
         }
 
     def write_config(self) -> None:
+        from trainer.provenance import code_version
+
         doc = {**self.record(), "episodes": [str(e.path) for e in self.ds.eps]}
+        doc["code"] = code_version()  # which code trained it (commit, source digest)
         atomic_bytes(self.run_dir / "config.json", (json.dumps(doc, indent=1) + "\n").encode())
 
     def validate(self, step: int, elapsed: float) -> None:

@@ -52,7 +52,9 @@ def test_tiny_bpp_run_learns_and_writes_the_run_folder(dataset_dir, tmp_path):
     assert np.mean(losses[-10:]) < 0.7 * np.mean(losses[:10])
     assert (run / "loss.png").stat().st_size > 1000
     assert load_checkpoint(run).step == 60
-    assert json.loads((run / "config.json").read_text())["config"]["method"] == "bpp"
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["config"]["method"] == "bpp"
+    assert len(saved["code"]["source_sha256"]) == 64 and "commit" in saved["code"]
 
 
 def test_resume_continues_exactly(dataset_dir, tmp_path):
