@@ -2,10 +2,13 @@
 
 ```
 bpp-sim list
-bpp-sim record TASK OUT_DIR -n N [--seed S] [--image-size PX]
+bpp-sim record TASK OUT_DIR -n N [--seed S] [--image-size PX] [--styles a,b,c]
 ```
 Episodes go to `OUT_DIR/<task>_<seed:04d>.mcap` for seeds S, S+1, ...; a failed demo is
-discarded and the next seed is used. Exit status: 0 all N recorded, 1 error or too many
+discarded and the next seed is used. The expert's operator style goes round-robin over
+`--styles` by seed (seed S + i gets style i mod len; default: the training mix
+steady,quick,deliberate; `--styles steady` records the original script's demos) and is in
+each episode's `bpp.episode` metadata. Exit status: 0 all N recorded, 1 error or too many
 failures, 2 usage error.
 """
 
@@ -19,6 +22,15 @@ from pathlib import Path
 
 from data_schemas.errors import BppError
 from data_schemas.tasks import BUILTIN_TASKS
+from sim.styles import (
+    HELD_OUT,
+    STYLES,
+    TRAINING_MIX,
+    UnknownStyleError,
+    known_styles,
+    parse_styles,
+    style_for_seed,
+)
 
 #: Give up after this many attempts per requested episode.
 MAX_ATTEMPTS_PER_EPISODE = 3
@@ -34,6 +46,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("-n", type=int, default=1, help="number of successful episodes (default 1)")
     r.add_argument("--seed", type=int, default=0, help="first episode seed (default 0)")
     r.add_argument("--image-size", type=int, default=128, help="square image side, px")
+    r.add_argument(
+        "--styles",
+        default=",".join(TRAINING_MIX),
+        help="operator styles, round-robin over the episodes (default: the training mix "
+        f"{','.join(TRAINING_MIX)}; known: {known_styles()})",
+    )
     return p
 
 
@@ -47,6 +65,9 @@ def _list() -> int:
             f"{name:22s} signal={spec.signal:15s} query rate={rate:6s} "
             f"horizon={spec.horizon_s:g} s  {spec.summary}"
         )
+    for name, style in STYLES.items():
+        role = "training mix" if name in TRAINING_MIX else "held out" if name in HELD_OUT else ""
+        print(f"style {name:16s} {role:15s} {style.summary}")
     return 0
 
 
@@ -61,13 +82,19 @@ def _record(args: argparse.Namespace) -> int:
     if not 16 <= args.image_size <= 512:
         print("bpp-sim: --image-size must be between 16 and 512", file=sys.stderr)
         return 2
+    try:
+        styles = parse_styles(args.styles)
+    except UnknownStyleError as e:
+        print(f"bpp-sim: --styles: {e}", file=sys.stderr)
+        return 2
     env = make_env(args.task, seed=args.seed, image_size=args.image_size)
     t0 = time.perf_counter()
     done, failed, seed = 0, [], args.seed
     try:
         while done < args.n and seed - args.seed < args.n * MAX_ATTEMPTS_PER_EPISODE:
-            res = record_episode(args.task, seed, args.out_dir, env=env)
-            verdict = f"success={str(res.success).lower()} score={res.score:.2f}"
+            style = style_for_seed(styles, seed - args.seed)
+            res = record_episode(args.task, seed, args.out_dir, env=env, style=style)
+            verdict = f"style={style} success={str(res.success).lower()} score={res.score:.2f}"
             if res.path is None:
                 failed.append(seed)
                 print(f"seed {seed}: expert failed ({verdict}, {res.duration_s:.1f} s), discarded")
@@ -81,7 +108,8 @@ def _record(args: argparse.Namespace) -> int:
     print(
         f"recorded {done}/{args.n} {args.task} episodes in {args.out_dir} "
         f"({time.perf_counter() - t0:.1f} s); expert success rate {done}/{tried} "
-        f"({100 * done / tried:.0f}%)" + (f"; discarded seeds {failed}" if failed else "")
+        f"({100 * done / tried:.0f}%); styles {','.join(styles)}"
+        + (f"; discarded seeds {failed}" if failed else "")
     )
     return 0 if done == args.n else 1
 

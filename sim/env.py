@@ -19,6 +19,7 @@ import sim.robot as robot
 from data_schemas.errors import BppError
 from sim.render import CameraRenderer
 from sim.scene import build_model
+from sim.styles import get_style
 from sim.tasks import TASKS
 from sim.tasks.base import TaskEpisode, TaskSpec
 
@@ -162,12 +163,14 @@ class SimEnv:
             velocity=self.data.qvel[:5].astype(np.float32),
         )
 
-    def expert(self) -> Callable[[Observation], np.ndarray]:
-        """The scripted expert for the current episode: a callable obs -> `(4,)` action.
+    def expert(self, style: str = "steady") -> Callable[[Observation], np.ndarray]:
+        """The scripted expert for the current episode, in operator `style` (a name in
+        `sim.styles.STYLES`): a callable obs -> `(4,)` action.
 
         It reads the simulator state (privileged, as a teleoperator sees the scene) and keeps
-        the last command once its script ends."""
-        gen: Iterator[np.ndarray] = self._task.expert(self.data, self._expert_rng)
+        the last command once its script ends. An unknown style raises `UnknownStyleError`."""
+        get_style(style)
+        gen: Iterator[np.ndarray] = self._task.expert(self.data, self._expert_rng, style)
         last = [robot.HOME.copy()]
 
         def policy(obs: Observation) -> np.ndarray:

@@ -6,7 +6,8 @@ Recording is running the env with its expert and writing every observation and a
 - `/joint_states`: positions (= `Observation.proprio`) and velocities, 50 Hz
 - `/action`: the commanded joint targets sent at that time, 50 Hz (none at the final state)
 - `/bpp/ground_truth`: `{"signals": {...}, "oracle": [...]}` JSON, 50 Hz
-- metadata `bpp.episode`: task, seed, success, score, task_vector, image_size, sim
+- metadata `bpp.episode`: task, seed, style (the expert's operator style), success, score,
+  task_vector, image_size, sim, control_hz, camera_hz
 
 Log time = sim time, on an episode clock starting at 0 ns.
 """
@@ -33,6 +34,7 @@ from data_schemas.messages import (
 )
 from data_schemas.writer import McapEpisodeWriter
 from sim.env import Observation, SimEnv, make_env
+from sim.styles import get_style
 
 JOINT_TOPIC = "/joint_states"
 ACTION_TOPIC = "/action"
@@ -46,6 +48,8 @@ class RecordResult:
 
     task: str
     seed: int
+    #: The expert's operator style (`sim.styles.STYLES`).
+    style: str
     path: Path | None
     success: bool
     score: float
@@ -92,10 +96,13 @@ def record_episode(
     keep_failed: bool = False,
     env: SimEnv | None = None,
     quality: int = JPEG_QUALITY,
+    style: str = "steady",
 ) -> RecordResult:
-    """Run the expert on episode `seed` of `task` and write `out_dir/<task>_<seed:04d>.mcap`.
+    """Run the expert in operator `style` on episode `seed` of `task` and write
+    `out_dir/<task>_<seed:04d>.mcap` (`steady` records the original script's demos).
 
     A failed demo is discarded (no file; `path` None) unless `keep_failed`."""
+    get_style(style)
     env = env or make_env(task, seed=seed, image_size=image_size)
     env.physics_s = env.render_s = 0.0
     t_start = time.perf_counter()
@@ -105,7 +112,7 @@ def record_episode(
     w = McapEpisodeWriter(path)
     try:
         obs = env.reset(seed=seed)
-        policy = env.expert()
+        policy = env.expert(style)
         encode_s += _write_obs(w, obs, quality)
         while not env.done:
             action = robot.clip_action(policy(obs))
@@ -125,6 +132,7 @@ def record_episode(
                 {
                     "task": task,
                     "seed": str(seed),
+                    "style": style,
                     "success": "true" if env.success else "false",
                     "score": f"{env.score:.6g}",
                     "task_vector": json.dumps([float(v) for v in env.task_vector]),
@@ -144,6 +152,7 @@ def record_episode(
     return RecordResult(
         task=task,
         seed=seed,
+        style=style,
         path=path if keep else None,
         success=env.success,
         score=env.score,

@@ -48,9 +48,12 @@ class TaskEpisode(Protocol):
         """`(O,) float32` privileged task state (the paper's oracle one-hot)."""
         ...
 
-    def expert(self, data: mujoco.MjData, rng: np.random.Generator) -> Iterator[np.ndarray]:
-        """The scripted demonstrator: yields one `(4,)` action per control step; it reads the
-        simulator state (privileged) between yields and keeps its own memory."""
+    def expert(
+        self, data: mujoco.MjData, rng: np.random.Generator, style: str = "steady"
+    ) -> Iterator[np.ndarray]:
+        """The scripted demonstrator in operator `style` (a name in `sim.styles.STYLES`;
+        `steady` is the original script): yields one `(4,)` action per control step; it
+        reads the simulator state (privileged) between yields and keeps its own memory."""
         ...
 
 

@@ -21,6 +21,7 @@ import numpy as np
 import sim.robot as robot
 from sim.expert import Motion
 from sim.scene import SceneParts
+from sim.styles import StyleSpec, chance, draw, get_style
 from sim.tasks.base import TaskSpec, body_id, joint_qpos
 
 CABINET_X = (-0.2, 0.2)
@@ -168,40 +169,52 @@ class DrawerEpisode:
         return self.checked.copy()
 
     # -- the expert
-    def expert(self, data: mujoco.MjData, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    def expert(
+        self, data: mujoco.MjData, rng: np.random.Generator, style: str = "steady"
+    ) -> Iterator[np.ndarray]:
+        """Search the cabinets in operator `style` (`sim.styles.STYLES`): its pace scales
+        the travel, its linger the looks; `searcher` sometimes starts toward the other
+        cabinet and turns back. `steady` is the original script."""
+        s = get_style(style)
         m = Motion(robot.HOME)
-        speed = rng.uniform(0.3, 0.45)
+        speed = rng.uniform(0.3, 0.45) * s.pace
         yield from m.close(rng.uniform(0.3, 0.7))
         first = int(rng.integers(2))
         for cab in (first, 1 - first):
             levels = [0, 1, 2] if rng.random() < 0.5 else [2, 1, 0]
             x = CABINET_X[cab] + rng.normal(0.0, 0.003)
+            if chance(rng, s.reach_abort_p):  # heads for the other cabinet, turns back
+                other = CABINET_X[1 - cab]
+                yield from m.move((x + 0.6 * (other - x), GAP_Y - 0.06, CAB_TOP + 0.06), speed)
+                yield from m.hold(draw(rng, s.abort_s))
             yield from m.move((x, GAP_Y - 0.06, CAB_TOP + 0.06), speed)
             yield from m.move((x, GAP_Y, CAB_TOP + 0.06), 0.2)
             for level in levels:
                 i = cab * 3 + level
-                yield from self._open(m, rng, x, LEVEL_Z[level])
+                yield from self._open(m, rng, s, x, LEVEL_Z[level])
                 # Look inside: lift the fingers out of the handle so the wrist camera sees
                 # over the drawer front, then hook back in unless the key is there.
                 hooked = m.cmd[:3].copy()
                 look = hooked + np.array([0.0, rng.uniform(0.0, 0.03), rng.uniform(0.05, 0.065)])
                 yield from m.move(look, rng.uniform(0.15, 0.25))
-                yield from m.hold(rng.uniform(0.4, 0.8))
+                yield from m.hold(rng.uniform(0.4, 0.8) * s.linger)
                 if i == self.key_drawer:
                     yield from self._fetch_key(m, data, rng, LEVEL_Z[level], speed)
                     return
                 yield from m.move((hooked[0], hooked[1], look[2]), 0.2, min_s=0.1)
                 yield from m.move(hooked, rng.uniform(0.15, 0.25))
                 yield from m.move((x, GAP_Y + 0.006, m.cmd[2]), rng.uniform(0.15, 0.22))
-                yield from m.hold(rng.uniform(0.5, 0.8))
-            yield from m.move((x, GAP_Y, CAB_TOP + 0.06), 0.25)
-            yield from m.move((x, GAP_Y - 0.06, CAB_TOP + 0.06), 0.25)
+                yield from m.hold(rng.uniform(0.5, 0.8) * s.linger)
+            yield from m.move((x, GAP_Y, CAB_TOP + 0.06), 0.25 * s.pace)
+            yield from m.move((x, GAP_Y - 0.06, CAB_TOP + 0.06), 0.25 * s.pace)
 
     def _open(
-        self, m: Motion, rng: np.random.Generator, x: float, bar_z: float
+        self, m: Motion, rng: np.random.Generator, s: StyleSpec, x: float, bar_z: float
     ) -> Iterator[np.ndarray]:
         """Slide down the handle gap, hook the bar and pull the drawer out."""
         tip = bar_z - rng.uniform(0.02, 0.028)
+        if chance(rng, s.reach_hesitate_p):
+            yield from m.hold(draw(rng, s.reach_hesitate_s))
         yield from m.move((x, GAP_Y, m.cmd[2]), 0.1, min_s=0.1)
         yield from m.move((x, GAP_Y, tip), rng.uniform(0.2, 0.3))
         yield from m.hold(rng.uniform(0.1, 0.3))

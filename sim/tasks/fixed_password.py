@@ -13,6 +13,8 @@ from sim.tasks.password import PasswordEpisode
 PASSWORD = "1112134"
 SPACING = 0.095
 CENTRE = (0.0, 0.04)
+#: Episode horizon, s (the expert's operators are told it).
+HORIZON_S = 30.0
 
 
 def make(rng: np.random.Generator) -> PasswordEpisode:
@@ -24,13 +26,13 @@ def make(rng: np.random.Generator) -> PasswordEpisode:
             for c in range(3)
         ]
     )
-    return PasswordEpisode(digits, grid, PASSWORD, np.zeros(0, np.float32))
+    return PasswordEpisode(digits, grid, PASSWORD, np.zeros(0, np.float32), HORIZON_S)
 
 
 SPEC = TaskSpec(
     name="fixed_password",
     signal="button_pressed",
-    horizon_s=30.0,
+    horizon_s=HORIZON_S,
     oracle_dim=7,
     task_vector_dim=0,
     summary="enter 1112134 on a shuffled 3x3 keypad",

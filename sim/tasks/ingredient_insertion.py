@@ -21,6 +21,7 @@ import sim.robot as robot
 import sim.tasks.buttons as buttons
 from sim.expert import Motion
 from sim.scene import SceneParts
+from sim.styles import chance, draw, get_style
 from sim.tasks.base import TaskSpec, body_id, one_hot
 
 BOWL_XY = (0.24, 0.14)
@@ -158,20 +159,32 @@ class IngredientEpisode:
     def oracle(self) -> np.ndarray:
         return one_hot(self.inserted, 3)
 
-    def expert(self, data: mujoco.MjData, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    def expert(
+        self, data: mujoco.MjData, rng: np.random.Generator, style: str = "steady"
+    ) -> Iterator[np.ndarray]:
         """Pick two random lemons (some grasps miss and are retried), drop each in the bowl,
-        then press the button."""
+        then press the button, in operator `style` (`sim.styles.STYLES`): its pace scales the
+        travel, its linger the waits; some styles hesitate before a grasp, `searcher`
+        sometimes heads for another lemon first. `steady` is the original script."""
+        s = get_style(style)
         m = Motion(robot.HOME)
-        speed = rng.uniform(0.3, 0.5)
-        yield from m.hold(rng.uniform(0.2, 0.8))
+        speed = rng.uniform(0.3, 0.5) * s.pace
+        yield from m.hold(rng.uniform(0.2, 0.8) * s.linger)
         order = [int(i) for i in rng.permutation(self.n)]
-        for i in order[:2]:
+        for n_in, i in enumerate(order[:2]):
+            if chance(rng, s.reach_abort_p):  # heads for another lemon, changes its mind
+                j = order[2 + n_in]
+                q = self.lemon_xyz(data, j)
+                yield from m.move((q[0], q[1], 0.12), speed)
+                yield from m.hold(draw(rng, s.abort_s))
             for attempt in range(4):
                 p = self.lemon_xyz(data, i)
                 aim = p[:2] + rng.normal(0.0, 0.003, 2)
                 if attempt == 0 and rng.random() < 0.25:
                     aim[1] += rng.choice([-1.0, 1.0]) * rng.uniform(0.045, 0.055)  # a miss
                 yield from m.move((aim[0], aim[1], 0.12), speed * rng.uniform(0.8, 1.2))
+                if chance(rng, s.reach_hesitate_p):
+                    yield from m.hold(draw(rng, s.reach_hesitate_s))
                 yield from m.move((aim[0], aim[1], 0.004), rng.uniform(0.15, 0.25))
                 yield from m.close(rng.uniform(0.35, 0.5))
                 yield from m.move((aim[0], aim[1], 0.14), rng.uniform(0.15, 0.25))
@@ -181,7 +194,7 @@ class IngredientEpisode:
                 yield from m.open(rng.uniform(0.3, 0.6))  # missed: open and try again
             drop = np.asarray(BOWL_XY) + rng.normal(0.0, 0.01, 2)
             yield from m.move((drop[0], drop[1], 0.15), speed * rng.uniform(0.8, 1.2))
-            yield from m.hold(rng.uniform(0.1, 0.4))
+            yield from m.hold(rng.uniform(0.1, 0.4) * s.linger)
             yield from m.open(rng.uniform(1.6, 2.0))
             yield from m.move((drop[0] - 0.13, drop[1] - 0.1, 0.15), speed)
         hover, down = buttons.press_motion_z()

@@ -15,6 +15,8 @@ from sim.tasks.password import PasswordEpisode
 LENGTH = 4
 BUTTON_XS = (-0.11, 0.0, 0.11)
 BUTTON_Y = 0.05
+#: Episode horizon, s (the expert's operators are told it).
+HORIZON_S = 20.0
 
 
 def password_vector(password: str) -> np.ndarray:
@@ -31,13 +33,15 @@ def make(rng: np.random.Generator) -> PasswordEpisode:
         if len(set(password)) < LENGTH:
             break
     pos = np.array([(x, BUTTON_Y) for x in BUTTON_XS])
-    return PasswordEpisode(["1", "2", "3"], pos, password, password_vector(password))
+    return PasswordEpisode(
+        ["1", "2", "3"], pos, password, password_vector(password), horizon_s=HORIZON_S
+    )
 
 
 SPEC = TaskSpec(
     name="variable_password",
     signal="button_pressed",
-    horizon_s=20.0,
+    horizon_s=HORIZON_S,
     oracle_dim=4,
     task_vector_dim=12,
     summary="enter the 4-digit password given as a one-hot task vector on buttons 1-3",

@@ -27,10 +27,14 @@ class Run:
     task_state: object
 
 
-def run_expert(task: str, seed: int, image_size: int = 32) -> Run:
-    env = sim.make_env(task, seed=seed, image_size=image_size)
+def run_expert(
+    task: str, seed: int, image_size: int = 32, style: str = "steady", render: bool = True
+) -> Run:
+    """The expert's episode `seed` of `task` in operator `style`; `render=False` is physics
+    only (observations then hold no images)."""
+    env = sim.make_env(task, seed=seed, image_size=image_size, render=render)
     obs = env.reset()
-    policy = env.expert()
+    policy = env.expert(style)
     observations, actions = [obs], []
     while not env.done:
         a = policy(obs)
@@ -49,7 +53,8 @@ def sampled_onsets(
     `rate_hz` from `start_ns`: the answer at t is the newest record at or before t, and the
     answer before the first query counts as NO. Returns the query times of the edges, ns."""
     t_arr = np.asarray(times_ns)
-    edges, prev, k = [], False, 0
+    edges: list[int] = []
+    prev, k = False, 0
     while True:
         t = start_ns + round(k * 1e9 / rate_hz)
         if t > t_arr[-1]:

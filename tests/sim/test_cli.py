@@ -6,13 +6,16 @@ from pathlib import Path
 
 import pytest
 
-from data_schemas.readers import discover
+from data_schemas.readers import discover, open_episode
 from sim.cli import main
 
 
 def test_list_prints_every_task_with_its_signal(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["list"]) == 0
     out = capsys.readouterr().out
+    for style in ("steady", "quick", "deliberate", "searcher"):
+        assert any(line.startswith(f"style {style}") for line in out.splitlines())
+    assert "held out" in next(line for line in out.splitlines() if "searcher" in line)
     for name, signal in [
         ("drawer_search", "drawer_open"),
         ("fixed_password", "button_pressed"),
@@ -62,3 +65,27 @@ def test_record_usage_errors_exit_2(tmp_path: Path) -> None:
         main(["record"])
     assert e.value.code == 2
     assert main(["record", "fixed_password", str(tmp_path), "-n", "0"]) == 2
+
+
+def test_record_goes_round_robin_over_the_styles_and_writes_each_into_the_metadata(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["record", "variable_password", str(tmp_path), "-n", "2", "--image-size", "16"]
+    assert main([*argv, "--styles", "searcher,quick"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "style=searcher" in out[0] and "style=quick" in out[1]
+    assert "styles searcher,quick" in out[-1]
+    styles = []
+    for path in discover([tmp_path]):
+        with open_episode(path) as ep:
+            styles.append(ep.metadata("bpp.episode")["style"])
+    assert styles == ["searcher", "quick"]
+
+
+def test_record_unknown_style_is_a_usage_error_naming_the_known_ones(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["record", "variable_password", str(tmp_path), "--styles", "steady,fast"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'fast'" in err and "searcher (held out)" in err
+    assert list(tmp_path.iterdir()) == []

@@ -78,6 +78,7 @@ def test_recorded_file_decodes_with_plain_mcap_and_rosbags(recorded: Path) -> No
     assert n > 100
     ep = meta["bpp.episode"]
     assert ep["task"] == TASK and ep["seed"] == str(SEED) and ep["success"] == "true"
+    assert ep["style"] == "steady"  # record_episode's default: the original script
     assert float(ep["score"]) == 1.0 and ep["sim"] == "true" and ep["image_size"] == str(SIZE)
     vec = json.loads(ep["task_vector"])
     assert len(vec) == 12 and sum(vec) == 4.0
