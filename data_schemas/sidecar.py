@@ -3,8 +3,11 @@
 The schema (`bpp.keyframes/1`) is fixed by DESIGN.md. Records are frozen dataclasses; one
 function (`sidecar_from_obj`) validates foreign JSON and raises `SidecarError` for anything
 off. Saves are atomic (temp file in the same folder, fsync, `os.replace`) and
-compare-and-swap on `review.revision` under an advisory lock, so a viewer save and a labeler
-write can race without losing either's edit.
+compare-and-swap under an advisory lock on the identity of what the writer loaded (the
+sha256 of the bytes it read, or the file's `generation` with its `review.revision`), so a
+viewer save and a labeler write can race without losing either's edit, and a sidecar
+deleted and labeled again meanwhile (a new file, revision 0 again) is never mistaken for
+the one that was loaded. Backups of replaced reviews never reuse a name.
 """
 
 from __future__ import annotations
@@ -17,13 +20,16 @@ import hashlib
 import json
 import math
 import os
+import secrets
+import stat
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast
 
 from data_schemas.errors import SidecarConflict, SidecarError
-from data_schemas.files import NotRegularFile, atomic_write, read_regular
+from data_schemas.files import NotRegularFile, atomic_write, current_umask, read_regular
 from data_schemas.placement import mirrored
 from data_schemas.tasks import check_task_name
 
@@ -38,6 +44,8 @@ STATUSES: tuple[ReviewStatus, ...] = ("unreviewed", "accepted", "edited")
 MAX_QUERIES = 1_000_000
 MAX_KEYFRAMES = 10_000
 MAX_HISTORY = 100_000
+#: Longest `generation` accepted from a file (ours are 32 hex digits).
+MAX_GENERATION = 128
 
 
 @dataclass(frozen=True)
@@ -113,6 +121,16 @@ class Review:
 
 @dataclass(frozen=True)
 class Sidecar:
+    """One sidecar file's content.
+
+    `generation`: a random id given to each fresh labeling and kept by review saves, so a
+    file deleted and labeled again is a new file even when its revision repeats ("" in
+    sidecars written before the field existed; the next save gives them one).
+    `content_sha256`: sha256 of the bytes this record was parsed from ("" when it was built
+    in memory). Not part of the file and not compared: it is what a compare-and-swap
+    `save` checks the file on disk against.
+    """
+
     episode: EpisodeRef
     task: TaskRef
     detector: DetectorInfo
@@ -121,6 +139,8 @@ class Sidecar:
     complete: bool
     review: Review = field(default_factory=Review)
     schema: str = SCHEMA
+    generation: str = ""
+    content_sha256: str = field(default="", compare=False, repr=False)
 
     @property
     def n_unknown(self) -> int:
@@ -129,6 +149,11 @@ class Sidecar:
     @property
     def human_reviewed(self) -> bool:
         return self.review.status != "unreviewed"
+
+
+def new_generation() -> str:
+    """A fresh `Sidecar.generation`: 128 random bits as 32 hex digits."""
+    return secrets.token_hex(16)
 
 
 def sidecar_path(
@@ -151,21 +176,32 @@ def sidecar_path(
 # ---------------------------------------------------------------- to and from JSON
 
 
+def _flat(record: Any) -> dict[str, Any]:
+    """The fields of a record whose values are all JSON scalars, in field order
+    (`dataclasses.asdict` without its deep copy, which costs more than the JSON encoding
+    for an hour of 1 Hz queries)."""
+    return dict(vars(record))
+
+
 def sidecar_to_obj(sc: Sidecar) -> dict[str, Any]:
-    """The JSON object of a sidecar, keys in schema order."""
-    d = dataclasses.asdict(sc)
-    det = d["detector"]
+    """The JSON object of a sidecar, keys in schema order (`generation` only when set)."""
+    det = _flat(sc.detector)
     det["cameras"] = list(sc.detector.cameras)
     det["params"] = dict(sc.detector.params)
     return {
         "schema": sc.schema,
-        "episode": d["episode"],
-        "task": d["task"],
+        **({"generation": sc.generation} if sc.generation else {}),
+        "episode": _flat(sc.episode),
+        "task": _flat(sc.task),
         "detector": det,
-        "queries": d["queries"],
-        "keyframes": d["keyframes"],
+        "queries": [_flat(q) for q in sc.queries],
+        "keyframes": [_flat(k) for k in sc.keyframes],
         "complete": sc.complete,
-        "review": d["review"],
+        "review": {
+            "status": sc.review.status,
+            "revision": sc.review.revision,
+            "history": [_flat(e) for e in sc.review.history],
+        },
     }
 
 
@@ -179,12 +215,16 @@ def _reject_constant(name: str) -> float:
 
 
 def loads(text: str | bytes, where: str = "<sidecar>") -> Sidecar:
-    """Parse and validate sidecar text. Raises `SidecarError` naming `where`."""
+    """Parse and validate sidecar text. Raises `SidecarError` naming `where`.
+
+    The record's `content_sha256` is the sha256 of `text` (UTF-8 when given as str)."""
+    data = text.encode("utf-8", "surrogatepass") if isinstance(text, str) else text
     try:
         obj = json.loads(text, parse_constant=_reject_constant)
     except (ValueError, RecursionError) as e:
         raise SidecarError(f"{where}: not valid JSON ({e}); delete it to relabel") from None
-    return sidecar_from_obj(obj, where)
+    sc = sidecar_from_obj(obj, where)
+    return dataclasses.replace(sc, content_sha256=hashlib.sha256(data).hexdigest())
 
 
 class _Check:
@@ -253,6 +293,9 @@ def sidecar_from_obj(obj: Any, where: str = "<sidecar>") -> Sidecar:
     top = c.obj_(obj, "sidecar")
     if top.get("schema") != SCHEMA:
         raise c.fail("schema", f"must be {SCHEMA!r}, got {top.get('schema')!r}")
+    generation = top.get("generation", "")
+    if not isinstance(generation, str) or len(generation) > MAX_GENERATION:
+        raise c.fail("generation", f"must be a string of at most {MAX_GENERATION} characters")
     ep = c.obj_(top.get("episode"), "episode")
     episode = EpisodeRef(
         path=c.str_(ep, "path", "episode"),
@@ -322,6 +365,7 @@ def sidecar_from_obj(obj: Any, where: str = "<sidecar>") -> Sidecar:
         complete=c.bool_(top, "complete", "sidecar"),
         review=review,
         schema=SCHEMA,
+        generation=generation,
     )
 
 
@@ -369,13 +413,18 @@ def load(path: Path) -> Sidecar:
     Only a regular file is read: a FIFO or device under a sidecar's name is refused at once
     (reading it would block forever).
     """
+    return loads(read_bytes(path), str(path))
+
+
+def read_bytes(path: Path) -> bytes:
+    """The bytes of the sidecar file at `path`, as `load` reads them. Raises `SidecarError`
+    for anything but a readable regular file (a missing one included)."""
     try:
-        data = read_regular(path)
+        return read_regular(path)
     except NotRegularFile as e:
         raise SidecarError(f"{path}: {e.strerror}; remove it (a sidecar is a JSON file)") from None
     except OSError as e:
         raise SidecarError(f"{path}: cannot read ({e.strerror})") from None
-    return loads(data, str(path))
 
 
 def load_optional(path: Path) -> Sidecar | None:
@@ -416,31 +465,116 @@ def glob_escape(name: str) -> str:
     return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
 
-def save(path: Path, sc: Sidecar, expected_revision: int | None) -> Sidecar:
+#: What a compare-and-swap save expects on disk: the record the writer loaded (from `load`
+#: or `loads`), only a revision number (checked with the `generation` of the record being
+#: saved, which must come from the loaded one), or None for "no file".
+Expected = Sidecar | int | None
+
+
+def _disk_bytes(path: Path) -> bytes | None:
+    """The bytes of the sidecar file at `path`, None when there is none. Anything that is
+    not a readable regular file (a FIFO, a folder) reads as b"": never a valid sidecar."""
+    try:
+        return read_regular(path)
+    except FileNotFoundError:
+        return None
+    except OSError:
+        return b""
+
+
+def _parsed(raw: bytes | None, path: Path) -> Sidecar | None:
+    if not raw:
+        return None
+    try:
+        return loads(raw, str(path))
+    except SidecarError:
+        return None
+
+
+def _identity(expected: Expected, sc: Sidecar) -> tuple[str, int] | None:
+    """(generation, revision) the writer loaded, None when it loaded no file."""
+    if expected is None:
+        return None
+    if isinstance(expected, Sidecar):
+        return expected.generation, expected.review.revision
+    return sc.generation, expected
+
+
+def describe_change(
+    was: tuple[str, int] | None, now: Sidecar | None, exists: bool, since: str = "it was loaded"
+) -> str:
+    """What happened to a sidecar between a load and a save, in words.
+
+    `was`: (generation, revision) that was loaded, None when there was no file; `now`: the
+    sidecar on disk (None when there is none or it cannot be read); `exists`: whether a file
+    is there now. `since` completes "... since <since>".
+    """
+    if not exists:
+        return f"the sidecar was deleted on disk since {since}"
+    if now is None:
+        return f"the file on disk is not a readable sidecar any more (changed since {since})"
+    if was is None:
+        return f"the episode was labeled since {since} (revision {now.review.revision} now)"
+    generation, revision = was
+    if now.generation != generation:
+        return (
+            f"the episode was relabeled since {since} (a new labeling, revision "
+            f"{now.review.revision}; the loaded one was at revision {revision})"
+        )
+    if now.review.revision != revision:
+        return (
+            f"the sidecar was saved again since {since} (revision {now.review.revision} now, "
+            f"{revision} when loaded)"
+        )
+    return f"the sidecar was changed on disk since {since} (same revision, other content)"
+
+
+def _write(path: Path, out: Sidecar) -> Sidecar:
+    """Write `out` atomically; returns it with the `content_sha256` of the bytes written."""
+    data = dumps(out).encode()
+    atomic_write(path, data)
+    return dataclasses.replace(out, content_sha256=hashlib.sha256(data).hexdigest())
+
+
+def save(path: Path, sc: Sidecar, expected: Expected) -> Sidecar:
     """Compare-and-swap save. Returns the sidecar as written (revision bumped).
 
-    `expected_revision` is the revision the caller loaded, or None when it saw no file.
-    If the file on disk has another revision (or exists when None was expected), nothing is
-    written and `SidecarConflict` is raised with the current revision. The written revision
-    is `expected_revision + 1` (0 for a new file), so revision counts successful writes
-    after the first.
+    `expected` says what the caller loaded: the record itself (best: the file must still
+    hold exactly the bytes it was parsed from, so a file deleted and labeled again, or
+    edited by hand, is never overwritten even when its revision is the same), its revision
+    alone (the file must have that revision and the `generation` of `sc`), or None when it
+    saw no file. Otherwise nothing is written and `SidecarConflict` is raised, saying what
+    changed, with the revision on disk (None: no file, -1: not a readable sidecar).
+    The written revision is the loaded one + 1 (0 for a new file), so revision counts
+    successful writes after the first. The written generation is `sc.generation` (a new
+    labeling sets a new one), else the loaded one, else (a new or pre-generation file) a new
+    one.
     """
     with locked(path):
-        current: int | None
-        try:
-            current = load(path).review.revision if path.exists() else None
-        except SidecarError:
-            current = -1  # a corrupt file on disk: only an explicit overwrite may replace it
-        if current != expected_revision:
+        raw = _disk_bytes(path)
+        current: Sidecar | None = None
+        if expected is None:
+            ok = raw is None
+        elif raw is None:
+            ok = False
+        elif isinstance(expected, Sidecar) and expected.content_sha256:
+            ok = hashlib.sha256(raw).hexdigest() == expected.content_sha256
+        else:
+            current = _parsed(raw, path)
+            was = _identity(expected, sc)
+            ok = current is not None and (current.generation, current.review.revision) == was
+        if not ok:
+            current = current or _parsed(raw, path)
+            reason = describe_change(_identity(expected, sc), current, raw is not None)
             raise SidecarConflict(
-                f"{path}: changed on disk (revision {current}, expected {expected_revision}); "
-                "reload to see the new state",
-                current,
+                f"{path}: {reason}; nothing was written",
+                None if raw is None else -1 if current is None else current.review.revision,
             )
-        new_rev = 0 if expected_revision is None else expected_revision + 1
-        out = dataclasses.replace(sc, review=dataclasses.replace(sc.review, revision=new_rev))
-        atomic_write(path, dumps(out).encode())
-        return out
+        was = _identity(expected, sc)
+        new_rev = 0 if was is None else was[1] + 1
+        review = dataclasses.replace(sc.review, revision=new_rev)
+        generation = sc.generation or (was[0] if was else "") or new_generation()
+        return _write(path, dataclasses.replace(sc, review=review, generation=generation))
 
 
 def overwrite(path: Path, sc: Sidecar) -> Sidecar:
@@ -449,20 +583,90 @@ def overwrite(path: Path, sc: Sidecar) -> Sidecar:
     The revision still increases past whatever valid revision was there.
     """
     with locked(path):
-        try:
-            prev = load(path).review.revision if path.exists() else None
-        except SidecarError:
-            prev = None
-        new_rev = 0 if prev is None else prev + 1
-        out = dataclasses.replace(sc, review=dataclasses.replace(sc.review, revision=new_rev))
-        atomic_write(path, dumps(out).encode())
-        return out
+        prev = _parsed(_disk_bytes(path), path)
+        new_rev = 0 if prev is None else prev.review.revision + 1
+        review = dataclasses.replace(sc.review, revision=new_rev)
+        generation = sc.generation or new_generation()
+        return _write(path, dataclasses.replace(sc, review=review, generation=generation))
 
 
-def backup_path(path: Path, revision: int | None) -> Path:
-    """Where a forced relabel keeps the file it replaced: beside it, named by revision."""
+#: Later backups of one revision: `<sidecar>.rev<N>.copy<k>.bak`, k = 2, 3, ... up to this.
+MAX_BACKUP_COPIES = 100_000
+
+
+def backup_path(path: Path, revision: int | None, copy: int = 1) -> Path:
+    """Where a forced relabel keeps the file it replaced: beside it, named by revision
+    (`<sidecar>.rev<N>.bak`, `<sidecar>.unreadable.bak` for a file that was not a sidecar).
+    `copy` k > 1 names the k-th backup of that revision (`<sidecar>.rev<N>.copy<k>.bak`):
+    a sidecar deleted and labeled again counts revisions from 0 again, and a name is never
+    reused (`overwrite_with` takes the first free one)."""
     tag = f"rev{revision}" if revision is not None else "unreadable"
-    return path.with_name(f"{path.name}.{tag}.bak")
+    more = f".copy{copy}" if copy > 1 else ""
+    return path.with_name(f"{path.name}.{tag}{more}.bak")
+
+
+def _claim(tmp: str, dest: Path, raw: bytes, mode: int) -> None:
+    """Give the finished temp file `tmp` the name `dest` unless it is taken.
+
+    A hard link never replaces a file and makes the name appear complete or not at all;
+    where links are not supported, an exclusive create and write does the same (not
+    atomic, but still never replacing). Raises `FileExistsError` when `dest` is taken.
+    """
+    try:
+        os.link(tmp, dest)
+        return
+    except FileExistsError:
+        raise
+    except OSError:
+        pass
+    fd = os.open(dest, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, mode)
+    with os.fdopen(fd, "wb") as f:
+        f.write(raw)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _keep_backup(path: Path, raw: bytes, revision: int | None) -> Path:
+    """Copy `raw` (the file being replaced at `path`) to the first free `backup_path`,
+    with that file's mode and (where allowed) group; never replaces an existing file."""
+    try:
+        old = os.stat(path)
+        mode, gid = stat.S_IMODE(old.st_mode), old.st_gid
+    except OSError:
+        mode, gid = 0o666 & ~current_umask(), -1
+    # Named like this sidecar's own temp files, so `locked` prunes it if we are killed.
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
+            if gid != -1 and gid != os.fstat(f.fileno()).st_gid:
+                with contextlib.suppress(OSError):
+                    os.fchown(f.fileno(), -1, gid)
+            f.write(raw)
+            f.flush()
+            os.fsync(f.fileno())
+        for copy in range(1, MAX_BACKUP_COPIES + 1):
+            dest = backup_path(path, revision, copy)
+            try:
+                _claim(tmp, dest, raw, mode)
+            except FileExistsError:
+                continue
+            break
+        else:
+            raise OSError(
+                errno.EEXIST,
+                f"{MAX_BACKUP_COPIES} backups of this revision already; remove old ones",
+                str(backup_path(path, revision)),
+            )
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return dest
 
 
 @dataclass(frozen=True)
@@ -479,8 +683,10 @@ def overwrite_with(path: Path, build: Callable[[Sidecar | None], Sidecar]) -> Ov
 
     `build` gets the sidecar on disk now (None when missing or corrupt), so a save made
     since the caller last read the file is seen, not silently replaced. A human-reviewed or
-    unreadable file is first copied to `backup_path` (same mode), so no review is lost to a
-    forced relabel; a vlm-only sidecar is simply replaced.
+    unreadable file is first copied beside it under a name no earlier backup has
+    (`backup_path`, same mode), so no review is lost to a forced relabel, however many
+    times the sidecar is deleted, labeled and reviewed again; a vlm-only sidecar is simply
+    replaced.
     """
     with locked(path):
         raw: bytes | None
@@ -499,15 +705,13 @@ def overwrite_with(path: Path, build: Callable[[Sidecar | None], Sidecar]) -> Ov
                 broken = True
         backup = None
         if raw is not None and (broken or (current is not None and current.human_reviewed)):
-            backup = backup_path(path, None if current is None else current.review.revision)
-            atomic_write(backup, raw)
-            with contextlib.suppress(OSError):
-                os.chmod(backup, os.stat(path).st_mode & 0o7777)
+            backup = _keep_backup(path, raw, None if current is None else current.review.revision)
         out = build(current)
         new_rev = 0 if current is None else current.review.revision + 1
-        out = dataclasses.replace(out, review=dataclasses.replace(out.review, revision=new_rev))
-        atomic_write(path, dumps(out).encode())
-        return Overwritten(out, backup, current is not None and current.human_reviewed)
+        review = dataclasses.replace(out.review, revision=new_rev)
+        generation = out.generation or new_generation()
+        written = _write(path, dataclasses.replace(out, review=review, generation=generation))
+        return Overwritten(written, backup, current is not None and current.human_reviewed)
 
 
 class EpisodeLeases:

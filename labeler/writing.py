@@ -30,8 +30,11 @@ def write_sidecar(
 ) -> EpisodeResult:
     """Write the sidecar of `queries` (answers in query order) at `out_path` and say what
     happened: keyframes are the rising edges of the answers, the sidecar is complete when
-    none is unknown. A forced relabel replaces the file on disk (its review history kept);
-    otherwise the save is compare-and-swap on the revision of `existing`."""
+    none is unknown. Each labeling is a new `generation` of the sidecar. A forced relabel
+    replaces the file on disk (its review history kept, a reviewed file backed up beside it
+    under a name never used before); otherwise the save is compare-and-swap on `existing`,
+    the record as loaded: the file must still hold the bytes it was read from (a file
+    deleted and labeled again by another run meanwhile is not overwritten)."""
     edges = rising_edges([q.answer for q in queries], task.max_keyframes)
     keyframes = tuple(sc.Keyframe(plan.times_ns[k], plan.steps[k], "vlm") for k in edges)
     complete = all(q.answer != "unknown" for q in queries)
@@ -43,6 +46,7 @@ def write_sidecar(
         keyframes=keyframes,
         complete=complete,
         review=sc.Review(),
+        generation=sc.new_generation(),
     )
     result = EpisodeResult(
         path,
@@ -63,10 +67,10 @@ def write_sidecar(
             result.replaced_review = ow.replaced_review
             result.backup = "" if ow.backup is None else str(ow.backup)
         else:
-            sc.save(out_path, new, None if existing is None else existing.review.revision)
+            sc.save(out_path, new, existing)
     except SidecarConflict as e:
         result.status = "conflict"
-        result.message = f"{e}; not overwritten, run again to relabel"
+        result.message = f"{e}; run again to relabel"
         return result
     if not complete:
         result.message = (

@@ -93,10 +93,12 @@ def test_save_is_compare_and_swap(tmp_path: Path) -> None:
     with pytest.raises(SidecarConflict) as e:
         sc.save(p, make_sidecar(), None)  # expected no file, there is one
     assert e.value.current_revision == 0
-    second = sc.save(p, make_sidecar(keyframes=(1,)), 0)
+    second = sc.save(p, make_sidecar(keyframes=(1,)), sc.load(p))
     assert second.review.revision == 1
     with pytest.raises(SidecarConflict):
-        sc.save(p, make_sidecar(keyframes=(3,)), 0)  # stale writer
+        sc.save(p, make_sidecar(keyframes=(3,)), first)  # stale writer
+    with pytest.raises(SidecarConflict):
+        sc.save(p, make_sidecar(keyframes=(3,)), 0)  # stale by revision alone, too
     assert sc.load(p).keyframes == second.keyframes  # nothing overwritten
     assert [f.name for f in tmp_path.iterdir() if f.suffix == ".tmp"] == []
 
@@ -104,10 +106,120 @@ def test_save_is_compare_and_swap(tmp_path: Path) -> None:
 def test_overwrite_bumps_past_the_current_revision(tmp_path: Path) -> None:
     p = tmp_path / "s.json"
     sc.save(p, make_sidecar(), None)
-    sc.save(p, make_sidecar(), 0)
+    sc.save(p, make_sidecar(), sc.load(p))
     assert sc.overwrite(p, make_sidecar()).review.revision == 2
     p.write_text("garbage")
     assert sc.overwrite(p, make_sidecar()).review.revision == 0
+
+
+def test_a_sidecar_deleted_and_labeled_again_is_not_the_one_loaded(tmp_path: Path) -> None:
+    p = tmp_path / "ep.mcap.drawer_search.keyframes.json"
+    loaded = sc.save(p, make_sidecar(), None)  # what a viewer tab loaded: revision 0
+    p.unlink()
+    relabeled = sc.save(p, make_sidecar(n_queries=9), None)  # a new file, revision 0 again
+    assert relabeled.review.revision == loaded.review.revision == 0
+    assert relabeled.generation != loaded.generation
+    edit = dataclasses.replace(loaded, review=dataclasses.replace(loaded.review, status="accepted"))
+    with pytest.raises(SidecarConflict, match="relabeled since it was loaded") as e:
+        sc.save(p, edit, loaded)  # by what was loaded
+    assert e.value.current_revision == 0
+    with pytest.raises(SidecarConflict, match="relabeled"):
+        sc.save(p, edit, loaded.review.revision)  # by revision: the generation still differs
+    assert sc.load(p) == relabeled
+
+
+def test_a_hand_edit_that_keeps_the_revision_is_not_overwritten(tmp_path: Path) -> None:
+    p = tmp_path / "s.json"
+    loaded = sc.save(p, make_sidecar(), None)
+    p.write_text(p.read_text().replace('"raw": "NO"', '"raw": "no"', 1))
+    with pytest.raises(SidecarConflict, match="same revision, other content"):
+        sc.save(p, loaded, loaded)
+    assert '"raw": "no"' in p.read_text()
+
+
+def test_conflicts_say_what_happened_in_words(tmp_path: Path) -> None:
+    p = tmp_path / "s.json"
+    loaded = sc.save(p, make_sidecar(), None)
+    p.unlink()
+    with pytest.raises(SidecarConflict, match="deleted on disk") as e:
+        sc.save(p, loaded, loaded)
+    assert e.value.current_revision is None
+    p.write_text("garbage")
+    with pytest.raises(SidecarConflict, match="not a readable sidecar") as e:
+        sc.save(p, loaded, loaded)
+    assert e.value.current_revision == -1
+    p.unlink()
+    first = sc.save(p, make_sidecar(), None)
+    sc.save(p, make_sidecar(), first)
+    with pytest.raises(SidecarConflict, match=r"saved again since it was loaded \(revision 1 now"):
+        sc.save(p, first, first)
+
+
+def test_old_sidecars_without_a_generation_load_and_get_one_when_saved(tmp_path: Path) -> None:
+    p = tmp_path / "s.json"
+    old_text = sc.dumps(make_sidecar())  # no generation: what earlier versions wrote
+    assert "generation" not in json.loads(old_text)
+    p.write_text(old_text)
+    old = sc.load(p)
+    assert old.generation == ""
+    saved = sc.save(p, old, old)
+    assert saved.generation and json.loads(p.read_text())["generation"] == saved.generation
+    assert sc.save(p, saved, saved).generation == saved.generation  # kept by later saves
+    with pytest.raises(SidecarError, match="generation"):
+        sc.loads(
+            old_text.replace(
+                '"schema": "bpp.keyframes/1"', '"schema": "bpp.keyframes/1", "generation": 7'
+            )
+        )
+
+
+def _reviewed(p: Path) -> sc.Sidecar:
+    s = sc.load(p)
+    edited = dataclasses.replace(s, review=dataclasses.replace(s.review, status="accepted"))
+    return sc.save(p, edited, s)
+
+
+def test_backups_of_forced_relabels_never_reuse_a_name(tmp_path: Path) -> None:
+    p = tmp_path / "ep.mcap.drawer_search.keyframes.json"
+    kept = []
+    for _ in range(3):  # label, review, force; delete; ... : revision 1 each time
+        sc.save(p, make_sidecar(), None)
+        kept.append(sc.dumps(_reviewed(p)))
+        ow = sc.overwrite_with(p, lambda cur: make_sidecar())
+        assert ow.backup is not None and ow.replaced_review
+        p.unlink()
+    backups = sorted(tmp_path.glob(f"{p.name}.*.bak"))
+    assert [b.name for b in backups] == [
+        f"{p.name}.rev1.bak",
+        f"{p.name}.rev1.copy2.bak",
+        f"{p.name}.rev1.copy3.bak",
+    ]
+    assert sorted(b.read_text() for b in backups) == sorted(kept)
+    assert [f.name for f in tmp_path.iterdir() if f.suffix == ".tmp"] == []
+
+
+def test_json_object_is_the_records_fields_in_order() -> None:
+    s = make_sidecar()
+    edit = sc.Edit("add", 3, 10**9, "2026-01-01T00:00:00.000Z", 1)
+    s = dataclasses.replace(s, review=sc.Review("edited", 1, (edit,)), generation="ab" * 16)
+    obj = sc.sidecar_to_obj(s)
+    full = dataclasses.asdict(s)
+    assert obj["queries"] == list(full["queries"])
+    assert obj["keyframes"] == list(full["keyframes"])
+    assert obj["review"] == {**full["review"], "history": list(full["review"]["history"])}
+    assert obj["episode"] == full["episode"] and obj["task"] == full["task"]
+    assert list(obj) == [
+        "schema",
+        "generation",
+        "episode",
+        "task",
+        "detector",
+        "queries",
+        "keyframes",
+        "complete",
+        "review",
+    ]
+    assert "content_sha256" not in sc.dumps(s)
 
 
 def test_sidecar_path_next_to_episode_and_under_out(tmp_path: Path) -> None:
