@@ -19,21 +19,16 @@ Patterns: `scrub` jumps to uniformly random times; `play` steps 1/30 s forward.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import itertools
 import shutil
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import cv2
-import msgspec
 import numpy as np
-import viser
-import websockets.asyncio.client as ws_client
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -52,7 +47,7 @@ from data_schemas.sidecar import (
 )
 from data_schemas.tasks import get_task
 from data_schemas.writer import McapEpisodeWriter
-from tests.support.review_episodes import CAMERA_MESSAGE
+from tests.support.viewer_clients import ViewerClient
 from viewer.app import ClientView, ReviewApp
 from viewer.catalog import Catalog
 from viewer.frames import EpisodePool, to_jpeg
@@ -119,41 +114,10 @@ def write_sidecar(ep: Path, seconds: float) -> None:
     save(sidecar_path(ep, TASK), sc, None)
 
 
-class Client:
-    """One WebSocket client on a background loop that reads and discards all it is sent."""
-
-    def __init__(self, port: int) -> None:
-        self.port = port
-        self.received = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
-        self._thread.start()
-
-    async def _run(self) -> None:
-        url = f"ws://127.0.0.1:{self.port}"
-        async with ws_client.connect(
-            url,
-            origin=f"http://127.0.0.1:{self.port}",  # type: ignore[arg-type]
-            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
-            max_size=None,
-        ) as c:
-            await c.send(msgspec.msgpack.encode(CAMERA_MESSAGE))
-            while not self._stop.is_set():
-                try:
-                    msg = await asyncio.wait_for(c.recv(), 0.2)
-                    self.received += len(msg)
-                except TimeoutError:
-                    continue
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-
-
 def run_variant(root: Path, pool: EpisodePool, times: list[float]) -> list[float]:
     server, _ = start_server("127.0.0.1", 0)
     app = ReviewApp(server, Catalog([root], TASK), get_task(TASK), pool=pool)
-    client = Client(server.get_port())
+    client = ViewerClient(server.get_port())
     try:
         deadline = time.monotonic() + 60
         while not app.views and time.monotonic() < deadline:

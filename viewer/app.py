@@ -33,11 +33,12 @@ from viser._messages import GuiSliderMark
 
 from data_schemas.errors import BppError
 from data_schemas.images import encode_jpeg
+from data_schemas.sidecar import Sidecar
 from data_schemas.tasks import Task
 from viewer import keys
 from viewer.catalog import Catalog, Entry
 from viewer.frames import CameraFrame, EpisodePool, FrameSource
-from viewer.plot import answers_svg, legend_html
+from viewer.plot import answers_base, cursor_svg, legend_html
 from viewer.robot import JointTrack, Robot, RobotView
 from viewer.session import EditOp, Outcome, Session
 
@@ -89,6 +90,8 @@ class ClientView:
         self._cam_images: dict[str, viser.GuiImageHandle] = {}
         #: per detector camera: (previous-query image or None when not sent, current image)
         self._query_images: list[tuple[viser.GuiImageHandle | None, viser.GuiImageHandle]] = []
+        #: the answers plot without its cursor, for the sidecar object it was drawn from
+        self._plot_base: tuple[Sidecar | None, str] = (None, "")
         self._build()
 
     # ------------------------------------------------------------------ layout
@@ -205,9 +208,9 @@ class ClientView:
         kfs = [k.t_ns for k in sc.keyframes]
         self._move_slider(keys.keyframe_step(kfs, float(self.slider.value), s.start_ns, direction))
 
-    def _labels(self) -> list[str]:
+    def _labels(self, labels: list[str] | None = None) -> list[str]:
         cat = self.app.catalog
-        labels = [cat.label(e) for e in cat.entries]
+        labels = cat.labels() if labels is None else labels
         self._label_to_key = {lab: e.key for lab, e in zip(labels, cat.entries, strict=True)}
         return labels
 
@@ -307,10 +310,13 @@ class ClientView:
                     cur = gui.add_image(_PLACEHOLDER, label=f"current · {cam}", format="jpeg")
                     self._query_images.append((prev, cur))
 
-    def refresh_options(self) -> None:
-        """Re-read every episode's review status into the dropdown, keeping the selection."""
+    def refresh_options(self, labels: list[str] | None = None) -> None:
+        """Show every episode's review status in the dropdown, keeping the selection.
+
+        `labels`: `Catalog.labels()` when the caller has them (one listing for all tabs);
+        the catalog re-reads only sidecars changed on disk since it last read them."""
         with self.lock:
-            labels = self._labels()
+            labels = self._labels(labels)
             current = next(
                 (
                     lab
@@ -435,7 +441,9 @@ class ClientView:
             self.plot.content = ""
             self.query_info.content = ""
             return
-        self.plot.content = answers_svg(sc.queries, sc.keyframes, s.start_ns, s.end_ns, s.t_ns)
+        if self._plot_base[0] is not sc:  # drawn once per loaded or saved sidecar
+            self._plot_base = (sc, answers_base(sc.queries, sc.keyframes, s.start_ns, s.end_ns))
+        self.plot.content = self._plot_base[1] + cursor_svg(s.t_ns, s.start_ns, s.end_ns)
         qv = s.nearest_query()
         if qv is None:
             self.query_info.content = '<div style="font: 12px sans-serif">no queries</div>'
@@ -526,6 +534,15 @@ class ReviewApp:
         server.on_client_disconnect(self._disconnect)
         self._player = threading.Thread(target=self._play_loop, name="bpp-view-player", daemon=True)
         self._player.start()
+        # Read every sidecar's status once now, so the first tab's episode list is ready
+        # sooner (a tab that connects meanwhile waits for this one listing, not its own).
+        threading.Thread(target=self._warm_catalog, name="bpp-view-catalog", daemon=True).start()
+
+    def _warm_catalog(self) -> None:
+        try:
+            self.catalog.labels()
+        except Exception:  # the tabs list it again and report what is wrong
+            log.debug("listing the catalog failed", exc_info=True)
 
     def _connect(self, client: viser.ClientHandle) -> None:
         view = ClientView(self, client)
@@ -553,11 +570,13 @@ class ReviewApp:
         return track
 
     def refresh_all_options(self) -> None:
+        """Every tab's dropdown from one catalog listing (not one listing per tab)."""
         with self._lock:
             views = list(self.views.values())
+        labels = self.catalog.labels()
         for v in views:
             try:
-                v.refresh_options()
+                v.refresh_options(labels)
             except Exception:  # a tab that just closed
                 log.debug("refreshing a closed tab failed", exc_info=True)
 

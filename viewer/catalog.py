@@ -4,12 +4,20 @@ Only paths found by discovery under the folders given on the command line are ev
 opened. Clients name episodes by an opaque key that is looked up in a dict; a key is never
 turned into a path. Episodes and sidecars whose real path (symlinks resolved) leaves the
 given folders are skipped and never opened.
+
+One catalog serves every tab. It remembers each sidecar's review status with the file's
+stat signature (device, inode, size, mtime, ctime) taken before the read, so listing the
+episodes costs one `stat` per episode and re-reads only sidecars that changed on disk: an
+edit re-reads one file, not every file once per tab, and when that file holds exactly the
+bytes the edit saved (`note_saved`, checked by sha256) it is not even parsed again.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,13 +25,15 @@ from typing import Literal
 
 from data_schemas.errors import BppError, SidecarError
 from data_schemas.readers import discover_items
-from data_schemas.sidecar import Sidecar, load, sidecar_path
+from data_schemas.sidecar import Sidecar, load, loads, read_bytes, sidecar_path
 
 log = logging.getLogger(__name__)
 
 Status = Literal["unlabeled", "unreviewed", "edited", "accepted", "invalid"]
 #: A client-sent key longer than this is not even looked up.
 MAX_KEY_LEN = 4096
+#: (st_dev, st_ino, st_size, st_mtime_ns, st_ctime_ns) of a sidecar; None when there is none.
+Signature = tuple[int, int, int, int, int] | None
 
 
 class CatalogError(BppError):
@@ -54,6 +64,23 @@ class EntryState:
     error: str = ""
 
 
+def _signature(path: Path) -> Signature:
+    """What changes when a sidecar is written: an atomic replace gives a new inode, and
+    size and times change with the bytes. None when there is no file (or it cannot be
+    stat'ed, which reading would not get past either)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+def _state_of(sc: Sidecar | None) -> EntryState:
+    if sc is None:
+        return EntryState("unlabeled")
+    return EntryState(sc.review.status, len(sc.keyframes), sc.review.revision, sc.complete)
+
+
 def is_inside(path: Path, bases: Sequence[Path]) -> bool:
     """True when `path`, with every symlink resolved, lies in one of `bases` (resolved)."""
     try:
@@ -73,6 +100,13 @@ class Catalog:
         self.entries: list[Entry] = []
         self.skipped: list[str] = []
         self._by_key: dict[str, Entry] = {}
+        #: entry key -> (signature before the last read, the state that read found)
+        self._states: dict[str, tuple[Signature, EntryState]] = {}
+        #: entry key -> (sha256 of the bytes a session saved, the state they hold)
+        self._saved: dict[str, tuple[str, EntryState]] = {}
+        self._states_lock = threading.Lock()
+        #: one scan at a time: tabs listing at once wait for it and then share its reads
+        self._scan_lock = threading.RLock()
         for root in roots:
             self._add_root(root)
         if not self.entries:
@@ -134,23 +168,73 @@ class Catalog:
         return self.entries.index(entry)
 
     # -- sidecars
-    def read_sidecar(self, entry: Entry) -> Sidecar | None:
-        """The entry's sidecar, or None when there is none. Raises `SidecarError`."""
+    def _check_inside(self, entry: Entry) -> None:
         bases = [self.out_dir] if self.out_dir is not None else self.bases
-        if not entry.sidecar.exists():
-            return None
         if not is_inside(entry.sidecar, bases):
             raise SidecarError(f"{entry.sidecar}: resolves outside the given folders; not read")
-        return load(entry.sidecar)
+
+    def read_sidecar(self, entry: Entry) -> Sidecar | None:
+        """The entry's sidecar read from disk now, or None when there is none. Raises
+        `SidecarError`. What it finds also becomes the entry's remembered state."""
+        sig = _signature(entry.sidecar)  # before the read: a later write changes it
+        try:
+            sc = None
+            if entry.sidecar.exists():
+                self._check_inside(entry)
+                sc = load(entry.sidecar)
+        except SidecarError as e:
+            self._remember(entry, sig, EntryState("invalid", error=str(e)))
+            raise
+        self._remember(entry, sig, _state_of(sc))
+        return sc
+
+    def _remember(self, entry: Entry, sig: Signature, state: EntryState) -> None:
+        with self._states_lock:
+            self._states[entry.key] = (sig, state)
+
+    def note_saved(self, entry: Entry, saved: Sidecar) -> None:
+        """A session wrote `saved` (with its `content_sha256`) to the entry's sidecar: the
+        next `state` reads the file again (whatever its stat signature says) but takes the
+        state from `saved` when the file still holds exactly those bytes."""
+        with self._states_lock:
+            self._states.pop(entry.key, None)
+            if saved.content_sha256:
+                self._saved[entry.key] = (saved.content_sha256, _state_of(saved))
+
+    def _read_state(self, entry: Entry) -> EntryState:
+        sig = _signature(entry.sidecar)  # before the read, as in `read_sidecar`
+        try:
+            if not entry.sidecar.exists():
+                state = EntryState("unlabeled")
+            else:
+                self._check_inside(entry)
+                raw = read_bytes(entry.sidecar)
+                with self._states_lock:
+                    saved = self._saved.get(entry.key)
+                if saved is not None and saved[0] == hashlib.sha256(raw).hexdigest():
+                    state = saved[1]
+                else:
+                    state = _state_of(loads(raw, str(entry.sidecar)))
+        except SidecarError as e:
+            state = EntryState("invalid", error=str(e))
+        self._remember(entry, sig, state)
+        return state
 
     def state(self, entry: Entry) -> EntryState:
-        try:
-            sc = self.read_sidecar(entry)
-        except SidecarError as e:
-            return EntryState("invalid", error=str(e))
-        if sc is None:
-            return EntryState("unlabeled")
-        return EntryState(sc.review.status, len(sc.keyframes), sc.review.revision, sc.complete)
+        """The entry's review state: remembered while the sidecar's stat signature is
+        unchanged, read again when it changed."""
+        with self._scan_lock:
+            sig = _signature(entry.sidecar)
+            with self._states_lock:
+                known = self._states.get(entry.key)
+            if known is not None and known[0] == sig:
+                return known[1]
+            return self._read_state(entry)
+
+    def labels(self) -> list[str]:
+        """Dropdown text of every entry, in catalog order (see `label`)."""
+        with self._scan_lock:
+            return [self.label(e) for e in self.entries]
 
     def label(self, entry: Entry, state: EntryState | None = None) -> str:
         """Dropdown text: `key · status · N kf`."""
@@ -163,10 +247,11 @@ class Catalog:
         """The first labeled, unreviewed entry after `after` in catalog order (wrapping)."""
         start = 0 if after is None else self.index_of(after) + 1
         n = len(self.entries)
-        for i in range(n):
-            entry = self.entries[(start + i) % n]
-            if entry is after:
-                continue
-            if self.state(entry).status == "unreviewed":
-                return entry
+        with self._scan_lock:
+            for i in range(n):
+                entry = self.entries[(start + i) % n]
+                if entry is after:
+                    continue
+                if self.state(entry).status == "unreviewed":
+                    return entry
         return None

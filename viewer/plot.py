@@ -23,6 +23,9 @@ def _x(t_ns: int, start_ns: int, end_ns: int, left: float, width: float) -> floa
     return left + width * min(1.0, max(0.0, (t_ns - start_ns) / span))
 
 
+LEFT, RIGHT, TOP, BOTTOM = 46.0, 8.0, 8.0, 22.0
+
+
 def answers_svg(
     queries: Sequence[Query],
     keyframes: Sequence[Keyframe],
@@ -37,8 +40,37 @@ def answers_svg(
     `queries`, `keyframes`: from the sidecar; times ns on the episode clock. The answer line
     steps between levels yes (top), unknown (middle), no (bottom); vlm keyframes are solid
     orange lines, human ones dashed blue; `cursor_ns` (the slider) is a thin black line.
+    The same as `answers_base(...) + cursor_svg(...)`: a caller that redraws only the
+    cursor (every slider move) keeps the base.
     """
-    left, right, top, bottom = 46.0, 8.0, 8.0, 22.0
+    base = answers_base(queries, keyframes, start_ns, end_ns, width, height)
+    return base + cursor_svg(cursor_ns, start_ns, end_ns, width, height)
+
+
+def cursor_svg(
+    cursor_ns: int | None, start_ns: int, end_ns: int, width: int = 420, height: int = 120
+) -> str:
+    """The end of the plot's markup: the slider's line at `cursor_ns` (none for None)."""
+    if cursor_ns is None:
+        return "</svg>"
+    pw, ph = width - LEFT - RIGHT, height - TOP - BOTTOM
+    x = _x(cursor_ns, start_ns, end_ns, LEFT, pw)
+    return (
+        f'<line x1="{x:.1f}" y1="{TOP - 4}" x2="{x:.1f}" y2="{TOP + ph + 4}" '
+        'stroke="#212529" stroke-width="1"/></svg>'
+    )
+
+
+def answers_base(
+    queries: Sequence[Query],
+    keyframes: Sequence[Keyframe],
+    start_ns: int,
+    end_ns: int,
+    width: int = 420,
+    height: int = 120,
+) -> str:
+    """The plot's markup up to the cursor (open: `cursor_svg` closes it)."""
+    left, right, top, bottom = LEFT, RIGHT, TOP, BOTTOM
     pw, ph = width - left - right, height - top - bottom
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
@@ -87,13 +119,6 @@ def answers_svg(
             f'stroke="{KEYFRAME_COLOR[k.source]}" stroke-width="2"{dash}>'
             f"<title>keyframe ({k.source}) step {k.step}</title></line>"
         )
-    if cursor_ns is not None:
-        x = _x(cursor_ns, start_ns, end_ns, left, pw)
-        parts.append(
-            f'<line x1="{x:.1f}" y1="{top - 4}" x2="{x:.1f}" y2="{top + ph + 4}" '
-            'stroke="#212529" stroke-width="1"/>'
-        )
-    parts.append("</svg>")
     return "".join(parts)
 
 

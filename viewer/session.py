@@ -1,9 +1,10 @@
 """Per-client review state: the episode shown, the slider time and the loaded sidecar.
 
-A `Session` knows nothing about the GUI. Each browser tab has its own. Saves are
-compare-and-swap on the revision the session loaded: when another tab or a labeler run
-wrote the sidecar meanwhile, nothing is overwritten, the session reloads what is on disk
-and reports a conflict.
+A `Session` knows nothing about the GUI. Each browser tab has its own; they share one
+`Catalog` and one `EpisodePool`. Saves are compare-and-swap on the sidecar the session
+loaded (the very bytes it read, `data_schemas.sidecar.save`): when another tab or a labeler
+run wrote the sidecar meanwhile, or it was deleted and labeled again, nothing is
+overwritten, the session reloads what is on disk and says in words what changed.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Literal
 
 from data_schemas.errors import BppError, SidecarConflict, SidecarError
 from data_schemas.hashing import episode_sha256
-from data_schemas.sidecar import Query, Sidecar, save
+from data_schemas.sidecar import Query, Sidecar, describe_change, save
 from viewer import edits
 from viewer.catalog import Catalog, Entry, is_inside
 from viewer.frames import CameraFrame, EpisodePool, FrameSource
@@ -169,13 +170,13 @@ class Session:
             sc, src, t = self.sidecar, self.source, self.t_ns
         if sc is None or src is None or not sc.queries:
             return None
-        times = [q.t_ns for q in sc.queries]
-        j = bisect.bisect_left(times, t)
-        cands = [i for i in (j - 1, j) if 0 <= i < len(times)]
-        i = min(cands, key=lambda k: (abs(times[k] - t), k))
-        prev_t = times[i - 1] if i > 0 and sc.detector.use_previous else None
+        qs = sc.queries
+        j = bisect.bisect_left(qs, t, key=lambda q: q.t_ns)  # no list of an hour of times
+        cands = [i for i in (j - 1, j) if 0 <= i < len(qs)]
+        i = min(cands, key=lambda k: (abs(qs[k].t_ns - t), k))
+        prev_t = qs[i - 1].t_ns if i > 0 and sc.detector.use_previous else None
         cams = [c for c in sc.detector.cameras if c in src.episode.topics]
-        cur = src.frames_at(times[i], cams)
+        cur = src.frames_at(qs[i].t_ns, cams)
         prev = src.frames_at(prev_t, cams) if prev_t is not None else [None] * len(cams)
         return QueryView(
             i, sc.queries[i], prev_t, [(c, p, f) for c, p, f in zip(cams, prev, cur, strict=True)]
@@ -215,17 +216,21 @@ class Session:
             return Outcome(
                 "refused", f"{entry.sidecar}: resolves outside the given folders; not written"
             )
+        loaded = self.sidecar
         try:
-            saved = save(entry.sidecar, new, expected_revision=self.loaded_revision)
-        except SidecarConflict as e:
+            saved = save(entry.sidecar, new, loaded)
+        except SidecarConflict:
             self.reload()
+            was = None if loaded is None else (loaded.generation, loaded.review.revision)
+            exists = self.sidecar is not None or bool(self.sidecar_error)
+            reason = describe_change(was, self.sidecar, exists, since="this tab loaded it")
             return Outcome(
                 "conflict",
-                f"{entry.key}: the sidecar changed on disk (revision "
-                f"{e.current_revision}); nothing was overwritten. Showing the new "
-                "state: redo your edit if it is still needed.",
+                f"{entry.key}: {reason}; nothing was overwritten. Showing what is on disk "
+                "now: redo your edit if it is still needed.",
             )
         except (BppError, OSError) as e:
             return Outcome("error", f"{entry.sidecar}: could not save ({e})")
+        self.catalog.note_saved(entry, saved)
         self.sidecar, self.loaded_revision = saved, saved.review.revision
         return Outcome("saved", f"saved {entry.key} (revision {saved.review.revision})")

@@ -64,17 +64,28 @@ def write_episode(
     cam_hz: float = 10.0,
     cameras: tuple[str, ...] = CAMERAS,
     size: tuple[int, int] = (160, 120),
+    action_hz: float = 50.0,
+    distinct_frames: int | None = None,
 ) -> Path:
-    """An MCAP episode starting at t=1 s: cameras at `cam_hz`, /action at 50 Hz."""
+    """An MCAP episode starting at t=1 s: cameras at `cam_hz`, /action at `action_hz`.
+
+    With `distinct_frames`, each camera cycles through that many drawn frames (a long
+    episode is then quick to write)."""
     start = SEC
+    drawn: dict[tuple[int, int], bytes] = {}
     with McapEpisodeWriter(path) as w:
         n = int(seconds * cam_hz)
         for i in range(n + 1):
             t = start + round(i * SEC / cam_hz)
+            j = i if distinct_frames is None else i % distinct_frames
             for c, topic in enumerate(cameras):
-                w.write(topic, COMPRESSED_IMAGE, t, compressed_image(t, frame_jpeg(c, i, size)))
-        for i in range(int(seconds * 50) + 1):
-            t = start + i * SEC // 50
+                if (c, j) not in drawn:
+                    drawn[(c, j)] = frame_jpeg(c, j, size)
+                w.write(topic, COMPRESSED_IMAGE, t, compressed_image(t, drawn[(c, j)]))
+                if distinct_frames is None:
+                    drawn.clear()
+        for i in range(int(seconds * action_hz) + 1):
+            t = start + round(i * SEC / action_hz)
             w.write("/action", JOINT_STATE, t, joint_state(t, ["j0"], [i / 100.0]))
         w.write_metadata("bpp.episode", {"task": TASK, "sim": "true"})
     return path
@@ -128,5 +139,5 @@ def write_labeled(
     start, end = SEC, SEC + int(seconds * SEC)
     sc_path = sidecar_path(ep, TASK)
     sc = make_sidecar(start, end, answers, sha256=episode_sha256(ep))
-    save(sc_path, sc, expected_revision=None)
+    save(sc_path, sc, None)
     return ep, sc_path

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 from collections.abc import Iterator
@@ -14,7 +15,7 @@ from hypothesis import strategies as st
 
 from data_schemas.sidecar import load, save, sidecar_path
 from tests.support.review_episodes import TASK, make_sidecar, write_episode, write_labeled
-from viewer.catalog import Catalog, CatalogError
+from viewer.catalog import Catalog, CatalogError, EntryState
 from viewer.edits import accept
 from viewer.frames import EpisodePool
 from viewer.session import Session
@@ -65,6 +66,20 @@ def test_next_unreviewed_skips_reviewed_and_unlabeled_and_wraps(episodes: Path):
     save(b.sidecar, accept(sc, datetime.now(UTC)), sc.review.revision)
     assert cat.state(b).status == "accepted"
     assert cat.next_unreviewed(a) is None
+
+
+def test_listed_status_follows_the_file_not_what_a_session_saved(episodes: Path):
+    cat = Catalog([episodes], TASK)
+    a = cat.entries[0]
+    sc = load(a.sidecar)
+    saved = save(a.sidecar, accept(sc, datetime.now(UTC)), sc)
+    cat.note_saved(a, saved)
+    assert cat.state(a).status == "accepted"
+    # another writer replaces it with other bytes: the listing shows those
+    theirs = save(a.sidecar, dataclasses.replace(saved, keyframes=()), saved)
+    assert cat.state(a) == EntryState("accepted", 0, theirs.review.revision, True)
+    a.sidecar.unlink()
+    assert cat.state(a).status == "unlabeled"
 
 
 def test_invalid_sidecar_is_listed_as_invalid(episodes: Path):
