@@ -9,9 +9,10 @@
 `bpp-sim record`. At each decision point of an evaluation episode (the step each press is
 released, when the next button must be chosen) and every 0.5 s, the press count is predicted
 from elapsed time and the task vector alone: the vote of the training demos with the same task
-vector at the same elapsed time (`sim.timing.clock_predict`). Rows: steady alone (today's
-demos), the training mix, and the training mix scored on the held-out style. Lower is better:
-the goal is at most 0.40 of episodes with every decision right on the training mix.
+vector at the same elapsed time (`sim.timing.clock_predict`). Rows: the original script alone
+(the demos before styles), the training mix, and the training mix scored on the held-out
+style. Lower is better: the goal is at most 0.40 of episodes with every decision right on the
+training mix.
 
 (b) Per style: expert success, episode length, the shortest press (button down) and gap
 between presses, and window coverage: the fraction of presses a 1 s-stride sampler sees at
@@ -153,7 +154,7 @@ def main() -> None:
     print(head + "\n" + "-" * len(head))
     mix = tuple(args.mix)
     rows = [
-        ("steady", ("steady",), ("steady",)),
+        ("original", ("original",), ("original",)),
         (",".join(mix), mix, mix),
         (",".join(mix), mix, HELD_OUT),
     ]
@@ -166,9 +167,9 @@ def main() -> None:
             f"{label:42s} {sc.decisions:9d} {sc.decision_rate:6.2f} "
             f"{sc.all_right_rate:9.2f} {sc.sample_rate:10.2f} {sc.skipped:7d}"
         )
-    steady, mixed = scores["steady", ("steady",)], scores[",".join(mix), mix]
+    steady, mixed = scores["original", ("original",)], scores[",".join(mix), mix]
     print(
-        f"all-decisions-right ratio mix / steady: "
+        f"all-decisions-right ratio mix / original: "
         f"{mixed.all_right_rate / max(steady.all_right_rate, 1e-9):.2f} "
         f"(goal: mix <= 0.40; {'met' if mixed.all_right_rate <= 0.40 else 'NOT met'})"
     )

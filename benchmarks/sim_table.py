@@ -33,7 +33,8 @@ Budgets (demos, model, steps, evaluation episodes):
         expert with privileged state; seeds pooled; the pre-registered rule's verdict.
         Written to docs/sim_table_shift.{md,json,png}.
 
-cpu and full record the original `steady` operator (their tables were measured on it);
+cpu and full record the `original` operator, the script before styles (their tables were
+measured on it);
 defaults and shift record what bpp-sim records by default (the training mix of styles).
 
 Work files go under --work/BUDGET (default runs/sim_table). A run is reused only when it was
@@ -83,7 +84,7 @@ class Budget:
     eval_flags: tuple[str, ...] = ()
     gate: bool = True
     #: `bpp-sim record --styles`; None: bpp-sim's default (the training mix).
-    styles: str | None = "steady"
+    styles: str | None = "original"
     #: `bpp-eval --shift` values each run is evaluated on.
     shifts: tuple[str, ...] = ("none",)
     #: Runs when --runs is not given; None: every run but the optional ones.

@@ -7,7 +7,7 @@ bpp-sim record TASK OUT_DIR -n N [--seed S] [--image-size PX] [--styles a,b,c]
 Episodes go to `OUT_DIR/<task>_<seed:04d>.mcap` for seeds S, S+1, ...; a failed demo is
 discarded and the next seed is used. The expert's operator style goes round-robin over
 `--styles` by seed (seed S + i gets style i mod len; default: the training mix
-steady,quick,deliberate; `--styles steady` records the original script's demos) and is in
+steady,quick,deliberate; `--styles original` records the script from before styles) and is in
 each episode's `bpp.episode` metadata. Exit status: 0 all N recorded, 1 error or too many
 failures, 2 usage error.
 """

@@ -4,7 +4,11 @@ One script with jitter makes every demo look alike, so a policy can read elapsed
 clock. A style is one operator's habits, declared once here as a frozen `StyleSpec` and read
 by every task's expert (`TaskEpisode.expert(data, rng, style)`):
 
-- `steady`: the original script; its demos are unchanged bit for bit.
+- `original`: the script before styles existed, bit for bit (`--styles original`); not in
+  the default mix, because some of its presses last 0.88 s and a 1 s-stride history window
+  can miss them.
+- `steady`: the original script with each press held at least 1 s (its hold range moved up
+  by 0.2 s; every other draw, in order, is the original's).
 - `quick`, `deliberate`: the other operators of the training mix (`TRAINING_MIX`, what
   `bpp-sim record` uses by default).
 - `searcher` (`HELD_OUT`): for shifted evaluation only, never in the default mix.
@@ -86,9 +90,9 @@ class StyleSpec:
     reach_abort_p: float = 0.0
 
 
-STEADY = StyleSpec(
-    name="steady",
-    summary="the original script: even pace, hesitates now and then",
+ORIGINAL = StyleSpec(
+    name="original",
+    summary="the script before styles, bit for bit (presses 0.88-1.2 s)",
     start_s=(0.3, 0.6),
     speed=(0.25, 0.45),
     segment=(0.8, 1.2),
@@ -102,6 +106,13 @@ STEADY = StyleSpec(
     release_speed=(0.12, 0.2),
     hold_s=(0.8, 1.1),
     dwell_s=(0.55, 0.8),
+)
+#: The original script with presses held >= 1 s, so a 1 s-stride window sees every one.
+STEADY = replace(
+    ORIGINAL,
+    name="steady",
+    summary="the original script, presses held >= 1 s: even pace, hesitates now and then",
+    hold_s=(1.0, 1.3),
 )
 QUICK = replace(
     STEADY,
@@ -165,16 +176,19 @@ SEARCHER = replace(
     reach_abort_p=0.4,
 )
 
-STYLES: dict[str, StyleSpec] = {s.name: s for s in (STEADY, QUICK, DELIBERATE, SEARCHER)}
+STYLES: dict[str, StyleSpec] = {s.name: s for s in (STEADY, QUICK, DELIBERATE, SEARCHER, ORIGINAL)}
 #: The operators of a default recording (`bpp-sim record` without `--styles`).
 TRAINING_MIX: tuple[str, ...] = ("steady", "quick", "deliberate")
 #: Styles kept for shifted evaluation; never in `TRAINING_MIX`.
 HELD_OUT: tuple[str, ...] = ("searcher",)
+#: Styles that only reproduce old recordings (not a training operator, not a shift).
+LEGACY: tuple[str, ...] = ("original",)
 
 
 def known_styles() -> str:
-    """`"steady, quick, deliberate, searcher (held out)"`, for messages and listings."""
-    return ", ".join(f"{n} (held out)" if n in HELD_OUT else n for n in STYLES)
+    """`"steady, quick, deliberate, searcher (held out), original (legacy)"`, for messages."""
+    tags = {**{n: " (held out)" for n in HELD_OUT}, **{n: " (legacy)" for n in LEGACY}}
+    return ", ".join(n + tags.get(n, "") for n in STYLES)
 
 
 def get_style(name: str) -> StyleSpec:

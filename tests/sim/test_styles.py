@@ -33,7 +33,8 @@ from sim.timing import press_intervals, sampled_onsets
 from tests.sim.helpers import QUERY_HZ, run_expert
 
 #: sha256 (first 16 hex digits) of the float64 actions of the original, pre-style expert,
-#: taken from the unmodified code: `steady` must reproduce them bit for bit.
+#: taken from the unmodified code: `original` must reproduce them bit for bit (and `steady`,
+#: which differs only in its press holds, does on the tasks without buttons).
 ORIGINAL = {
     ("variable_password", 0): "45ab9a8bfef913d9",
     ("variable_password", 1): "63cbda207d549719",
@@ -42,7 +43,7 @@ ORIGINAL = {
     ("ingredient_insertion", 0): "880e9e87d69a4a9b",
 }
 PASSWORD_TASKS = ("variable_password", "fixed_password")
-#: Every style but steady (kept as it was) holds each press at least this long, s.
+#: Every style but original (kept as it was) holds each press at least this long, s.
 MIN_HOLD_S = 1.0
 STEP_S = 0.02
 
@@ -65,23 +66,40 @@ def down_signal(task: str, seed: int, style: str) -> tuple[np.ndarray, bool]:
         for t, s in sorted(ORIGINAL)
     ],
 )
-def test_steady_reproduces_the_original_experts_actions_bit_for_bit(task: str, seed: int) -> None:
-    run = run_expert(task, seed, style="steady", render=False)
+def test_original_reproduces_the_original_experts_actions_bit_for_bit(task: str, seed: int) -> None:
+    run = run_expert(task, seed, style="original", render=False)
     assert run.success
     assert digest(run.actions) == ORIGINAL[task, seed]
+    if "password" not in task:
+        steady = run_expert(task, seed, style="steady", render=False)
+        assert digest(steady.actions) == ORIGINAL[task, seed]
+
+
+def test_steady_differs_from_the_original_only_in_longer_holds() -> None:
+    down_o, _ = down_signal("variable_password", 0, "original")
+    down_s, ok = down_signal("variable_password", 0, "steady")
+    assert ok
+    orig, steady = press_intervals(down_o), press_intervals(down_s)
+    assert len(orig) == len(steady)
+    assert min(b - a for a, b in orig) * STEP_S < MIN_HOLD_S  # why steady exists
+    assert all((sb - sa) >= (ob - oa) for (oa, ob), (sa, sb) in zip(orig, steady, strict=True))
 
 
 def test_the_default_style_is_steady() -> None:
     run = run_expert("variable_password", 0, render=False)
-    assert digest(run.actions) == ORIGINAL["variable_password", 0]
+    assert digest(run.actions) == digest(
+        run_expert("variable_password", 0, style="steady", render=False).actions
+    )
 
 
-def test_recording_with_steady_writes_the_original_actions_and_the_style(tmp_path: Path) -> None:
-    res = record_episode("variable_password", 1, tmp_path, image_size=16, style="steady")
-    assert res.path is not None and res.style == "steady"
+def test_recording_with_original_writes_the_original_actions_and_the_style(
+    tmp_path: Path,
+) -> None:
+    res = record_episode("variable_password", 1, tmp_path, image_size=16, style="original")
+    assert res.path is not None and res.style == "original"
     with open_episode(res.path) as ep:
         actions = [np.asarray(m.position, np.float64) for _, m in ep.reader.iter_topic("/action")]
-        assert ep.metadata("bpp.episode")["style"] == "steady"
+        assert ep.metadata("bpp.episode")["style"] == "original"
     assert digest(actions) == ORIGINAL["variable_password", 1]
 
 
@@ -143,7 +161,7 @@ def test_env_expert_refuses_an_unknown_style() -> None:
 @pytest.mark.parametrize("task", PASSWORD_TASKS)
 def test_every_style_enters_the_password_in_time_seen_once_per_press(task: str, style: str) -> None:
     """Success within the horizon; each press one rising edge at the 2 Hz query rate for
-    every sampling phase; presses held >= 1 s except steady's (0.8-1.1 s by design)."""
+    every sampling phase; presses held >= 1 s except original's (0.88 s and up, as it was)."""
     n = len(sim.TASKS[task].make(np.random.default_rng(0)).target)  # type: ignore[attr-defined]
     stride = round(1 / (QUERY_HZ[task] * STEP_S))
     holds = []
@@ -154,14 +172,14 @@ def test_every_style_enters_the_password_in_time_seen_once_per_press(task: str, 
         assert len(presses) == n
         assert all(sampled_onsets(down, stride, p) == n for p in range(stride))
         holds += [(off - on) * STEP_S for on, off in presses]
-    if style == "steady":
+    if style == "original":
         assert min(holds) >= 0.8
     else:
         assert min(holds) >= MIN_HOLD_S, f"{style}: shortest press {min(holds):.2f} s"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("style", sorted(set(STYLES) - {"steady"}))
+@pytest.mark.parametrize("style", sorted(set(STYLES) - {"steady", "original"}))
 @pytest.mark.parametrize("task", ["drawer_search", "ingredient_insertion"])
 def test_every_style_solves_the_manipulation_tasks_seen_once_per_event(
     task: str, style: str
