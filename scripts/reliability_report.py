@@ -96,6 +96,42 @@ ROWS = {
         "one line with the fix, before anything is sent; names printed escaped; nothing "
         "paid twice; a dead server stops soon and names the cause",
     ),
+    24: (
+        "a save over a sidecar deleted and labeled again",
+        "a viewer tab or a labeling run that loaded the old file gets a conflict in words; "
+        "the new labels stay on disk",
+    ),
+    25: (
+        "forced relabels of reviews",
+        "every replaced review keeps its own backup; no backup name is ever used twice",
+    ),
+    26: (
+        "many long episodes, several tabs",
+        "sidecar reads per edit do not grow with episodes x tabs",
+    ),
+    27: (
+        "bpp-train into a folder that holds a run",
+        "refused without --resume, one line; checkpoints, metrics and config untouched",
+    ),
+    28: (
+        "two bpp-train on one run folder",
+        "a second trainer (new or --resume) is refused at once (a lock), one line; the first "
+        "trains on",
+    ),
+    29: (
+        "the trainer's lesser cases",
+        "SIGTERM/SIGINT checkpoint and exit 143/130; full disk, a resume below the "
+        "checkpoint's step and skipped episodes each get one true line",
+    ),
+    30: (
+        "damaged or mismatched distilled detectors (--vlm detector)",
+        "refused before any query, one line naming the file, the field and the fix",
+    ),
+    31: ("a FIFO in a detector folder", "refused at once, never waited on"),
+    32: (
+        "bpp-eval and MCAP export user errors",
+        "one line before any rollout or write; nothing half-written left behind",
+    ),
 }
 
 
