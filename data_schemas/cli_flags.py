@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import ast
 import inspect
+import sys
 import textwrap
 import types
 from collections.abc import Iterable
@@ -84,3 +85,30 @@ def field_docs(cls: type) -> dict[str, str]:
                 i -= 1
             docs[node.target.id] = " ".join(doc)
     return docs
+
+
+def package_version() -> str:
+    """The installed bpp distribution's version (its package metadata)."""
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("bpp")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed: pip install -e .)"
+
+
+class _Version(argparse.Action):
+    """`--version`: prints `PROG VERSION` and exits; the metadata is read only when asked."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kw: Any) -> None:
+        kw.setdefault("help", "print the version and exit")
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_args: Any, **_kw: Any) -> None:
+        print(f"{parser.prog} {package_version()}", file=sys.stdout)
+        parser.exit()
+
+
+def add_version(p: argparse.ArgumentParser) -> None:
+    """Give `p` a `--version` flag (every command has one)."""
+    p.add_argument("--version", action=_Version)

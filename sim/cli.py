@@ -20,7 +20,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
+from data_schemas.progress import Progress
 from data_schemas.tasks import BUILTIN_TASKS
 from sim.styles import (
     HELD_OUT,
@@ -37,18 +39,40 @@ MAX_ATTEMPTS_PER_EPISODE = 3
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bpp-sim", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("list", help="list the sim tasks")
-    r = sub.add_parser("record", help="record scripted expert demos as MCAP episodes")
-    r.add_argument("task", metavar="TASK")
-    r.add_argument("out_dir", metavar="OUT_DIR", type=Path)
+    sim_tasks = ", ".join(sorted(n for n, t in BUILTIN_TASKS.items() if t.sim))
+    p = argparse.ArgumentParser(
+        prog="bpp-sim",
+        description="List the sim tasks and record scripted expert demos as MCAP episodes "
+        f"(tasks: {sim_tasks}).",
+    )
+    add_version(p)
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="{list,record}")
+    sub.add_parser("list", help="list the sim tasks and operator styles with a line each")
+    r = sub.add_parser(
+        "record",
+        help="record scripted expert demos as MCAP episodes",
+        description="Record N successful scripted expert demos of TASK as MCAP episodes, "
+        "OUT_DIR/<task>_<seed:04d>.mcap (a failed demo is discarded and the next seed used).",
+    )
+    r.add_argument(
+        "task", metavar="TASK", help=f"sim task: {sim_tasks} (`bpp-sim list` says what each is)"
+    )
+    r.add_argument("out_dir", metavar="OUT_DIR", type=Path, help="folder for the episodes")
     r.add_argument("-n", type=int, default=1, help="number of successful episodes (default 1)")
-    r.add_argument("--seed", type=int, default=0, help="first episode seed (default 0)")
-    r.add_argument("--image-size", type=int, default=128, help="square image side, px")
+    r.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="first episode seed (default 0)"
+    )
+    r.add_argument(
+        "--image-size",
+        type=int,
+        default=128,
+        metavar="PX",
+        help="square camera image side, px, 16-512 (default 128)",
+    )
     r.add_argument(
         "--styles",
         default=",".join(TRAINING_MIX),
+        metavar="A,B,...",
         help="operator styles, round-robin over the episodes (default: the training mix "
         f"{','.join(TRAINING_MIX)}; known: {known_styles()})",
     )
@@ -90,6 +114,9 @@ def _record(args: argparse.Namespace) -> int:
     env = make_env(args.task, seed=args.seed, image_size=args.image_size)
     t0 = time.perf_counter()
     done, failed, seed = 0, [], args.seed
+    # One flushed line per episode, on a terminal too (each takes seconds): the log of a
+    # long recording shows where it is and how long is left.
+    progress = Progress("bpp-sim", args.n, "episode", bar=False)
     try:
         while done < args.n and seed - args.seed < args.n * MAX_ATTEMPTS_PER_EPISODE:
             style = style_for_seed(styles, seed - args.seed)
@@ -97,10 +124,12 @@ def _record(args: argparse.Namespace) -> int:
             verdict = f"style={style} success={str(res.success).lower()} score={res.score:.2f}"
             if res.path is None:
                 failed.append(seed)
-                print(f"seed {seed}: expert failed ({verdict}, {res.duration_s:.1f} s), discarded")
+                progress.report(
+                    f"seed {seed}: expert failed ({verdict}, {res.duration_s:.1f} s), discarded"
+                )
             else:
                 done += 1
-                print(f"{res.path}  {res.duration_s:.1f} s  {verdict}")
+                progress.update(1, f"{res.path}  {res.duration_s:.1f} s  {verdict}")
             seed += 1
     finally:
         env.close()

@@ -1,6 +1,7 @@
 """Headless offscreen rendering of a model's named cameras.
 
-The OpenGL backend is chosen before mujoco is first imported: `MUJOCO_GL` when the user set
+The OpenGL backend is chosen before mujoco is first imported (`sim.gl`, run by `import
+sim`): `MUJOCO_GL` when the user set
 it, else EGL (Mesa's software EGL on CPU machines, the NVIDIA driver on GPU ones) when libEGL
 is present, else OSMesa. Without a usable library, mujoco is loaded with OpenGL disabled
 (`MUJOCO_GL=disable`), so `import sim`, the task registry and stepping physics still work;
@@ -9,51 +10,20 @@ only rendering raises `RenderError`, which says which Debian packages to install
 
 from __future__ import annotations
 
-import ctypes.util
-import os
 import weakref
 
-from data_schemas.errors import BppError
+import mujoco  # after sim/__init__ chose the GL backend (sim.gl), as it must be
+import numpy as np
 
-INSTALL_HINT = (
-    "install EGL (apt-get install libegl1 libgl1-mesa-dri libegl-mesa0) or OSMesa "
-    "(apt-get install libosmesa6 and set MUJOCO_GL=osmesa)"
-)
-#: The shared library each headless backend loads.
-_LIBRARY = {"egl": "EGL", "osmesa": "OSMesa"}
+from data_schemas.errors import BppError
+from sim.gl import BACKEND, INSTALL_HINT, choose_backend
+from sim.gl import UNAVAILABLE as _UNAVAILABLE
+
+__all__ = ["BACKEND", "INSTALL_HINT", "CameraRenderer", "RenderError", "choose_backend"]
 
 
 class RenderError(BppError):
     """No OpenGL backend could render offscreen."""
-
-
-def choose_backend() -> tuple[str, str | None]:
-    """Set `MUJOCO_GL` (and `PYOPENGL_PLATFORM`); returns (backend, why it cannot render).
-
-    Never raises: when no backend can work, `MUJOCO_GL` becomes `disable` (mujoco then loads
-    without touching OpenGL) and the reason is returned for `CameraRenderer` to report.
-    """
-    backend = os.environ.get("MUJOCO_GL", "").strip().lower()
-    problem: str | None = None
-    if not backend:
-        backend = next((b for b, lib in _LIBRARY.items() if ctypes.util.find_library(lib)), "")
-        if not backend:
-            problem = "no OpenGL library for headless rendering found"
-    elif backend in _LIBRARY and not ctypes.util.find_library(_LIBRARY[backend]):
-        problem = f"MUJOCO_GL={backend} but lib{_LIBRARY[backend]} is not installed"
-    if problem is not None:
-        os.environ["MUJOCO_GL"] = "disable"
-        return "disable", problem
-    os.environ["MUJOCO_GL"] = backend
-    if backend in _LIBRARY:
-        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
-    return backend, None
-
-
-BACKEND, _UNAVAILABLE = choose_backend()
-
-import mujoco  # noqa: E402 - the backend must be chosen before mujoco loads its GL context
-import numpy as np  # noqa: E402
 
 
 class CameraRenderer:

@@ -23,6 +23,7 @@ import numpy as np
 
 from data_schemas.errors import BppError
 from data_schemas.files import atomic_write
+from data_schemas.progress import Progress
 from data_schemas.tasks import Task, get_task
 from trainer.detector import DetectorSettings, make_detector
 from trainer.provenance import code_version
@@ -240,6 +241,7 @@ def _rollouts(
     to `run_dir`)."""
     results: list[EpisodeResult] = []
     media: list[str] = []
+    progress = Progress("bpp-eval", settings.episodes, "episode", every=1)
     for i in range(settings.episodes):
         keep = i < settings.videos
         cfg = RolloutConfig(
@@ -261,4 +263,11 @@ def _rollouts(
             res.frames.clear()
             res.keyframe_images.clear()
         results.append(res)
+        wins = sum(r.success for r in results)
+        progress.update(
+            1,
+            f"seed {res.seed} {'success' if res.success else 'failure'} score {res.score:.2f}"
+            f" (so far {wins}/{len(results)} succeeded)",
+        )
+    progress.close()
     return results, media

@@ -15,21 +15,40 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
-from data_schemas.tasks import get_task
+from data_schemas.tasks import BUILTIN_TASKS, get_task
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bpp-view", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="bpp-view",
+        description="Review and correct keyframes in the browser: prints the URL and serves "
+        "until interrupted (Ctrl+C).",
+    )
+    add_version(p)
     p.add_argument(
         "paths",
         nargs="+",
         type=Path,
         metavar="PATH",
-        help="episodes (*.mcap, *.bag, ROS 2 bag folders) or folders holding them",
+        help="episodes, or folders searched for them: MCAP (*.mcap), ROS 1 bags (*.bag), ROS 2 "
+        "bag folders (with metadata.yaml), ALOHA HDF5 (*.hdf5) and LeRobot dataset folders "
+        "(HDF5 and LeRobot need pip install 'bpp[formats]')",
     )
-    p.add_argument("--task", required=True, help="task whose keyframes to review")
-    p.add_argument("--task-file", type=Path, default=None, help="TOML file of a custom task")
+    p.add_argument(
+        "--task",
+        required=True,
+        help=f"task whose keyframes to review: {', '.join(sorted(BUILTIN_TASKS))}, or the name "
+        "in --task-file",
+    )
+    p.add_argument(
+        "--task-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="TOML file of a custom task (default: none; --task is a built-in task)",
+    )
     p.add_argument(
         "--host",
         default="127.0.0.1",
@@ -47,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--port",
         type=int,
+        metavar="N",
         default=8080,
         help="port (default 8080; the next free one is used when taken)",
     )
@@ -54,14 +74,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--urdf",
         type=Path,
         default=None,
+        metavar="FILE",
         help="URDF of the robot: shown in the 3D view, posed from the episode's joint states "
-        "(box, cylinder and sphere visuals; meshes show as frames)",
+        "(box, cylinder and sphere visuals; meshes show as frames; default: no robot shown)",
     )
     p.add_argument(
         "--out",
         type=Path,
         default=None,
-        help="folder the sidecars were written to by `bpp-label --out`",
+        metavar="DIR",
+        help="folder the sidecars were written to by `bpp-label --out` (default: beside "
+        "the episodes)",
     )
     return p
 
