@@ -22,6 +22,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import sys
 import time
 from collections.abc import Generator
@@ -34,9 +35,9 @@ import numpy as np
 import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
-from tqdm import tqdm
 
 from data_schemas.errors import BppError
+from data_schemas.progress import Progress
 from data_schemas.readers import discover_items, open_episode
 from data_schemas.tasks import Task
 from trainer import ddp
@@ -198,6 +199,11 @@ def load_episodes(
         )
     eps: list[EpisodeArrays] = []
     errors: list[str] = []
+    # The first run over a dataset decodes every frame into the cache: minutes, so a log
+    # file gets a line every ~5% of the episodes (a terminal a bar).
+    every, worker = max(1, len(eps_paths) // 20), os.environ.get("RANK", "0") != "0"
+    progress = Progress("bpp-train", len(eps_paths), "episode", every=every, quiet=worker)
+    built = 0
     for p in eps_paths:
         # The episode boundary: one bad episode is reported and skipped, the rest train.
         try:
@@ -210,9 +216,12 @@ def load_episodes(
                     p, task, cfg.method, cameras, cfg.image_size, cache_dir, sidecar_dir, roots[p]
                 )
             )
+            built += any(c.built for c in eps[-1].cameras)
         except BppError as e:
             errors.append(str(e))
             print(f"{'unusable' if strict else 'skipping'}: {e}", file=sys.stderr)
+        progress.update(1, f"loaded, {built} decoded into the frame cache")
+    progress.close()
     if not eps or cameras is None:
         raise DatasetError(f"no usable episodes ({len(errors)} skipped); first: {errors[0]}")
     if errors:
@@ -506,6 +515,8 @@ class _Run:
     ds: TrainingDataset
     val_ds: TrainingDataset | None
     cameras: tuple[str, ...]
+    #: The latest held-out chunk error (`val_chunk_mae`), for the progress lines.
+    last_val: float | None = None
 
     @property
     def cfg(self) -> TrainConfig:
@@ -537,14 +548,11 @@ class _Run:
             return
         t = self.trainer
         m = ema_copy(t.model, t.ema)
-        row = {
-            "step": step,
-            "kind": "val",
-            **chunk_error(m, t.diffusion, self.val_ds, self.cfg.inference_steps, self.device),
-        }
-        row["time_s"] = round(elapsed, 4)
+        err = chunk_error(m, t.diffusion, self.val_ds, self.cfg.inference_steps, self.device)
+        row = {"step": step, "kind": "val", **err, "time_s": round(elapsed, 4)}
         with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
+        self.last_val = err["val_chunk_mae"]
 
     def checkpoint(self, step: int, elapsed: float) -> None:
         """Validate, save the checkpoint of `step` and plot (main process). A failed write
@@ -579,6 +587,14 @@ class _Run:
         save_checkpoint(self.run_dir, step, model_sd, ema_sd, opt_t, meta)
         plot_loss(self.run_dir)
 
+    def _progress_note(self, last: dict[str, float]) -> str:
+        """What a progress line says of the step: loss, LR and the held-out error once
+        measured (at checkpoints)."""
+        note = f"loss {last['loss']:.4f} lr {last['lr']:.2e}"
+        if self.last_val is not None:
+            note += f" val_chunk_mae {self.last_val:.4g}"
+        return note
+
     def fit(
         self, start: int, stop: int, time_offset: float, signals: StopRequest | None = None
     ) -> dict[str, float]:
@@ -598,14 +614,8 @@ class _Run:
         )
         t0 = time.perf_counter()
         last = {"loss": float("nan")}
-        bar = tqdm(
-            total=stop,
-            initial=start,
-            disable=None if info.is_main else True,
-            desc=f"{cfg.method}",
-            file=sys.stderr,
-            dynamic_ncols=True,
-        )
+        # A bar on a terminal; in a log file one line per metrics row (`log_every`).
+        bar = Progress("bpp-train", stop, "step", every=0, start=start, quiet=not info.is_main)
         mark_t, mark_step = t0, start
         saved, done, stopped_by = start, start, None
         batches = _batches(self.ds, plan, start, stop, cfg.num_workers)
@@ -628,7 +638,7 @@ class _Run:
                     }
                     assert mf is not None
                     append_row(mf, self.run_dir, row)
-                    bar.set_postfix(loss=f"{last['loss']:.4f}", lr=f"{last['lr']:.2e}")
+                    bar.report(self._progress_note(last))
                 if done % cfg.ckpt_every == 0 and done != stop:
                     self.checkpoint(done, time_offset + time.perf_counter() - t0)
                     saved = done

@@ -192,6 +192,19 @@ def test_bpp_eval_end_to_end_is_deterministic_and_complete(runs):
 
 
 @pytest.mark.slow
+def test_bpp_eval_prints_a_line_per_episode_off_a_terminal(runs, capsys):
+    from trainer.eval_cli import main
+
+    assert main([str(runs["naive"]), "--episodes", "2", "--max-steps", "20"]) == 0
+    lines = [x for x in capsys.readouterr().out.splitlines() if x.startswith("bpp-eval: ")]
+    assert [x.split(" seed ")[0] for x in lines] == [
+        "bpp-eval: episode 1/2",
+        "bpp-eval: episode 2/2",
+    ]
+    assert "ETA" in lines[0] and "took" in lines[1] and "score" in lines[0]
+
+
+@pytest.mark.slow
 def test_other_methods_evaluate_without_a_detector(runs):
     for method in ("naive", "oracle"):
         doc = _eval(runs[method])
