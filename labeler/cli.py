@@ -14,33 +14,47 @@ import logging
 import os
 import signal
 import sys
+import textwrap
 import threading
 from collections.abc import Iterator, Sequence
 from types import FrameType
+from typing import TYPE_CHECKING
 
+from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
-from data_schemas.readers import discover_items
-from data_schemas.tasks import get_task
+from data_schemas.tasks import BUILTIN_TASKS, get_task
 from labeler.cache import default_cache_path
-from labeler.errors import CacheError
 from labeler.flags import LabelFlags, add_flags, from_namespace
-from labeler.guards import check_flags, dangling_episode_links, shared_sidecars
 from labeler.report import printable, usage_error
-from labeler.run import RunPlan, report, run
-from labeler.vlm import backend_names, make_backend
-from labeler.vlm.pricing import RunCost
+from labeler.vlm import backend_names
+
+# The episode readers, the engine and the backends are imported once the flags are parsed:
+# `bpp-label --help` answers at once.
+if TYPE_CHECKING:
+    from labeler.run import RunPlan
 
 PROG = "bpp-label"
+USAGE = """%(prog)s [-h] [--version] PATH [PATH ...] --task TASK [options]
+       %(prog)s export PATH [PATH ...] --task TASK --to {lerobot,mcap} --dest DIR
+       %(prog)s score PATH [PATH ...] --task TASK [--against {reviewed,ground-truth}]"""
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
-        epilog="Subcommands: bpp-label export ... (keyframes into LeRobot/MCAP copies), "
-        "bpp-label score ... (detector keyframes against reviewed labels).",
-        description="Query a VLM at a fixed rate over recorded episodes and write keyframe "
+        usage=USAGE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="subcommands (each has --help):\n"
+        "  export  write the keyframes into LeRobot dataset or MCAP copies\n"
+        "  score   score detector keyframes against reviewed labels or sim ground truth\n\n"
+        "built-in tasks:\n  "
+        + "\n  ".join(textwrap.wrap(", ".join(sorted(BUILTIN_TASKS)), 76))
+        + "\n\nexit status: 0 all labeled, 1 some episode failed or is incomplete, 2 usage,\n"
+        "130/143 interrupted (run the same command again to go on)",
+        description="Query a VLM at a fixed rate over recorded episodes and write keyframe\n"
         "sidecars (<episode>.<task>.keyframes.json).",
     )
+    add_version(p)
     fill = {"backends": " | ".join(backend_names()), "cache": str(default_cache_path())}
     add_flags(p, LabelFlags, fill)
     return p
@@ -53,6 +67,11 @@ class _Usage(Exception):
 def plan_run(f: LabelFlags) -> RunPlan:
     """The run the flags ask for, with its backend built. Raises `_Usage` naming the fix
     before anything is read or sent."""
+    from labeler.guards import check_flags
+    from labeler.run import RunPlan
+    from labeler.vlm import make_backend
+    from labeler.vlm.pricing import RunCost
+
     if not f.task and not f.task_file:
         raise _Usage("--task is required (or --task-file)")
     try:
@@ -162,6 +181,11 @@ def _main(argv: Sequence[str] | None = None) -> int:
         module = importlib.import_module(SUBCOMMANDS[argv[0]])
         return int(module.main(argv[1:]))
     flags = from_namespace(LabelFlags, build_parser().parse_args(argv))
+    from data_schemas.readers import discover_items
+    from labeler.errors import CacheError
+    from labeler.guards import dangling_episode_links, shared_sidecars
+    from labeler.run import report, run
+
     _logging(flags.verbose)
     try:
         plan = plan_run(flags)

@@ -7,8 +7,10 @@
   or before its time, i.e. the sidecar's step), declared in `meta/info.json` features, plus
   an events table `meta/bpp_keyframes_<task>.parquet` (one row per keyframe: episode_index,
   frame_index, timestamp s, t_ns, source, review status). LeRobot readers load the column
-  like any other feature. When the dataset has `meta/stats.json`, the column gets its entry
-  there (the statistics the other features have: min, max, mean, std, count, quantiles).
+  like any other feature. The copy leaves out the project's own files (sidecars, their
+  backups, lock files: `NOT_EXPORTED`). When the dataset has `meta/stats.json`, the column
+  gets its entry there (the statistics the other features have: min, max, mean, std, count,
+  quantiles).
   A dataset that declares LeRobot's language columns (v3.0 annotated with
   `lerobot-annotate`: `language_events`, dtype "language") also gets each keyframe as a row
   of `language_events` on its frame, in LeRobot's row schema (role, content, style, camera,
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fnmatch
 import json
 import os
 import re
@@ -175,6 +178,22 @@ def _replace(path: Path, data: bytes) -> None:
 
 # ---------------------------------------------------------------- LeRobot
 
+#: Files of this project's own that live in a labeled dataset and never go into its copy
+#: (a Hub push of the export would publish them): sidecars (the keyframes are in the column
+#: now), their review backups and temp files, and the sidecar and lease lock files.
+NOT_EXPORTED = (
+    "*.keyframes.json",
+    "*.keyframes.json.*.bak",
+    ".*.keyframes.json.*.tmp",
+    ".bpp-*.lock",
+)
+
+
+def not_exported(_folder: str, names: list[str]) -> set[str]:
+    """The `names` (of one folder) that the export leaves out (`NOT_EXPORTED`), as
+    `shutil.copytree`'s `ignore` wants them."""
+    return {n for n in names if any(fnmatch.fnmatchcase(n, pat) for pat in NOT_EXPORTED)}
+
 
 def export_lerobot(
     root: Path, task: str, episodes: Sequence[LabeledEpisode], dest: Path
@@ -197,7 +216,7 @@ def export_lerobot(
         out.parent.mkdir(parents=True, exist_ok=True)
         if tmp.exists():
             shutil.rmtree(tmp)
-        shutil.copytree(root, tmp, copy_function=_clone_or_copy)
+        shutil.copytree(root, tmp, copy_function=_clone_or_copy, ignore=not_exported)
         for f in sorted((tmp / "data").rglob("*.parquet")):
             _mark_rows(f, col, marked, events if _declares_language(info) else None, task)
         _write_meta(tmp, info, col, len(marked), events)

@@ -23,15 +23,15 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from data_schemas import sidecar as sc
 from data_schemas.errors import BppError
-from data_schemas.hashing import episode_sha256
-from data_schemas.readers import discover_items
-from data_schemas.readers import lerobot_meta as lrmeta
 from data_schemas.tasks import get_task
-from labeler.export import LabeledEpisode, export_lerobot, export_mcap
 from labeler.report import usage_error
+
+# Readers and writers are imported after parsing, so `--help` answers at once.
+if TYPE_CHECKING:
+    from data_schemas import sidecar as sc
 
 PROG = "bpp-label export"
 _SUFFIXES = (".mcap", ".bag", ".hdf5")
@@ -43,19 +43,48 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write keyframes from sidecars into LeRobot dataset copies (a per-frame "
         "column) or MCAP copies (a /bpp/keyframes channel and metadata).",
     )
-    p.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="episodes or folders")
-    p.add_argument("--task", default="", help="task name the sidecars were labeled for")
-    p.add_argument("--task-file", type=Path, default=None, help="TOML task file")
-    p.add_argument("--to", required=True, choices=("lerobot", "mcap"), help="output format")
-    p.add_argument("--dest", required=True, type=Path, metavar="DIR", help="output folder")
     p.add_argument(
-        "--out", type=Path, default=None, metavar="SIDECAR_DIR", help="where the sidecars are"
+        "paths",
+        nargs="+",
+        type=Path,
+        metavar="PATH",
+        help="episodes or folders (--to lerobot: LeRobot datasets or their episodes; --to "
+        "mcap: any readable episode)",
+    )
+    p.add_argument("--task", default="", help="task name the sidecars were labeled for; required")
+    p.add_argument(
+        "--task-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="TOML task file (default: none)",
+    )
+    p.add_argument(
+        "--to",
+        required=True,
+        choices=("lerobot", "mcap"),
+        help="output format: lerobot (a copy of each dataset with a bpp_keyframe_<task> "
+        "column, no sidecars or lock files) or mcap (each episode with a /bpp/keyframes "
+        "channel)",
+    )
+    p.add_argument(
+        "--dest", required=True, type=Path, metavar="DIR", help="output folder, outside the sources"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="SIDECAR_DIR",
+        help="where the sidecars are, as bpp-label --out wrote them (default: beside the episodes)",
     )
     return p
 
 
 def _sidecar(ep: Path, task: str, out: Path | None, root: Path) -> tuple[sc.Sidecar | None, str]:
     """The episode's sidecar, or None and why it cannot be used."""
+    from data_schemas import sidecar as sc
+    from data_schemas.hashing import episode_sha256
+
     path = sc.sidecar_path(ep, task, out, root)
     if not path.exists():
         return None, f"{ep}: no sidecar {path}; run `bpp-label {ep} --task {task}` first"
@@ -78,6 +107,10 @@ def _under_any(ep: Path, folders: Sequence[Path]) -> bool:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    from data_schemas.readers import discover_items
+    from data_schemas.readers import lerobot_meta as lrmeta
+    from labeler.export import LabeledEpisode, export_lerobot, export_mcap
+
     if not args.task and not args.task_file:
         return usage_error(PROG, "--task is required (or --task-file)")
     try:

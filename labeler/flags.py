@@ -60,14 +60,20 @@ class LabelFlags:
         "or folders to search",
         metavar="PATH",
     )
-    task: str = flag("", "built-in task name (or the name in --task-file)")
-    task_file: Path | None = flag(None, "custom task as TOML ([task] table)")
+    task: str = flag("", "built-in task name (or the name in --task-file); required")
+    task_file: Path | None = flag(
+        None, "custom task as TOML ([task] table); default: none", metavar="FILE"
+    )
     vlm: str = flag(
         "stub",
         "backend: {backends} (default: stub, which answers from sim ground truth)",
     )
     model: str = flag("", "model name (backend default when omitted)")
-    base_url: str | None = flag(None, "server URL (OpenAI-compatible servers, Gemini proxies)")
+    base_url: str | None = flag(
+        None,
+        "server URL (OpenAI-compatible servers, Gemini proxies); default: the provider's",
+        metavar="URL",
+    )
     camera: tuple[str, ...] = flag(
         (),
         "image topic to show the VLM (repeatable; default: the task's cameras, wrist cameras "
@@ -78,11 +84,11 @@ class LabelFlags:
     concurrency: int = flag(
         8, "requests in flight at once, over all episodes (default 8)", metavar="N"
     )
-    rpm: float | None = flag(None, "at most N requests per minute", metavar="N")
+    rpm: float | None = flag(None, "at most N requests per minute (default: no limit)", metavar="N")
     rpd: int | None = flag(
         None,
         "at most N requests per UTC day, counted across runs in the cache file; the run says "
-        "up front when it will not fit and stops at the quota, resumable",
+        "up front when it will not fit and stops at the quota, resumable (default: no limit)",
         metavar="N",
     )
     spread_days: bool = flag(
@@ -115,7 +121,8 @@ class LabelFlags:
     )
     out: Path | None = flag(
         None,
-        "write sidecars under DIR, mirroring relative paths (read-only datasets)",
+        "write sidecars under DIR, mirroring relative paths, for read-only datasets "
+        "(default: beside each episode)",
         metavar="DIR",
     )
     force: bool = flag(False, "relabel everything, even up-to-date and human-reviewed episodes")
@@ -149,13 +156,18 @@ class LabelFlags:
     )
     price_out: float | None = flag(
         None,
-        "price per million output (and thinking) tokens for the cost estimate",
+        "price per million output (and thinking) tokens for the cost estimate (default: "
+        "the built-in table)",
         metavar="USD",
     )
-    stub_fpr: float = flag(0.0, "stub: probability of YES when the truth is NO", metavar="P")
-    stub_fnr: float = flag(0.0, "stub: probability of NO when the truth is YES", metavar="P")
-    stub_latency: float = flag(0.0, "stub: seconds per answer", metavar="S")
-    seed: int = flag(0, "seed of the stub's noise and of retry jitter")
+    stub_fpr: float = flag(
+        0.0, "stub: probability of YES when the truth is NO (default 0)", metavar="P"
+    )
+    stub_fnr: float = flag(
+        0.0, "stub: probability of NO when the truth is YES (default 0)", metavar="P"
+    )
+    stub_latency: float = flag(0.0, "stub: seconds per answer (default 0)", metavar="S")
+    seed: int = flag(0, "seed of the stub's noise and of retry jitter (default 0)", metavar="N")
     quiet: bool = flag(False, "no progress bar", short="-q")
     verbose: bool = flag(False, "debug logging", short="-v")
 

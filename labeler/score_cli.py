@@ -44,7 +44,6 @@ from typing import Any, Literal
 
 from data_schemas import sidecar as sc
 from data_schemas.errors import BppError
-from data_schemas.readers import discover_items
 from data_schemas.tasks import Task, get_task
 from labeler import scoring
 from labeler.cache import default_cache_path
@@ -52,7 +51,6 @@ from labeler.errors import RunStopped, ScoreError
 from labeler.flags import add_flags, flag, flag_set, from_namespace
 from labeler.records import LabelConfig
 from labeler.report import printable, usage_error
-from labeler.run import BAD, RunPlan, run
 from labeler.schedule import effective_answers
 from labeler.scoring import ground_truth_of
 from labeler.vlm import configured, make_backend
@@ -258,6 +256,8 @@ def run_variant(
         media_resolution=variant.media_resolution,
         reasoning_effort=variant.reasoning_effort,
     )
+    from labeler.run import BAD, RunPlan, run  # the engine and its readers: not for --help
+
     backend_cfg = configured(variant.vlm, settings, variant.task)
     backend = make_backend(variant.vlm, backend_cfg)
     cfg = LabelConfig(
@@ -291,13 +291,19 @@ class ScoreFlags:
     """What `bpp-label score` was told."""
 
     paths: tuple[Path, ...] = flag((), "episodes or folders", metavar="PATH")
-    task: str = flag("", "task name (or the name in --task-file)")
-    task_file: Path | None = flag(None, "custom task as TOML ([task] table)")
+    task: str = flag("", "task name (or the name in --task-file); required")
+    task_file: Path | None = flag(
+        None, "custom task as TOML ([task] table); default: none", metavar="FILE"
+    )
     against: Literal["reviewed", "ground-truth"] = flag(
         "reviewed", "reference: human-reviewed sidecars (default) or sim ground truth"
     )
-    tau: float = flag(1.0, "edge tolerance, s (1)", metavar="S")
-    out: Path | None = flag(None, "where the sidecars live (bpp-label --out)", metavar="DIR")
+    tau: float = flag(1.0, "edge tolerance, s (default 1)", metavar="S")
+    out: Path | None = flag(
+        None,
+        "where the sidecars live, as bpp-label --out wrote them (default: beside the episodes)",
+        metavar="DIR",
+    )
     json: Path | None = flag(None, "also write the scores as JSON", metavar="FILE")
     compare: tuple[str, ...] = flag(
         (),
@@ -306,17 +312,26 @@ class ScoreFlags:
         metavar="SPEC",
     )
     vlm: str = flag("stub", "backend of --compare task files (default stub)")
-    model: str = flag("", "model of --compare task files")
-    base_url: str | None = flag(None, "server URL of --compare task files")
-    cache: Path | None = flag(None, "response cache (bpp-label's)", metavar="PATH")
+    model: str = flag("", "model of --compare task files (default: the backend's)")
+    base_url: str | None = flag(
+        None, "server URL of --compare task files (default: the provider's)", metavar="URL"
+    )
+    cache: Path | None = flag(
+        None, "response cache (default: bpp-label's, {cache})", metavar="PATH"
+    )
     no_cache: bool = flag(False, "do not use the response cache")
-    concurrency: int = flag(8, "--compare requests", metavar="N")
+    concurrency: int = flag(8, "--compare requests in flight at once (default 8)", metavar="N")
     keep: Path | None = flag(None, "keep --compare sidecars under DIR/<variant #>", metavar="DIR")
     price_in: float | None = flag(
-        None, "--compare cost: USD per million input tokens", metavar="USD"
+        None,
+        "--compare cost: USD per million input tokens (default: the built-in table)",
+        metavar="USD",
     )
     price_out: float | None = flag(
-        None, "--compare cost: USD per million output (and thinking) tokens", metavar="USD"
+        None,
+        "--compare cost: USD per million output (and thinking) tokens (default: the built-in "
+        "table)",
+        metavar="USD",
     )
 
 
@@ -326,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Score detector keyframes against reviewed labels or sim ground truth "
         "(edge precision/recall/F1 within ±tau, mean onset offset, per-query agreement).",
     )
-    add_flags(p, ScoreFlags, {})
+    add_flags(p, ScoreFlags, {"cache": str(default_cache_path())})
     return p
 
 
@@ -341,6 +356,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         variants = [parse_spec(s, task, f.vlm, f.model, f.base_url) for s in f.compare]
     except BppError as e:
         return usage_error(PROG, str(e))
+    from data_schemas.readers import discover_items
+
     found = discover_items(f.paths)
     for msg in found.problems:
         print(f"error: {printable(msg)}", file=sys.stderr)

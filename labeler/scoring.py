@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-from data_schemas.readers import open_episode
 from data_schemas.sidecar import Answer
 from data_schemas.tasks import Task
 from labeler.errors import ScoreError
@@ -217,6 +216,7 @@ def ground_truth_reference(
 
 def ground_truth_series(episode_path: Path, task: Task) -> tuple[list[int], list[bool], list[int]]:
     """(gt times ns, signal values, query times ns at the task rate) of a sim episode."""
+    from data_schemas.readers import open_episode  # here: `bpp-label score --help` needs none
     from labeler.plan import schedule_for
 
     if not task.signal:

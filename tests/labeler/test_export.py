@@ -106,6 +106,35 @@ def test_lerobot_copy_gets_a_keyframe_column(
     assert "already exists" in capsys.readouterr().err
 
 
+def test_lerobot_copy_carries_no_sidecars_backups_or_lock_files(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = write_lerobot(tmp_path / "src" / "ds", LeRobotSpec(version="v3.0"))
+    for ep in ("episode_000000", "episode_000001"):  # beside the episodes, inside the dataset
+        write_keyframes(root / ep, TASK, (NS,))
+    side = root / f"episode_000000.{TASK}.keyframes.json"
+    (root / f"{side.name}.rev0.bak").write_bytes(side.read_bytes())  # a forced relabel's
+    (root / ".bpp-leases.lock").write_bytes(b"")  # the viewer's
+    own = {p.name for p in root.iterdir()}
+    assert side.name in own and ".bpp-sidecars.lock" in own  # what the source holds
+    dest = tmp_path / "export"
+    argv = ["export", str(root), "--task", TASK, "--to", "lerobot", "--dest", str(dest)]
+    assert label_main(argv) == 0, capsys.readouterr().err
+    copied = [p.relative_to(dest / "ds") for p in (dest / "ds").rglob("*")]
+    assert copied and not [
+        p for p in copied if ".keyframes.json" in p.name or p.name.startswith(".bpp-")
+    ]
+    source = {p.relative_to(root) for p in root.rglob("*")}
+    dropped = {p.name for p in source - set(copied)}
+    assert dropped == {
+        f"episode_000000.{TASK}.keyframes.json",
+        f"episode_000001.{TASK}.keyframes.json",
+        f"episode_000000.{TASK}.keyframes.json.rev0.bak",
+        ".bpp-sidecars.lock",
+        ".bpp-leases.lock",
+    }
+
+
 class JsonDecoderFactory(McapDecoderFactory):
     """JSON channels (Foxglove's well-known types with a jsonschema schema)."""
 
