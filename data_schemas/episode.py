@@ -43,11 +43,29 @@ class TopicInfo:
 
 
 @dataclass(frozen=True)
+class StreamNames:
+    """How a format names its streams in its own words, for flags and messages.
+
+    Bags and MCAP name topics (the defaults). A LeRobot episode's topics are parquet columns
+    (`/action` is the column `action`), an ALOHA episode's are HDF5 datasets (`/joint_states`
+    is `/observations/qpos`). `own`: topic -> the format's name, also for the conventional
+    topics a file lacks (so "no `action` column" can be said); `noun`: what one is called
+    ("topic", "column", "HDF5 dataset"); `metavar`: the flag argument's name; `home`: where
+    the streams are stored when that is not the episode path itself (a parquet file).
+    """
+
+    noun: str = "topic"
+    metavar: str = "TOPIC"
+    own: dict[str, str] = field(default_factory=dict)
+    home: str = ""
+
+
+@dataclass(frozen=True)
 class EpisodeIndex:
     """Everything known about an episode without reading payloads.
 
     `start_ns`/`end_ns`: first and last log time over all topics, ns. `metadata` holds MCAP
-    metadata records by name (empty for bags).
+    metadata records by name (empty for bags). `names`: the format's own stream names.
     """
 
     path: Path
@@ -56,6 +74,7 @@ class EpisodeIndex:
     start_ns: int
     end_ns: int
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    names: StreamNames = field(default_factory=StreamNames)
 
 
 class EpisodeReader(Protocol):
@@ -133,6 +152,27 @@ class Episode:
     def close(self) -> None:
         self.reader.close()
 
+    # -- names in the format's own words
+    @property
+    def names(self) -> StreamNames:
+        return self.index.names
+
+    def own_name(self, topic: str) -> str:
+        """`topic` as the format names it (a LeRobot column, an ALOHA HDF5 path)."""
+        return self.names.own.get(topic, topic)
+
+    def find_topic(self, name: str) -> str | None:
+        """The topic a user's `name` stands for: a topic of the episode, or the format's own
+        name of one (`action`, `observation.images.top`, `/observations/qpos`; an HDF5 path
+        with or without its leading slash). None when nothing is called that."""
+        if name in self.topics:
+            return name
+        want = name.lstrip("/")
+        for topic, own in self.names.own.items():
+            if topic in self.topics and (own == name or own.lstrip("/") == want):
+                return topic
+        return None
+
     def __enter__(self) -> Episode:
         return self
 
@@ -152,7 +192,8 @@ class Episode:
     def select_cameras(self, selectors: Sequence[str], override: Sequence[str] = ()) -> list[str]:
         """Image topics to query.
 
-        `override` (the `--camera` flags) names topics exactly (a depth topic too);
+        `override` (the `--camera` flags) names topics exactly (a depth topic too), or by
+        the format's own names (`find_topic`);
         otherwise every colour camera whose name contains one of `selectors` (a task's
         camera selectors, e.g. "wrist"). Raises `EpisodeError` with the topics found when
         nothing matches.
@@ -166,13 +207,15 @@ class Episode:
                 "or record a sensor_msgs CompressedImage/Image topic."
             )
         if override:
-            missing = [c for c in override if c not in every]
+            named = {c: self.find_topic(c) for c in override}
+            missing = [c for c, t in named.items() if t not in every]
             if missing:
                 raise EpisodeError(
-                    f"{self.path}: camera {missing[0]} not found; image topics: "
-                    f"{', '.join(every)}. Fix --camera."
+                    f"{self.path}: camera {missing[0]} not found; image "
+                    f"{self.names.noun}s: {', '.join(self.own_name(t) for t in every)}. "
+                    "Fix --camera."
                 )
-            return list(dict.fromkeys(override))
+            return list(dict.fromkeys(t for t in named.values() if t is not None))
         chosen = match_cameras(images, selectors)
         if not chosen:
             left_out = [t for t in every if t not in images]

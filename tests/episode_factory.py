@@ -42,6 +42,8 @@ class EpisodeSpec:
     camera_offset_s: float = 0.0
     #: varies the pixels, so episodes written with different seeds share no frame
     seed: int = 0
+    #: topics the commanded joint targets are written on (each gets the same messages)
+    action_topics: tuple[str, ...] = ("/action",)
 
 
 def frame_pixels(t_ns: int, cam_index: int, size: int, seed: int = 0) -> np.ndarray:
@@ -144,7 +146,8 @@ def episode_messages(
         t = round(i / spec.state_hz * NS)
         pos = [np.sin(i / 50), np.cos(i / 50), 0.1 * i / 50, float(signal_at(spec, t / NS))]
         out.append(("/joint_states", M.JOINT_STATE, t, _joint_msg(store, t, pos, ros1)))
-        out.append(("/action", M.JOINT_STATE, t, _joint_msg(store, t, pos, ros1)))
+        for topic in spec.action_topics:
+            out.append((topic, M.JOINT_STATE, t, _joint_msg(store, t, pos, ros1)))
         if spec.signal:
             rec = {"signals": {spec.signal: signal_at(spec, t / NS)}, "oracle": [0.0, 1.0]}
             out.append(

@@ -33,7 +33,9 @@ FLAGS = (
     Flag("steps"),
     Flag("batch_size"),
     Flag("latency_s", "--latency"),
-    Flag("cameras", metavar="TOPIC"),
+    Flag("cameras", metavar="TOPIC", aliases=("--camera",)),
+    Flag("action_topic", metavar="TOPIC"),
+    Flag("proprio_topic", metavar="TOPIC"),
     Flag("image_size"),
     Flag("chunk"),
     Flag("lr"),
@@ -144,6 +146,10 @@ def _main(args: argparse.Namespace, signals: StopRequest) -> int:
         for name in ("steps", "batch_size", "image_size", "chunk", "log_every", "ckpt_every"):
             if getattr(cfg, name) < 1:
                 print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
+                return 2
+        for name in ("action_topic", "proprio_topic"):
+            if getattr(args, name) == "":
+                print(f"bpp-train: --{name.replace('_', '-')} needs a name", file=sys.stderr)
                 return 2
         if args.stop_at is not None and args.stop_at < 1:
             print("bpp-train: --stop-at must be at least 1", file=sys.stderr)

@@ -69,8 +69,18 @@ class TrainConfig:
     method: Method = "bpp"
     #: Name of the preset this config started from (informational).
     preset: str = "small"
-    #: Image topics to use; empty means every image topic of the first episode.
+    #: Image topics to use (repeatable; `--camera` too), exactly, or as the format names
+    #: them (LeRobot `observation.images.top`, ALOHA `/observations/images/cam_high`);
+    #: empty means every colour camera of the first episode.
     cameras: tuple[str, ...] = ()
+    #: The action stream: a topic, exactly, or as the format names it (LeRobot column
+    #: `action`, ALOHA `/action`). None: `/action`, else the one topic whose name contains
+    #: "action" (two such and no flag is refused). A saved run holds the topic it used.
+    action_topic: str | None = None
+    #: The proprio stream (joint positions), named like `action_topic`. None:
+    #: `/joint_states` (LeRobot `observation.state`, ALOHA `/observations/qpos`), else the
+    #: one other JointState topic.
+    proprio_topic: str | None = None
     #: Square training resolution, px; frames are resized (aspect ratio not kept).
     image_size: int = 64
     #: Image encoder: BasicBlock ResNet depth.
@@ -200,6 +210,9 @@ LEGACY: dict[str, Any] = {
     "history_window": "paper",
     "history_pad": "mask",
     "keyframe_count_cond": True,
+    # Runs from before the topics were recorded picked them per episode (trainer.episodes).
+    "action_topic": "",
+    "proprio_topic": "",
 }
 
 PRESETS: dict[str, TrainConfig] = {

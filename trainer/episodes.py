@@ -8,24 +8,21 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from data_schemas.episode import Episode, vector_from_msg
+from data_schemas.episode import Episode, StreamNames, vector_from_msg
 from data_schemas.errors import BppError, EpisodeError
 from data_schemas.hashing import episode_sha256
-from data_schemas.messages import JOINT_STATE
 from data_schemas.readers import open_episode
 from data_schemas.sidecar import load as load_sidecar
 from data_schemas.sidecar import sidecar_path
 from data_schemas.tasks import Task
-from trainer.config import METHODS, Method
+from trainer.config import METHODS, Method, TrainConfig
 from trainer.frame_cache import CachedFrames, cached_frames
-
-ACTION_TOPIC = "/action"
-PROPRIO_TOPIC = "/joint_states"
+from trainer.sources import PER_EPISODE, Sources, episode_sources, pick_cameras
 
 
 class DatasetError(BppError):
@@ -57,41 +54,30 @@ class EpisodeArrays:
     oracle: np.ndarray
     #: The VLM backend that labeled the keyframes (the sidecar's `detector.backend`; bpp).
     label_backend: str = ""
+    #: The topics the arrays were read from (`trainer.sources`).
+    sources: Sources = field(default_factory=lambda: Sources("", "", ()))
+    #: How the episode's format names them (a LeRobot column, an ALOHA HDF5 path).
+    names: StreamNames = field(default_factory=StreamNames)
 
 
 def _vectors(ep: Episode, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    """(S,) int64 log times, ns, and (S, D) float32 vectors of `topic`."""
     times, rows = [], []
+    name = ep.own_name(topic)
     for t, msg in ep.reader.iter_topic(topic):
         times.append(t)
-        rows.append(vector_from_msg(msg))
+        try:
+            rows.append(vector_from_msg(msg))
+        except EpisodeError as e:
+            raise EpisodeError(
+                f"{ep.path}: {name}: {e}; name another with --action-topic/--proprio-topic"
+            ) from None
     if not rows:
-        raise EpisodeError(f"{ep.path}: {topic} has no messages; record the episode again")
+        raise EpisodeError(f"{ep.path}: {name} has no messages; record the episode again")
     dims = {r.shape[0] for r in rows}
     if len(dims) != 1:
-        raise EpisodeError(f"{ep.path}: {topic} messages have different lengths {sorted(dims)}")
+        raise EpisodeError(f"{ep.path}: {name} messages have different lengths {sorted(dims)}")
     return np.asarray(times, dtype=np.int64), np.stack(rows).astype(np.float32)
-
-
-def _action_topic(ep: Episode) -> str:
-    if ACTION_TOPIC in ep.topics and ep.topics[ACTION_TOPIC].count:
-        return ACTION_TOPIC
-    cands = sorted(n for n, t in ep.topics.items() if "action" in n and t.count)
-    if not cands:
-        raise EpisodeError(f"{ep.path}: no {ACTION_TOPIC} topic; training needs recorded actions")
-    return cands[0]
-
-
-def _proprio_topic(ep: Episode, action_topic: str) -> str:
-    if PROPRIO_TOPIC in ep.topics and ep.topics[PROPRIO_TOPIC].count:
-        return PROPRIO_TOPIC
-    cands = sorted(
-        n
-        for n, t in ep.topics.items()
-        if t.msgtype == JOINT_STATE and n != action_topic and t.count
-    )
-    if not cands:
-        raise EpisodeError(f"{ep.path}: no {PROPRIO_TOPIC} topic; training needs joint states")
-    return cands[0]
 
 
 def _task_vector(ep: Episode) -> np.ndarray:
@@ -152,8 +138,8 @@ def _oracle(ep: Episode) -> tuple[np.ndarray, np.ndarray]:
 
 
 def choose_cameras(first: Episode, override: tuple[str, ...]) -> tuple[str, ...]:
-    """`override` (the --cameras flags) checked against the episode, else all image topics."""
-    return tuple(first.select_cameras((), override) if override else first.image_topics())
+    """`override` (the --camera flags) checked against the episode, else its colour cameras."""
+    return pick_cameras(first, override)
 
 
 def load_episode(
@@ -165,24 +151,23 @@ def load_episode(
     cache_dir: Path,
     sidecar_dir: Path | None = None,
     root: Path | None = None,
+    action_topic: str | None = None,
+    proprio_topic: str | None = None,
+    like: Sources | None = None,
 ) -> EpisodeArrays:
     """Read one episode (and its sidecar for bpp). Raises `BppError` naming the file.
 
     Sidecars are read beside the episode, or under `sidecar_dir` mirroring the episode's path
-    relative to `root` (as `bpp-label --out` writes them).
+    relative to `root` (as `bpp-label --out` writes them). `action_topic`/`proprio_topic`:
+    as `TrainConfig` holds them (`trainer.sources.pick_topic`); `like`: the sources of the
+    run's first episode, which this one's must equal.
     """
     needs = METHODS[method]
     sha = episode_sha256(path)
     with open_episode(path) as ep:
-        missing = [c for c in cameras if c not in ep.image_topics()]
-        if missing:
-            raise EpisodeError(
-                f"{path}: camera {missing[0]} not found; image topics: "
-                f"{', '.join(ep.image_topics())}. Fix --cameras"
-            )
-        a_topic = _action_topic(ep)
-        a_t, a = _vectors(ep, a_topic)
-        p_t, p = _vectors(ep, _proprio_topic(ep, a_topic))
+        src = episode_sources(ep, cameras, action_topic, proprio_topic, like)
+        a_t, a = _vectors(ep, src.action)
+        p_t, p = _vectors(ep, src.proprio)
         cams = tuple(cached_frames(ep, sha, c, size, cache_dir) for c in cameras)
         kf, backend = (
             _keyframes(path, sha, task, sidecar_dir, root)
@@ -208,7 +193,18 @@ def load_episode(
             oracle_times=o_t,
             oracle=o,
             label_backend=backend,
+            sources=src,
+            names=ep.names,
         )
+
+
+def with_sources(cfg: TrainConfig, first: Sources) -> TrainConfig:
+    """`cfg` recording the action and proprio topics its first episode gave (so evaluation
+    reads the same); a run saved before runs recorded them (`PER_EPISODE`) keeps that."""
+    return cfg.replace(
+        action_topic=first.action if cfg.action_topic != PER_EPISODE else PER_EPISODE,
+        proprio_topic=first.proprio if cfg.proprio_topic != PER_EPISODE else PER_EPISODE,
+    )
 
 
 def check_dims(eps: list[EpisodeArrays]) -> None:

@@ -27,6 +27,8 @@ class Flag:
     name: str = ""
     metavar: str | None = None
     required: bool = False
+    #: More option strings for the same flag (`--camera` beside `--cameras`).
+    aliases: tuple[str, ...] = ()
 
 
 def add_config_flags(p: argparse.ArgumentParser, cls: type, flags: Sequence[Flag]) -> None:
@@ -42,7 +44,7 @@ def add_config_flags(p: argparse.ArgumentParser, cls: type, flags: Sequence[Flag
             kw["metavar"] = f.metavar
         if f.required:
             kw["required"] = True
-        p.add_argument(f.name or "--" + f.field.replace("_", "-"), **kw)
+        p.add_argument(f.name or "--" + f.field.replace("_", "-"), *f.aliases, **kw)
 
 
 def config_overrides(args: argparse.Namespace, flags: Sequence[Flag]) -> dict[str, Any]:

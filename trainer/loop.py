@@ -66,6 +66,7 @@ from trainer.episodes import (
     check_dims,
     choose_cameras,
     load_episode,
+    with_sources,
 )
 from trainer.frame_cache import default_cache_dir
 from trainer.history import default_latency
@@ -73,6 +74,8 @@ from trainer.metrics import append_row, open_metrics, plot_loss, trim_metrics
 from trainer.model import Policy
 from trainer.preempt import Interrupted, StopRequest, agreed_signal, ignore_in_worker
 from trainer.run_folder import check_resume_stop, claim_all_ranks
+from trainer.sources import AmbiguousStream
+from trainer.summary import start_summary
 from trainer.validation import chunk_error, ema_copy
 
 log = logging.getLogger(__name__)
@@ -132,12 +135,15 @@ def build_datasets(
     stats: Stats | None = None,
     cameras: tuple[str, ...] | None = None,
     strict: bool = False,
+    skipped: list[str] | None = None,
 ) -> tuple[TrainingDataset, TrainingDataset | None, tuple[str, ...]]:
     """Training and held-out datasets (`cfg.val_fraction` of the episodes, evenly spread;
     None when that is no episode). Statistics come from the training episodes only.
-    `strict`: an episode that cannot be used is an error instead of skipped."""
-    eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras, strict)
-    cfg = with_latency(cfg, eps)
+    `strict`: an episode that cannot be used is an error instead of skipped (`skipped`
+    gets one line per skipped episode). The datasets' config records the latency and the
+    action/proprio topics picked."""
+    eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras, strict, skipped=skipped)
+    cfg = with_sources(with_latency(cfg, eps), eps[0].sources)
     val_ix = set(heldout_indices(len(eps), cfg.val_fraction))
     train_eps = [e for i, e in enumerate(eps) if i not in val_ix]
     val_eps = [e for i, e in enumerate(eps) if i in val_ix]
@@ -177,10 +183,13 @@ def load_episodes(
     cache_dir: Path,
     cameras: tuple[str, ...] | None = None,
     strict: bool = False,
+    skipped: list[str] | None = None,
 ) -> tuple[list[EpisodeArrays], tuple[str, ...]]:
     """Every readable episode under `paths`, as arrays; bad ones are reported one line each
     and skipped, with a count at the end ("N of M episodes skipped"); `strict` makes any
-    bad episode a DatasetError (after all are reported)."""
+    bad episode a DatasetError (after all are reported). `skipped` gets the line of each
+    episode skipped. Two candidate action or proprio topics and no flag (`AmbiguousStream`)
+    stop the run instead."""
     # A PATH the user named that does not exist is a typo, not a smaller dataset: refuse.
     missing = next((p for p in paths if not p.exists()), None)
     if missing is not None:
@@ -213,15 +222,29 @@ def load_episodes(
             sidecar_dir = Path(cfg.sidecar_dir) if cfg.sidecar_dir else None
             eps.append(
                 load_episode(
-                    p, task, cfg.method, cameras, cfg.image_size, cache_dir, sidecar_dir, roots[p]
+                    p,
+                    task,
+                    cfg.method,
+                    cameras,
+                    cfg.image_size,
+                    cache_dir,
+                    sidecar_dir,
+                    roots[p],
+                    cfg.action_topic,
+                    cfg.proprio_topic,
+                    like=eps[0].sources if eps else None,
                 )
             )
             built += any(c.built for c in eps[-1].cameras)
+        except AmbiguousStream:
+            raise  # a choice for the user to make, not a bad episode
         except BppError as e:
             errors.append(str(e))
             print(f"{'unusable' if strict else 'skipping'}: {e}", file=sys.stderr)
         progress.update(1, f"loaded, {built} decoded into the frame cache")
     progress.close()
+    if skipped is not None:
+        skipped.extend(errors)
     if not eps or cameras is None:
         raise DatasetError(f"no usable episodes ({len(errors)} skipped); first: {errors[0]}")
     if errors:
@@ -455,9 +478,13 @@ def _train(
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir(run_dir)
     if not info.is_main:
         ddp.barrier(info)  # rank 0 builds the frame cache first
-    ds, val_ds, cameras = build_datasets(paths, cfg, task, cache_dir, stats, cameras, strict)
+    skipped: list[str] = []
+    ds, val_ds, cameras = build_datasets(
+        paths, cfg, task, cache_dir, stats, cameras, strict, skipped
+    )
     if info.is_main:
         ddp.barrier(info)
+        print(start_summary(ds, val_ds, skipped, cache_dir), flush=True)
     cfg = ds.cfg  # latency resolved from the sidecars when not given
     trainer = Trainer(cfg, ds.stats, len(cameras), device, info, cameras)
     start, time_offset = 0, 0.0

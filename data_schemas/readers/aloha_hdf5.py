@@ -16,6 +16,8 @@ rgb8 for raw arrays; `cam_left_wrist` keeps "wrist" in its name, `cam_high` is t
 camera), `/joint_states` (JointState: position = qpos, velocity = qvel, effort) and `/action`
 (JointState, position = action), `/base_action` (Float64MultiArray). Step i is logged at
 round(i * 1e9 / rate) ns. Images are read row by row on demand; vectors are read once.
+Topics are known by their HDF5 paths too (`StreamNames`): `/observations/qpos` is
+`/joint_states`, `/observations/images/cam_high` is `/cam_high`.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from data_schemas import messages as M
-from data_schemas.episode import EpisodeIndex, TopicInfo
+from data_schemas.episode import EpisodeIndex, StreamNames, TopicInfo
 from data_schemas.errors import EpisodeError
 from data_schemas.readers.common import placeholder, translated_errors
 
@@ -162,7 +164,14 @@ class AlohaHdf5Reader:
         meta["control_rate_hz"] = repr(rate)
         meta["cameras"] = json.dumps(cam_names)
         end = int(self._times[-1]) if n else 0
-        return EpisodeIndex(self.path, self.format, topics, 0, end, {METADATA_NAME: meta})
+        own = {
+            JOINT_TOPIC: "/observations/qpos",
+            ACTION_TOPIC: "/action",
+            BASE_ACTION_TOPIC: "/base_action",
+            **{t: f"/observations/images/{cam}" for t, cam in self._cams.items()},
+        }
+        names = StreamNames("HDF5 dataset", "PATH", own)
+        return EpisodeIndex(self.path, self.format, topics, 0, end, {METADATA_NAME: meta}, names)
 
     # -- fetch
     def fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:

@@ -12,6 +12,12 @@ recognizes and `LeRobotReader` opens. Topics, so that the episode looks like a b
 - `/joint_states` (JointState: position = `observation.state`, velocity =
   `observation.velocity`, effort = `observation.effort` when present) and `/action`
   (JointState, position = `action`).
+- every other numeric column (a feature of a float or int dtype, not an index or the
+  timestamp) as `/<key with dots as slashes>` (Float64MultiArray), so that `bpp-train
+  --action-topic COLUMN` can name it: `observation.velocity` -> `/observation/velocity`.
+
+Topics are known by their column names too (`StreamNames`): `action`, `observation.state`,
+`observation.images.cam_high`.
 
 Row i is logged at its `timestamp` (s from episode start) in ns, snapped to the 1/fps grid
 when it lies within float32 noise of it (`snap_times`).
@@ -32,7 +38,7 @@ import numpy as np
 
 import data_schemas.readers.lerobot_meta as meta
 from data_schemas import messages as M
-from data_schemas.episode import EpisodeIndex, TopicInfo
+from data_schemas.episode import EpisodeIndex, StreamNames, TopicInfo
 from data_schemas.errors import EpisodeError
 from data_schemas.readers.common import translated_errors
 from data_schemas.readers.lerobot_video import VideoFile
@@ -44,6 +50,9 @@ _STATE = "observation.state"
 _VELOCITY = "observation.velocity"
 _EFFORT = "observation.effort"
 _ACTION = "action"
+#: Columns every LeRobot dataset has that are bookkeeping, not signals.
+_INDEX_COLUMNS = frozenset({"timestamp", "frame_index", "episode_index", "index", "task_index"})
+_NUMERIC = ("float", "int", "uint")
 
 
 def is_lerobot_episode(p: Path) -> bool:
@@ -57,6 +66,11 @@ def is_lerobot_root(p: Path) -> bool:
 def dataset_episodes(root: Path) -> list[Path]:
     """The virtual episode paths of the dataset at `root`, in episode order."""
     return [meta.episode_path(root, i) for i in meta.episode_indices(root)]
+
+
+def vector_topic(key: str) -> str:
+    """A numeric column's topic: `observation.velocity` -> `/observation/velocity`."""
+    return "/" + key.replace(".", "/")
 
 
 def camera_topic(key: str) -> str:
@@ -84,6 +98,7 @@ class LeRobotReader:
         self._layout: meta.EpisodeLayout | None = None
         self._times: np.ndarray = np.zeros(0, np.int64)
         self._cams: dict[str, str] = {}  # topic -> feature key
+        self._columns: dict[str, str] = {}  # topic -> numeric column (other than the two)
         self._videos: dict[Path, VideoFile] = {}
         self._table: Any = None
 
@@ -145,6 +160,17 @@ class LeRobotReader:
             topics[JOINT_TOPIC] = TopicInfo(JOINT_TOPIC, M.JOINT_STATE, self._times.copy())
         if _ACTION in table.column_names:
             topics[ACTION_TOPIC] = TopicInfo(ACTION_TOPIC, M.JOINT_STATE, self._times.copy())
+        for key, feat in sorted(lay.features.items()):
+            topic = vector_topic(key)
+            if (
+                str(feat.get("dtype", "")).startswith(_NUMERIC)
+                and key in table.column_names
+                and key not in (_ACTION, _STATE, *_INDEX_COLUMNS)
+                and topic not in topics
+            ):
+                self._columns[topic] = key
+                topics[topic] = TopicInfo(topic, M.FLOAT64_ARRAY, self._times.copy())
+        own = {ACTION_TOPIC: _ACTION, JOINT_TOPIC: _STATE, **self._cams, **self._columns}
         md = {
             "codebase_version": lay.version,
             "episode_index": str(lay.index),
@@ -152,6 +178,7 @@ class LeRobotReader:
             "tasks": json.dumps(list(lay.tasks)),
             "robot_type": lay.robot_type,
             "cameras": json.dumps({t: k for t, k in sorted(self._cams.items())}),
+            "data_path": str(lay.data_path),
         }
         return EpisodeIndex(
             self.path,
@@ -160,6 +187,7 @@ class LeRobotReader:
             int(self._times[0]),
             int(self._times[-1]),
             {METADATA_NAME: md},
+            StreamNames("column", "COLUMN", own, str(lay.data_path)),
         )
 
     # -- fetch
@@ -194,6 +222,9 @@ class LeRobotReader:
                 )
                 for k, (t, _) in enumerate(rows)
             }
+        if topic in self._columns:
+            vec = _matrix(table, self._columns[topic], rows)
+            return {t: M.float64_array(vec[k]) for k, (t, _) in enumerate(rows)}
         return {}
 
     def _images(self, topic: str, rows: list[tuple[int, int]]) -> dict[int, Any]:
