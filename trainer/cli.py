@@ -15,10 +15,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
-from data_schemas.tasks import get_task
+from data_schemas.tasks import BUILTIN_TASKS, get_task
 from trainer.config import PRESETS, TrainConfig, make_config
-from trainer.flags import Flag, add_config_flags, config_overrides
+from trainer.flags import Flag, add_config_flags, config_overrides, preset_summary
 
 if TYPE_CHECKING:
     from trainer.preempt import StopRequest
@@ -32,7 +33,7 @@ FLAGS = (
     Flag("method", required=True),
     Flag("steps"),
     Flag("batch_size"),
-    Flag("latency_s", "--latency"),
+    Flag("latency_s", "--latency", metavar="S"),
     Flag("cameras", metavar="TOPIC", aliases=("--camera",)),
     Flag("action_topic", metavar="TOPIC"),
     Flag("proprio_topic", metavar="TOPIC"),
@@ -47,7 +48,7 @@ FLAGS = (
     Flag("ckpt_every"),
     Flag("num_workers"),
     Flag("episode_group"),
-    Flag("cache_dir"),
+    Flag("cache_dir", metavar="DIR"),
     Flag("sidecar_dir", "--sidecars", metavar="DIR"),
     Flag("prediction"),
     Flag("global_cond"),
@@ -58,8 +59,8 @@ FLAGS = (
     Flag("keyframe_count_cond"),
     Flag("encoder_init", "--init-encoder", metavar="RUN_DIR"),
     Flag("freeze_encoder"),
-    Flag("history_horizon_s", "--history-horizon"),
-    Flag("history_stride_s", "--history-stride"),
+    Flag("history_horizon_s", "--history-horizon", metavar="S"),
+    Flag("history_stride_s", "--history-stride", metavar="S"),
     # Model size overrides (tests and experiments).
     Flag("backbone"),
     Flag("encoder_width"),
@@ -72,18 +73,41 @@ FLAGS = (
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="bpp-train",
-        description=__doc__.split("\n")[0],
+        description="Train BPP or a baseline on recorded (and, for bpp, labeled) episodes.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="exit status: 0 ok, 1 error, 2 usage, 3 non-finite loss/gradient/batch/weights, "
         "130/143 stopped by SIGINT/SIGTERM (a checkpoint of the step is saved)",
     )
+    add_version(p)
     p.add_argument(
-        "paths", nargs="+", type=Path, metavar="PATH", help="episodes or folders of episodes"
+        "paths",
+        nargs="+",
+        type=Path,
+        metavar="PATH",
+        help="episodes or folders of episodes (MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot)",
     )
-    p.add_argument("--task", required=True, help="task name (see data_schemas.tasks)")
-    p.add_argument("--task-file", type=Path, help="custom task TOML")
-    p.add_argument("--out", required=True, type=Path, metavar="RUN_DIR", help="run folder")
-    p.add_argument("--preset", default="small", choices=sorted(PRESETS))
+    p.add_argument(
+        "--task",
+        required=True,
+        help=f"task name: {', '.join(sorted(BUILTIN_TASKS))}, or the name in --task-file",
+    )
+    p.add_argument(
+        "--task-file", type=Path, metavar="FILE", help="custom task as TOML (default: none)"
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        metavar="RUN_DIR",
+        help="run folder: config.json, metrics.jsonl, loss.png and the checkpoints",
+    )
+    p.add_argument(
+        "--preset",
+        default="small",
+        choices=sorted(PRESETS),
+        help="starting values of the flags below, each overridden when given: "
+        + preset_summary(PRESETS, FLAGS, "small").replace("%", "%%"),
+    )
     p.add_argument(
         "--resume",
         action="store_true",
@@ -100,6 +124,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--threads",
         type=int,
+        metavar="N",
         help="CPU threads for torch (default: torch's choice; 1 is faster on a "
         "machine shared with other jobs)",
     )
@@ -108,7 +133,7 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="stop (exit 1) if any episode cannot be used, instead of skipping it",
     )
-    add_config_flags(p, TrainConfig, FLAGS)
+    add_config_flags(p, TrainConfig, FLAGS, PRESETS, "small")
     return p
 
 

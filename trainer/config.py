@@ -113,14 +113,14 @@ class TrainConfig:
     grad_clip: float = 1.0
     #: Keyframe detection latency Delta for training, seconds (K_t^Delta, paper eq. 2).
     #: None: 3 s (a remote VLM, the paper's), or 0 s when every sidecar was labeled by a
-    #: local detector (stub, distilled) - `trainer.history.default_latency`.
+    #: local detector (stub, distilled).
     latency_s: float | None = None
-    #: Naive/PTP window horizon, seconds; None sizes it per `history_window`.
+    #: Naive/PTP window horizon, seconds. None: sized per `history_window`.
     history_horizon_s: float | None = None
     #: How an unset horizon is sized: `data` (covers the 90th-percentile episode, so the
     #: window holds every event a policy must remember) or `paper` (the task's table).
     history_window: HistoryWindow = "data"
-    #: Naive/PTP window stride, seconds; None uses the task's `history_stride_s`.
+    #: Naive/PTP window stride, seconds. None: the task's stride (its table in the paper).
     history_stride_s: float | None = None
     #: Window slots before the episode start: `replicate` shows the first frame there and
     #: treats every slot alike, so the window's inputs are a function of the frames alone;
@@ -164,14 +164,15 @@ class TrainConfig:
     #: Save a checkpoint every N steps (and at the end).
     ckpt_every: int = 500
     #: Samples drawn in runs of this many from one episode (1: plain shuffle). Runs share
-    #: keyframes, so bpp encodes fewer distinct keyframe images per batch.
+    #: keyframes, so bpp encodes fewer distinct keyframe images per batch; a preset's value
+    #: applies to bpp only (other methods shuffle plainly unless this is given).
     episode_group: int = 1
     #: DataLoader worker processes (0: load in the training process).
     num_workers: int = 0
-    #: Frame cache folder; None uses RUN_DIR/../.bpp_frame_cache.
+    #: Frame cache folder. None: `.bpp_frame_cache` beside the run folder (RUN_DIR/..).
     cache_dir: str | None = None
     #: Folder the sidecars were written to with `bpp-label --out` (mirroring paths relative
-    #: to each PATH); None reads them beside the episodes.
+    #: to each PATH). None: the sidecars beside the episodes.
     sidecar_dir: str | None = None
 
     @property

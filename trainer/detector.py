@@ -26,7 +26,7 @@ import random
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol, get_args
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -38,8 +38,10 @@ from data_schemas.tasks import Task
 from labeler.plan import build_request
 from labeler.schedule import NS_PER_S, rising_edges
 
-DetectorName = Literal["stub", "vlm"]
-DETECTOR_NAMES: tuple[DetectorName, ...] = get_args(DetectorName)
+# defined apart so that bpp-eval --help lists them without this module's imports
+from trainer.eval_choices import DETECTOR_NAMES as DETECTOR_NAMES
+from trainer.eval_choices import DetectorName as DetectorName
+
 #: JPEG quality of frames sent to a VLM (what sim.record writes, so online = offline bytes).
 VLM_JPEG_QUALITY = 90
 

@@ -20,39 +20,105 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
-from data_schemas.readers import discover_items
 from data_schemas.tasks import get_task
 
 log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bpp-distill", description=__doc__.splitlines()[0])
-    p.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="episodes or folders")
-    p.add_argument("--task", default="", help="task name (or the name in --task-file)")
-    p.add_argument("--task-file", type=Path, help="custom task as TOML ([task] table)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="detector folder")
-    p.add_argument("--labels", type=Path, metavar="DIR", help="sidecar folder (bpp-label --out)")
-    p.add_argument("--steps", type=int, default=400, help="training steps (default 400)")
-    p.add_argument("--image-size", type=int, default=64, metavar="PX", help="input side (64)")
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--backbone", choices=("resnet10", "resnet18", "resnet34"), default="resnet10")
-    p.add_argument("--width", type=int, default=16, help="ResNet base width (default 16)")
+    p = argparse.ArgumentParser(
+        prog="bpp-distill",
+        description="Train a fast local keyframe detector on labeled episodes; use it with "
+        "bpp-label ... --vlm detector --model DIR.",
+        epilog="exit status: 0 trained and saved, 1 error (no labels, unreadable episodes), "
+        "2 usage",
+    )
+    add_version(p)
+    p.add_argument(
+        "paths", nargs="+", type=Path, metavar="PATH", help="labeled episodes or folders of them"
+    )
+    p.add_argument("--task", default="", help="task name (or the name in --task-file); required")
+    p.add_argument(
+        "--task-file",
+        type=Path,
+        metavar="FILE",
+        help="custom task as TOML ([task] table); default: none",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="detector folder to write (detector.json and its weights)",
+    )
+    p.add_argument(
+        "--labels",
+        type=Path,
+        metavar="DIR",
+        help="sidecar folder, as bpp-label --out wrote it (default: beside the episodes)",
+    )
+    p.add_argument(
+        "--steps", type=int, default=400, metavar="N", help="training steps (default 400)"
+    )
+    p.add_argument(
+        "--image-size",
+        type=int,
+        default=64,
+        metavar="PX",
+        help="square input side, px, 16-512 (default 64)",
+    )
+    p.add_argument(
+        "--batch-size", type=int, default=32, metavar="N", help="samples per step (default 32)"
+    )
+    p.add_argument(
+        "--lr", type=float, default=2e-3, help="peak learning rate of AdamW (default 0.002)"
+    )
+    p.add_argument(
+        "--backbone",
+        choices=("resnet10", "resnet18", "resnet34"),
+        default="resnet10",
+        help="image encoder (default resnet10)",
+    )
+    p.add_argument(
+        "--width", type=int, default=16, metavar="N", help="ResNet base width (default 16)"
+    )
     p.add_argument(
         "--reviewed-weight",
         type=float,
         default=3.0,
+        metavar="W",
         help="how much more often human-reviewed episodes are drawn (default 3)",
     )
     p.add_argument(
-        "--val-fraction", type=float, default=0.25, help="episodes held out (default 0.25)"
+        "--val-fraction",
+        type=float,
+        default=0.25,
+        metavar="F",
+        help="fraction of the episodes held out and scored at the end (default 0.25)",
     )
-    p.add_argument("--tau", type=float, default=1.0, metavar="S", help="scoring tolerance, s")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    p.add_argument(
+        "--tau",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="scoring tolerance of a keyframe's time, s (default 1)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, metavar="N", help="seed of init and sampling (default 0)"
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="torch CPU threads (default: torch's choice, all cores)",
+    )
     return p
+
+
+def _flushed(line: str) -> None:
+    print(f"bpp-distill: {line}", flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -74,8 +140,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         task = get_task(args.task, args.task_file)
     except BppError as e:
         return usage(str(e))
-    import torch
+    import torch  # torch, the readers and the trainer only after parsing: --help is instant
 
+    from data_schemas.readers import discover_items
     from labeler import scoring
     from trainer.distill.train import DistillConfig, distill
 
@@ -100,7 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
     )
     try:
-        res = distill(items, task, args.out, cfg, args.labels, args.tau)
+        # flushed: the step lines reach a log file (nohup, SLURM) as they happen
+        res = distill(items, task, args.out, cfg, args.labels, args.tau, log=_flushed)
     except BppError as e:
         print(f"bpp-distill: {e}", file=sys.stderr)
         return 1

@@ -18,55 +18,99 @@ import os
 import sys
 from pathlib import Path
 
+from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
-from trainer.detector import DETECTOR_NAMES, DetectorSettings
-from trainer.evaluate import DEFAULT_SEED, EvalSettings
-from trainer.rollout import DEFAULT_EXECUTE_STEPS, RolloutConfig
-from trainer.shifts import SHIFTS
+
+# Only the flags' choices and defaults before parsing: torch, MuJoCo and the detectors are
+# imported once the arguments are valid, so --help answers at once.
+from trainer.eval_choices import DEFAULT_EXECUTE_STEPS, DEFAULT_SEED, DETECTOR_NAMES, SHIFTS
 
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="bpp-eval",
-        description=__doc__.split("\n")[0],
+        description="Closed-loop evaluation of a trained run in its MuJoCo sim task: writes\n"
+        "RUN_DIR/eval.json (score, success rate, per-episode results); MP4 videos and\n"
+        "filmstrips only with --videos K.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="exit status: 0 ok, 1 error, 2 usage",
     )
+    add_version(p)
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a bpp-train run folder")
-    p.add_argument("--episodes", type=int, default=20, help="episodes (default 20)")
+    p.add_argument(
+        "--episodes", type=int, default=20, metavar="N", help="episodes to roll out (default 20)"
+    )
     p.add_argument(
         "--seed",
         type=int,
         default=DEFAULT_SEED,
+        metavar="S",
         help=f"first episode seed (default {DEFAULT_SEED}, apart from demo seeds)",
     )
-    p.add_argument("--detector", choices=DETECTOR_NAMES, default="stub")
-    p.add_argument("--detector-fpr", type=float, default=0.0, help="stub: P(YES | truth NO)")
-    p.add_argument("--detector-fnr", type=float, default=0.0, help="stub: P(NO | truth YES)")
+    p.add_argument(
+        "--detector",
+        choices=DETECTOR_NAMES,
+        default="stub",
+        help="online keyframe detector of bpp runs: stub (the sim's ground truth, with "
+        "--detector-fpr/--detector-fnr noise) or vlm (a labeler backend: --vlm, --model, "
+        "--base-url; keys from the environment); other methods use none (default stub)",
+    )
+    p.add_argument(
+        "--detector-fpr",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="stub: P(YES | truth NO) (default 0)",
+    )
+    p.add_argument(
+        "--detector-fnr",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="stub: P(NO | truth YES) (default 0)",
+    )
     p.add_argument(
         "--detector-latency",
         type=float,
         default=None,
+        metavar="S",
         help="seconds from a query to its answer (vlm: added to the measured latency); "
         "default: the run's training latency (bpp-train --latency), the matched setting",
     )
-    p.add_argument("--detector-seed", type=int, default=0, help="seed of the stub's noise")
+    p.add_argument(
+        "--detector-seed", type=int, default=0, metavar="N", help="seed of the stub's noise (0)"
+    )
     p.add_argument(
         "--detector-rate",
         type=float,
+        metavar="HZ",
         help="detector queries per second (default: the task's rate, as in labeling)",
     )
-    p.add_argument("--vlm", default="openai", help="vlm detector backend (gemini, openai)")
-    p.add_argument("--model", default="", help="vlm model name")
-    p.add_argument("--base-url", help="vlm server URL (OpenAI-compatible or Gemini)")
-    p.add_argument("--timeout", type=float, default=60.0, help="vlm: seconds per request")
-    p.add_argument("--max-steps", type=int, help="control steps per episode (default: horizon)")
+    p.add_argument(
+        "--vlm", default="openai", help="vlm detector backend: gemini or openai (default openai)"
+    )
+    p.add_argument("--model", default="", help="vlm model name (default: the backend's)")
+    p.add_argument(
+        "--base-url",
+        metavar="URL",
+        help="vlm server URL, OpenAI-compatible or Gemini (default: the provider's)",
+    )
+    p.add_argument(
+        "--timeout", type=float, default=60.0, metavar="S", help="vlm: seconds per request (60)"
+    )
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        metavar="N",
+        help="control steps per episode (default: the task's horizon)",
+    )
     p.add_argument(
         "--execute-steps",
         type=int,
         default=DEFAULT_EXECUTE_STEPS,
+        metavar="N",
         help="actions of each chunk run open-loop before re-planning "
-        "(default: the whole chunk, the measured best; see trainer/rollout.py)",
+        "(default: the whole chunk, the measured best)",
     )
     p.add_argument(
         "--shift",
@@ -77,10 +121,21 @@ def parser() -> argparse.ArgumentParser:
         "a scripted 2-4 s hold (half the time drifting over a wrong button) after press 1 "
         "or 2 of the policy's own rollout (default: none)",
     )
-    p.add_argument("--image-size", type=int, help="render size, px (default: the demos')")
-    p.add_argument("--videos", type=int, default=0, help="save MP4 + filmstrip of K episodes")
-    p.add_argument("--out", type=Path, help="eval JSON path (default RUN_DIR/eval.json)")
-    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    p.add_argument(
+        "--image-size", type=int, metavar="PX", help="render size, px (default: the demos')"
+    )
+    p.add_argument(
+        "--videos",
+        type=int,
+        default=0,
+        metavar="K",
+        help="save an MP4 and a filmstrip of the first K episodes in RUN_DIR/eval_media/ "
+        "(default 0: no media)",
+    )
+    p.add_argument(
+        "--out", type=Path, metavar="FILE", help="eval JSON path (default RUN_DIR/eval.json)"
+    )
+    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda (default cpu)")
     p.add_argument(
         "--threads",
         type=int,
@@ -152,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    from trainer.evaluate import evaluate
+    from trainer.detector import DetectorSettings
+    from trainer.evaluate import EvalSettings, evaluate
+    from trainer.rollout import RolloutConfig
 
     settings = EvalSettings(
         episodes=args.episodes,

@@ -25,6 +25,7 @@ from data_schemas.errors import BppError
 from data_schemas.files import atomic_write
 from data_schemas.progress import Progress
 from data_schemas.tasks import Task, get_task
+from trainer import eval_choices
 from trainer.detector import DetectorSettings, make_detector
 from trainer.provenance import code_version
 from trainer.rollout import EpisodeResult, RolloutConfig, run_episode
@@ -36,8 +37,8 @@ if TYPE_CHECKING:
     from trainer.policy import LoadedPolicy
 
 SCHEMA = "bpp.eval/1"
-#: Seeds of evaluation episodes start here by default, far from demo seeds (0, 1, ...).
-DEFAULT_SEED = 100_000
+#: Seeds of evaluation episodes start here by default (defined apart for bpp-eval --help).
+DEFAULT_SEED = eval_choices.DEFAULT_SEED
 
 
 class EvalError(BppError):

@@ -67,6 +67,11 @@ class PolicyConfig:
     control_rate_hz: float
     #: Camera rate of the training data, Hz.
     obs_rate_hz: float
+    #: The topics the actions and proprio were read from in training (`/action`, a
+    #: `--action-topic`), so a runtime or evaluator feeds and reads the same streams; ""
+    #: for runs from before bpp-train recorded them (picked per episode then).
+    action_topic: str = ""
+    proprio_topic: str = ""
 
     @property
     def needs(self) -> MethodNeeds:
@@ -283,5 +288,7 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> LoadedPolicy:
         history_stride_s=stats.history_stride_s,
         control_rate_hz=stats.control_rate_hz,
         obs_rate_hz=stats.obs_rate_hz,
+        action_topic=cfg.action_topic or "",
+        proprio_topic=cfg.proprio_topic or "",
     )
     return LoadedPolicy(model, cfg, stats, pc, dev)

@@ -40,16 +40,9 @@ from trainer.detector import (
     OnlineKeyframes,
     next_query_due,
 )
+from trainer.eval_choices import DEFAULT_EXECUTE_STEPS as DEFAULT_EXECUTE_STEPS  # measured
 from trainer.policy import PolicyConfig
 from trainer.shifts import ShiftDriver
-
-#: Default open-loop steps per chunk: None, the whole chunk (50 steps = 1 s at 50 Hz).
-#: Measured on variable_password (the small preset, 8000 steps, 50 held-out episodes): the
-#: oracle succeeded 0.96 [0.87, 0.99] executing whole chunks against 0.58 [0.44, 0.71] re-planning
-#: every 20 steps. Without velocity in proprio, a re-plan at the bottom of a press or
-#: halfway up re-samples the phase ("hold longer", "press again") and the button registers
-#: a second press; a whole chunk carries the press through.
-DEFAULT_EXECUTE_STEPS: int | None = None
 
 
 class ChunkPolicy(Protocol):

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, get_args
+from typing import Any
 
 import numpy as np
 
@@ -31,10 +31,12 @@ from data_schemas.errors import BppError
 from sim.env import SimEnv
 from sim.tasks.base import TaskSpec
 from sim.tasks.password import PasswordEpisode, freeze_script, press_script
+
+# defined apart so that bpp-eval --help lists them without this module's imports
+from trainer.eval_choices import SHIFTS as SHIFTS
+from trainer.eval_choices import ShiftName as ShiftName
 from trainer.policy import PolicyConfig
 
-ShiftName = Literal["none", "handover", "freeze"]
-SHIFTS: tuple[ShiftName, ...] = get_args(ShiftName)
 #: The held-out operator style that drives a handover prefix.
 HANDOVER_STYLE = "searcher"
 #: Range of the freeze's hold at hover, s.

@@ -56,7 +56,9 @@ def test_field_types_give_choices_switches_and_repeatable_flags() -> None:
 
 def test_help_is_the_field_doc() -> None:
     docs = field_docs(TrainConfig)
-    assert _actions()["--steps"].help == docs["steps"] == "Training steps (optimizer updates)."
+    assert docs["steps"] == "Training steps (optimizer updates)."
+    # the default preset's value, and the other presets' where they differ, end the help
+    assert _actions()["--steps"].help == f"{docs['steps']} (default 8000; --preset paper 100000)"
     assert docs["latency_s"].startswith("Keyframe detection latency Delta for training, seconds")
 
 
@@ -68,3 +70,18 @@ def test_a_field_type_without_a_flag_is_refused() -> None:
 
     with pytest.raises(TypeError, match=r"Cfg\.table"):
         add_config_flags(argparse.ArgumentParser(), Cfg, [Flag("table")])
+
+
+def test_help_speaks_in_flags_and_defaults_not_python_names() -> None:
+    from trainer.config import PRESETS
+    from trainer.flags import listed_presets, preset_note, user_help
+
+    options = {"history_window": "--history-window"}
+    assert user_help("None: sized per `history_window` (`data`).", options) == (
+        "Default: sized per --history-window (`data`)."
+    )
+    assert list(listed_presets(PRESETS)) == ["paper", "small", "medium"]  # cpu is an alias
+    note = preset_note("image_size", PRESETS, "small")
+    assert note == " (default 32; --preset paper 224, medium 96)"
+    assert preset_note("global_cond", PRESETS, "small") == " (default on)"
+    assert preset_note("latency_s", PRESETS, "small") == ""  # unset: the doc says what that means

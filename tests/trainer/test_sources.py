@@ -186,3 +186,31 @@ def test_aloha_keys_select_streams_and_missing_action_names_the_hdf5_path(tmp_pa
     err = capsys.readouterr().err
     assert "episode_0.hdf5: no /action HDF5 dataset; training needs recorded actions" in err
     assert "Pass --action-topic PATH." in err
+
+
+def test_the_recorded_topics_are_what_the_run_is_loaded_and_evaluated_with(tmp_path):
+    from data_schemas.tasks import get_task
+    from trainer.loop import load_episodes
+    from trainer.policy import load_policy
+
+    data = _dataset(tmp_path / "data", "bag2_mcap", COMMANDS)
+    run = tmp_path / "run"
+    assert _train(data, run, "--action-topic", "/joint_commands") == 0
+    saved = _config(run)["config"]
+    cfg = TrainConfig.from_json(saved, "config.json")
+    # No flag now: the run's config names the topic (as bpp-eval --offline loads it).
+    eps, _ = load_episodes([data], cfg, get_task("fixed_password"), tmp_path / "cache")
+    assert {e.sources.action for e in eps} == {"/joint_commands"}
+    pc = load_policy(run).config
+    assert (pc.action_topic, pc.proprio_topic) == ("/joint_commands", "/joint_states")
+
+
+def test_an_episode_whose_pick_differs_from_the_first_is_skipped(tmp_path, capsys):
+    data = tmp_path / "data"
+    write_episode(data / "ep_0.mcap", "mcap", EpisodeSpec(duration_s=2.0, signal=None))
+    other = EpisodeSpec(duration_s=2.0, signal=None, action_topics=("/arm/action",))
+    write_episode(data / "ep_1.mcap", "mcap", other)
+    assert _train(data, tmp_path / "run") == 0
+    err = capsys.readouterr().err
+    assert "ep_1.mcap: the actions would come from /arm/action, the other episodes' from " in err
+    assert "/action; pass --action-topic" in err
