@@ -54,6 +54,7 @@ FLAGS = (
     Flag("global_cond"),
     Flag("ptp_weight"),
     Flag("val_fraction"),
+    Flag("val_episodes", metavar="N"),
     Flag("history_window"),
     Flag("history_pad"),
     Flag("keyframe_count_cond"),
@@ -172,6 +173,9 @@ def _main(args: argparse.Namespace, signals: StopRequest) -> int:
             if getattr(cfg, name) < 1:
                 print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
                 return 2
+        if cfg.val_episodes is not None and cfg.val_episodes < 0:
+            print("bpp-train: --val-episodes must not be negative", file=sys.stderr)
+            return 2
         for name in ("action_topic", "proprio_topic"):
             if getattr(args, name) == "":
                 print(f"bpp-train: --{name.replace('_', '-')} needs a name", file=sys.stderr)

@@ -159,6 +159,10 @@ class TrainConfig:
     #: Fraction of the episodes held out (evenly spread) for the open-loop chunk error
     #: logged to metrics.jsonl at each checkpoint (`val_chunk_mae`); 0 trains on all.
     val_fraction: float = 0.0
+    #: Episodes held out (evenly spread) instead of `val_fraction` of them, so a small
+    #: dataset keeps a held-out set for the chunk error and `bpp-eval RUN --offline`; one
+    #: episode always trains. None: `val_fraction` decides.
+    val_episodes: int | None = None
     #: Log a metrics line every N steps.
     log_every: int = 10
     #: Save a checkpoint every N steps (and at the end).

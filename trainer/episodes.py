@@ -58,6 +58,8 @@ class EpisodeArrays:
     sources: Sources = field(default_factory=lambda: Sources("", "", ()))
     #: How the episode's format names them (a LeRobot column, an ALOHA HDF5 path).
     names: StreamNames = field(default_factory=StreamNames)
+    #: The folder the episode was found under (--sidecars mirrors paths relative to it).
+    root: Path = Path()
 
 
 def _vectors(ep: Episode, topic: str) -> tuple[np.ndarray, np.ndarray]:
@@ -195,6 +197,7 @@ def load_episode(
             label_backend=backend,
             sources=src,
             names=ep.names,
+            root=root if root is not None else path.parent,
         )
 
 

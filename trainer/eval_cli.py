@@ -17,6 +17,7 @@ import math
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
@@ -136,6 +137,40 @@ def parser() -> argparse.ArgumentParser:
         "--out", type=Path, metavar="FILE", help="eval JSON path (default RUN_DIR/eval.json)"
     )
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda (default cpu)")
+    off = p.add_argument_group(
+        "offline evaluation (no simulator)",
+        "--offline scores the run on recorded episodes: the chunk error (action units and "
+        "action stds), near keyframes vs elsewhere, and how much blanking the memory "
+        "(keyframes, history window) moves the prediction; writes RUN_DIR/offline_eval.json "
+        "(or --out) and a PNG beside it. --seed seeds the sampler's noise.",
+    )
+    off.add_argument(
+        "--offline",
+        nargs="*",
+        type=Path,
+        metavar="DATA",
+        help="episodes or folders to score; none given: the run's own held-out episodes",
+    )
+    off.add_argument(
+        "--sidecars",
+        type=Path,
+        metavar="DIR",
+        help="sidecar folder as in bpp-train --sidecars (default: beside DATA's episodes; "
+        "for held-out episodes where the run read them)",
+    )
+    off.add_argument(
+        "--samples",
+        type=int,
+        default=512,
+        help="sample times scored, evenly spread over the episodes (default 512)",
+    )
+    off.add_argument(
+        "--keyframe-window",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="samples within S seconds of a keyframe count as near it (default 1)",
+    )
     p.add_argument(
         "--threads",
         type=int,
@@ -168,7 +203,8 @@ def _destination_problem(args: argparse.Namespace) -> str | None:
     if args.out is not None:
         targets.append((args.out, f"--out {args.out}", "pick another --out"))
     elif run.is_dir():
-        targets.append((run / "eval.json", f"{run / 'eval.json'}", "pass --out FILE"))
+        name = "offline_eval.json" if args.offline is not None else "eval.json"
+        targets.append((run / name, f"{run / name}", "pass --out FILE"))
     if args.videos > 0 and run.is_dir():
         targets.append((run / "eval_media" / "x", f"{run / 'eval_media'}", "drop --videos"))
     for path, what, fix in targets:
@@ -182,6 +218,70 @@ def _destination_problem(args: argparse.Namespace) -> str | None:
         if not os.access(folder, os.W_OK | os.X_OK):
             return f"{what}: cannot write in {folder}; {fix}"
     return None
+
+
+def _offline_problem(args: argparse.Namespace) -> str | None:
+    """Why the --offline flags cannot work, else None."""
+    if args.offline is None:
+        return "--sidecars needs --offline" if args.sidecars is not None else None
+    if args.samples < 1:
+        return "--samples must be at least 1"
+    if not (math.isfinite(args.keyframe_window) and args.keyframe_window >= 0):
+        return f"--keyframe-window must be finite seconds >= 0, got {args.keyframe_window}"
+    if args.videos or args.shift != "none":
+        return "--videos and --shift need the simulator; drop them with --offline"
+    return None
+
+
+def _offline(args: argparse.Namespace) -> int:
+    """`bpp-eval RUN --offline [DATA...]`: score the run on recordings, print one line."""
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    from trainer.offline_eval import OfflineSettings, default_out, offline_evaluate
+
+    settings = OfflineSettings(
+        data=tuple(args.offline),
+        sidecar_dir=args.sidecars,
+        samples=args.samples,
+        keyframe_window_s=args.keyframe_window,
+        seed=args.seed,
+        out=args.out,
+        device=args.device,
+    )
+    try:
+        doc = offline_evaluate(args.run_dir, settings)
+    except BppError as e:
+        print(f"bpp-eval: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("bpp-eval: interrupted; nothing written", file=sys.stderr)
+        return 130
+    print(_offline_line(doc, args.out or default_out(args.run_dir)))
+    return 0
+
+
+def _offline_line(doc: dict[str, Any], out: Path) -> str:
+    """The one line `bpp-eval --offline` prints: the chunk error, near vs elsewhere, the
+    memory probe and where the results are."""
+
+    def num(v: float | None, fmt: str = ".3g") -> str:
+        return "n/a" if v is None else format(v, fmt)
+
+    ce, kf, mp = doc["chunk_error"], doc["keyframes"], doc["memory_probe"]
+    probe = (
+        f"blanking the {mp['removed']} moves the chunk {num(mp['change_std'])} std "
+        f"(error then {num(mp['blanked_error']['mae_std'])} std)"
+        if mp["removed"] != "nothing"
+        else "no memory to blank"
+    )
+    return (
+        f"{doc['run_dir']}: {doc['method']} on {len(doc['episodes'])} {doc['source']} "
+        f"episodes, {doc['samples']} samples: chunk MAE {num(ce['mae'])} "
+        f"({num(ce['mae_std'])} std); within {kf['window_s']:g} s of a keyframe "
+        f"{num(kf['near']['mae_std'])} std, elsewhere {num(kf['elsewhere']['mae_std'])}; "
+        f"{probe} -> {out}, {out.with_suffix('.png').name}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,10 +299,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.videos < 0:
         print("bpp-eval: --videos must not be negative", file=sys.stderr)
         return 2
-    problem = _number_problem(args) or _destination_problem(args)
+    problem = _number_problem(args) or _offline_problem(args) or _destination_problem(args)
     if problem is not None:
         print(f"bpp-eval: {problem}", file=sys.stderr)
         return 2
+    if args.offline is not None:
+        return _offline(args)
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 

@@ -38,7 +38,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from data_schemas.errors import BppError
 from data_schemas.progress import Progress
-from data_schemas.readers import discover_items, open_episode
+from data_schemas.readers import discover_items, format_of, open_episode
 from data_schemas.tasks import Task
 from trainer import ddp
 from trainer.batch import FLOAT_KEYS, Batch, to_device
@@ -144,7 +144,13 @@ def build_datasets(
     action/proprio topics picked."""
     eps, cameras = load_episodes(paths, cfg, task, cache_dir, cameras, strict, skipped=skipped)
     cfg = with_sources(with_latency(cfg, eps), eps[0].sources)
-    val_ix = set(heldout_indices(len(eps), cfg.val_fraction))
+    val_ix = set(heldout_indices(len(eps), cfg.val_fraction, cfg.val_episodes))
+    if cfg.val_episodes is not None and len(val_ix) < cfg.val_episodes:
+        print(
+            f"bpp-train: --val-episodes {cfg.val_episodes}: holding out {len(val_ix)} of "
+            f"{len(eps)} episodes (at least one must train)",
+            file=sys.stderr,
+        )
     train_eps = [e for i, e in enumerate(eps) if i not in val_ix]
     val_eps = [e for i, e in enumerate(eps) if i in val_ix]
     stats = stats or compute_stats(train_eps, cfg, task)
@@ -169,9 +175,10 @@ def with_latency(cfg: TrainConfig, eps: list[EpisodeArrays]) -> TrainConfig:
     return cfg.replace(latency_s=delta)
 
 
-def heldout_indices(n: int, fraction: float) -> list[int]:
-    """`floor(n * fraction)` episode indices spread evenly over [0, n); none if n < 2."""
-    k = int(n * fraction) if n >= 2 else 0
+def heldout_indices(n: int, fraction: float, count: int | None = None) -> list[int]:
+    """`count` (else `floor(n * fraction)`) episode indices spread evenly over [0, n), at
+    most n - 1 of them; none if n < 2."""
+    k = (count if count is not None else int(n * fraction)) if n >= 2 else 0
     k = min(k, n - 1)  # always keep one episode to train on
     return sorted({round(float(x)) for x in np.linspace(0, n - 1, k)}) if k > 0 else []
 
@@ -183,22 +190,25 @@ def load_episodes(
     cache_dir: Path,
     cameras: tuple[str, ...] | None = None,
     strict: bool = False,
+    found_under: dict[Path, Path] | None = None,
     skipped: list[str] | None = None,
 ) -> tuple[list[EpisodeArrays], tuple[str, ...]]:
     """Every readable episode under `paths`, as arrays; bad ones are reported one line each
     and skipped, with a count at the end ("N of M episodes skipped"); `strict` makes any
-    bad episode a DatasetError (after all are reported). `skipped` gets the line of each
-    episode skipped. Two candidate action or proprio topics and no flag (`AmbiguousStream`)
-    stop the run instead."""
+    bad episode a DatasetError (after all are reported). `found_under`: the folder each episode
+    of `paths` was first found under (what --sidecars mirrors), for episodes named one by
+    one that were found under a folder before (a run's held-out episodes). `skipped` gets
+    the line of each episode skipped. Two candidate action or proprio topics and no flag
+    (`AmbiguousStream`) stop the run instead."""
     # A PATH the user named that does not exist is a typo, not a smaller dataset: refuse.
-    missing = next((p for p in paths if not p.exists()), None)
+    missing = next((p for p in paths if not p.exists() and format_of(p) is None), None)
     if missing is not None:
         raise DatasetError(f"{missing}: no such file or folder; check the PATH")
     found = discover_items(paths)
     for msg in found.problems:  # a path or folder that cannot be searched: one warning each
         log.warning(msg)
     # each episode with the PATH it was found under: sidecars under --sidecars mirror it
-    roots = dict(found.episodes)
+    roots = dict(found.episodes) | (found_under or {})
     eps_paths = list(roots)
     if not eps_paths:
         why = f"; {found.problems[0]}" if found.problems else ""
@@ -566,6 +576,11 @@ class _Run:
         from trainer.provenance import code_version
 
         doc = {**self.record(), "episodes": [str(e.path) for e in self.ds.eps]}
+        # What `bpp-eval RUN --offline` scores by default (absolute: found from any folder).
+        doc["val_episodes"] = [
+            {"path": os.path.abspath(e.path), "sha256": e.sha256, "root": os.path.abspath(e.root)}
+            for e in (self.val_ds.eps if self.val_ds is not None else [])
+        ]
         doc["code"] = code_version()  # which code trained it (commit, source digest)
         atomic_bytes(self.run_dir / "config.json", (json.dumps(doc, indent=1) + "\n").encode())
 
