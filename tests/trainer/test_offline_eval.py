@@ -4,6 +4,7 @@ its keyframe split, the memory probe, determinism, DATA with --sidecars, clear e
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import pytest
 import torch
 
 from data_schemas.sidecar import sidecar_path
+from tests.formats_factory import LeRobotSpec, write_keyframes, write_lerobot
 from tests.trainer.factory import TINY, make_dataset_dir, write_episode, write_sidecar
 from trainer.cli import main as train_main
 from trainer.eval_cli import main as eval_main
@@ -114,6 +116,17 @@ def test_current_has_no_memory_so_the_probe_changes_nothing(runs):
     assert doc["chunk_error"]["mae"] > 0
 
 
+def test_naive_probe_blanks_the_history_window(runs, tmp_path):
+    run = tmp_path / "naive"
+    args = [str(runs["data"]), "--task", "fixed_password", "--method", "naive", "--out", str(run)]
+    assert train_main([*args, *TINY, "--steps", "4", "--val-episodes", "2"]) == 0
+    assert eval_main([str(run), "--offline", *SAMPLES]) == 0
+    mp = _doc(run / "offline_eval.json")["memory_probe"]
+    assert mp["removed"] == "history window"
+    # Every sample after the first frame had a window on other frames than the current one.
+    assert mp["samples_with_memory"] >= 38 and mp["change"] > 0
+
+
 def test_offline_data_with_sidecars_elsewhere(runs, tmp_path, capsys):
     """DATA whose sidecars live under a --sidecars folder (as bpp-label --out writes them)."""
     new, labels = tmp_path / "new", tmp_path / "labels"
@@ -142,6 +155,30 @@ def test_a_training_episode_in_data_is_flagged(runs, tmp_path, capsys):
     assert eval_main([*argv, *SAMPLES]) == 0
     assert _doc(out)["trained_on"] == 1 and _doc(out)["episodes"][0]["trained_on"]
     assert "1 of 1 episodes were trained on" in capsys.readouterr().err
+
+
+def test_held_out_lerobot_episodes_with_sidecars_mirrored_from_a_parent_folder(tmp_path):
+    """Virtual LeRobot episode paths, found under a folder above the dataset, with sidecars
+    under --sidecars: evaluation finds the held-out episode and its sidecar again."""
+    from data_schemas.readers import discover_items, open_episode
+
+    data, labels = tmp_path / "data", tmp_path / "labels"
+    write_lerobot(data / "ds", LeRobotSpec(episodes=3, cams=("top",), duration_s=2.0))
+    for ep, root in discover_items([data]).episodes:
+        with open_episode(ep) as e:
+            start = e.start_ns
+        write_keyframes(ep, "fixed_password", (start + NS // 2, start + NS), labels, root)
+    run = tmp_path / "run"
+    args = [str(data), "--task", "fixed_password", "--method", "bpp", "--out", str(run)]
+    args += ["--sidecars", str(labels), "--val-episodes", "1", *TINY, "--steps", "4"]
+    assert train_main(args) == 0
+    held = _doc(run / "config.json")["val_episodes"]
+    assert [Path(r["path"]).name for r in held] == ["episode_000000"]
+    assert held[0]["root"] == os.path.abspath(data)
+    assert eval_main([str(run), "--offline", *SAMPLES]) == 0
+    doc = _doc(run / "offline_eval.json")
+    assert doc["sidecar_dir"] == str(labels) and doc["episodes"][0]["keyframes_s"] == [0.5, 1.0]
+    assert doc["memory_probe"]["removed"] == "keyframes" and doc["chunk_error"]["mae"] > 0
 
 
 def test_errors_are_one_clear_line(runs, tmp_path, capsys):
