@@ -1,15 +1,19 @@
 """A run folder's metrics: `metrics.jsonl` appended while training and trimmed on resume,
-and its `loss.png` plot. A failed write raises `RunWriteError` naming the run folder."""
+and its `loss.png` plot (the loss, and the held-out chunk error beside it). A failed write
+raises `RunWriteError` naming the run folder."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
 from trainer.checkpoint import atomic_bytes, write_failure
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 METRICS = "metrics.jsonl"
 
@@ -32,17 +36,36 @@ def append_row(f: IO[str], run_dir: Path, row: dict[str, Any]) -> None:
 
 
 def plot_loss(run_dir: Path) -> None:
-    """metrics.jsonl -> loss.png (matplotlib, Agg backend)."""
+    """metrics.jsonl -> loss.png (`loss_figure`; nothing when no loss was logged yet)."""
+    import matplotlib.pyplot as plt
+
+    fig = loss_figure(run_dir)
+    if fig is None:
+        return
+    tmp = run_dir / ".loss.png.tmp.png"
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(run_dir / "loss.png")
+
+
+def loss_figure(run_dir: Path) -> Figure | None:
+    """The run's training loss, and beside it the held-out chunk error (`val_chunk_mae`, the
+    validation rows) when the run has one, so a loss that keeps falling while the held-out
+    error rises (overfitting) shows at a glance (matplotlib, Agg backend)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    # held-out rows ("kind": "val") have no training loss
-    rows = [r for r in read_rows(run_dir / METRICS) if "loss" in r]
+    all_rows = read_rows(run_dir / METRICS)
+    rows = [r for r in all_rows if "loss" in r]  # held-out rows have no training loss
+    val = [r for r in all_rows if r.get("kind") == "val" and "val_chunk_mae" in r]
     if not rows:
-        return
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+        return None
+    fig, axes = plt.subplots(
+        1, 2 if val else 1, figsize=(10 if val else 6, 3.5), dpi=100, squeeze=False, sharex=True
+    )  # sharex: the same steps under both panels
+    ax = axes[0, 0]
     steps = [r["step"] for r in rows]
     losses = np.asarray([r["loss"] for r in rows], dtype=np.float64)
     ax.plot(steps, losses, lw=0.8, alpha=0.4, label="loss")
@@ -55,18 +78,23 @@ def plot_loss(run_dir: Path) -> None:
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_yscale("log")
+    ax.set_title("training loss", fontsize=9)
+    ax.grid(alpha=0.3)
+    if val:
+        vax = axes[0, 1]
+        vax.plot([r["step"] for r in val], [r["val_chunk_mae"] for r in val], "o-", lw=1.2)
+        vax.set_xlabel("step")
+        vax.set_ylabel("val_chunk_mae (action units)")
+        vax.set_title("held-out chunk error (EMA policy)", fontsize=9)
+        vax.grid(alpha=0.3)
     title = run_dir.name
     cfg_path = run_dir / "config.json"
     if cfg_path.exists():
         c = json.loads(cfg_path.read_text())["config"]
         title = f"{run_dir.name}: {c['method']} on {c['task']} ({c['preset']} preset)"
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    tmp = run_dir / ".loss.png.tmp.png"
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(run_dir / "loss.png")
+    return fig
 
 
 def _lines(path: Path) -> list[tuple[str, dict[str, Any]]]:
