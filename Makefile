@@ -16,12 +16,15 @@ $(STAMP): pyproject.toml
 	@# torch first, pinned to the tested release, so that the project's `torch>=2.4,<3` is met.
 	@# With an NVIDIA GPU: the default index's wheel (it bundles CUDA). Without one: the CPU
 	@# build from TORCH_CPU_INDEX, a tenth of the download (wheels already on the machine,
-	@# pip's --find-links, are taken as well); if that index cannot be reached, the default.
+	@# pip's --find-links, are taken as well). That index gets one quick try (no retries, a
+	@# 5 s socket timeout) with its errors kept in $(VENV)/torch-cpu-index.log, then one line
+	@# and the default index: a machine without it waits seconds, not minutes of retries.
 	if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi >/dev/null 2>&1; then \
 	  $(PY) -m pip install -q torch==$(TORCH_VERSION); \
-	else \
-	  $(PY) -m pip install -q --retries 1 --index-url $(TORCH_CPU_INDEX) torch==$(TORCH_VERSION) \
-	    || $(PY) -m pip install -q torch==$(TORCH_VERSION); \
+	elif ! $(PY) -m pip install -q --retries 0 --timeout 5 --index-url $(TORCH_CPU_INDEX) \
+	    torch==$(TORCH_VERSION) 2>$(VENV)/torch-cpu-index.log; then \
+	  echo "$(TORCH_CPU_INDEX) unreachable (see $(VENV)/torch-cpu-index.log): torch from the default index"; \
+	  $(PY) -m pip install -q torch==$(TORCH_VERSION); \
 	fi
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)

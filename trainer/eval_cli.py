@@ -88,7 +88,10 @@ def parser() -> argparse.ArgumentParser:
         help="detector queries per second (default: the task's rate, as in labeling)",
     )
     p.add_argument(
-        "--vlm", default="openai", help="vlm detector backend: gemini or openai (default openai)"
+        "--vlm",
+        default="openai",
+        help="--detector vlm: the labeler backend, gemini, openai or detector (a bpp-distill "
+        "folder as --model) (default openai)",
     )
     p.add_argument("--model", default="", help="vlm model name (default: the backend's)")
     p.add_argument(
