@@ -6,6 +6,10 @@ and filmstrips of the first K episodes in RUN_DIR/eval_media/. bpp runs detect k
 online: --detector stub (ground truth with optional --detector-fpr/--detector-fnr) or
 --detector vlm (a labeler backend: --vlm, --model, --base-url; keys from the environment).
 
+With --offline [DATA...] it scores the run on recorded episodes instead, no simulator
+(`trainer.offline_eval`; default: the run's own held-out episodes): RUN_DIR/offline_eval.json
+and a PNG beside it.
+
 Exit status: 0 evaluated; 1 an error (not a sim task, no checkpoint, detector failure);
 2 usage error.
 """
@@ -142,10 +146,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda (default cpu)")
     off = p.add_argument_group(
         "offline evaluation (no simulator)",
-        "--offline scores the run on recorded episodes: the chunk error (action units and "
-        "action stds), near keyframes vs elsewhere, and how much blanking the memory "
-        "(keyframes, history window) moves the prediction; writes RUN_DIR/offline_eval.json "
-        "(or --out) and a PNG beside it. --seed seeds the sampler's noise.",
+        "--offline scores the run on recorded episodes: the chunk error (action units and\n"
+        "action stds), near keyframes vs elsewhere, and how much blanking the memory\n"
+        "(keyframes, history window) moves the prediction. Writes RUN_DIR/offline_eval.json\n"
+        "(or --out) and a PNG beside it; --seed seeds the sampler's noise.",
     )
     off.add_argument(
         "--offline",
@@ -165,6 +169,7 @@ def parser() -> argparse.ArgumentParser:
         "--samples",
         type=int,
         default=512,
+        metavar="N",
         help="sample times scored, evenly spread over the episodes (default 512)",
     )
     off.add_argument(
