@@ -192,6 +192,7 @@ def load_episodes(
     strict: bool = False,
     found_under: dict[Path, Path] | None = None,
     skipped: list[str] | None = None,
+    prog: str = "bpp-train",
 ) -> tuple[list[EpisodeArrays], tuple[str, ...]]:
     """Every readable episode under `paths`, as arrays; bad ones are reported one line each
     and skipped, with a count at the end ("N of M episodes skipped"); `strict` makes any
@@ -199,7 +200,7 @@ def load_episodes(
     of `paths` was first found under (what --sidecars mirrors), for episodes named one by
     one that were found under a folder before (a run's held-out episodes). `skipped` gets
     the line of each episode skipped. Two candidate action or proprio topics and no flag
-    (`AmbiguousStream`) stop the run instead."""
+    (`AmbiguousStream`) stop the run instead. `prog`: the command its lines name."""
     # A PATH the user named that does not exist is a typo, not a smaller dataset: refuse.
     missing = next((p for p in paths if not p.exists() and format_of(p) is None), None)
     if missing is not None:
@@ -221,7 +222,7 @@ def load_episodes(
     # The first run over a dataset decodes every frame into the cache: minutes, so a log
     # file gets a line every ~5% of the episodes (a terminal a bar).
     every, worker = max(1, len(eps_paths) // 20), os.environ.get("RANK", "0") != "0"
-    progress = Progress("bpp-train", len(eps_paths), "episode", every=every, quiet=worker)
+    progress = Progress(prog, len(eps_paths), "episode", every=every, quiet=worker)
     built = 0
     for p in eps_paths:
         # The episode boundary: one bad episode is reported and skipped, the rest train.
@@ -264,7 +265,7 @@ def load_episodes(
                 f"{counted} unusable (first: {errors[0]}); --strict allows none: fix or "
                 "remove them, or train without --strict to skip them"
             )
-        print(f"bpp-train: {counted} skipped (first: {errors[0]})", file=sys.stderr)
+        print(f"{prog}: {counted} skipped (first: {errors[0]})", file=sys.stderr)
     check_dims(eps)
     return eps, cameras
 

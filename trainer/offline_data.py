@@ -129,10 +129,11 @@ def load_source(
     cameras: tuple[str, ...],
     cache_dir: Path,
     stats: Stats,
+    skipped: list[str] | None = None,
 ) -> list[EpisodeArrays]:
     """The usable episodes of `source`, loaded as the run reads them; unusable ones are
-    reported one line each on stderr and skipped. Raises OfflineError (or the loader's
-    DatasetError) when none is usable or they do not fit the run."""
+    reported one line each on stderr, and to `skipped`, and skipped. Raises OfflineError
+    (or the loader's DatasetError) when none is usable or they do not fit the run."""
     from trainer.loop import load_episodes
 
     sc = str(source.sidecar_dir) if source.sidecar_dir is not None else None
@@ -143,6 +144,8 @@ def load_source(
         cache_dir,
         cameras,
         found_under=source.found_under,
+        skipped=skipped,
+        prog="bpp-eval",
     )
     for e in eps:
         want = source.recorded_sha.get(e.path)

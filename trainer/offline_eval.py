@@ -109,7 +109,8 @@ def offline_evaluate(run_dir: Path, settings: OfflineSettings) -> dict[str, Any]
         else heldout_source(run_dir, settings.sidecar_dir, cfg)
     )
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_dir(run_dir)
-    eps = load_source(source, cfg, task, pc.cameras, cache_dir, stats)
+    skipped: list[str] = []
+    eps = load_source(source, cfg, task, pc.cameras, cache_dir, stats, skipped)
     keyframes = [episode_keyframes(e, task, source.sidecar_dir, pc.needs.keyframes) for e in eps]
     try:
         ds = TrainingDataset([capped(e, stats.max_keyframes) for e in eps], cfg, task, stats)
@@ -187,6 +188,7 @@ def offline_evaluate(run_dir: Path, settings: OfflineSettings) -> dict[str, Any]
         "obs_rate_hz": pc.obs_rate_hz,
         **report,
         "episodes": episodes,
+        "skipped": skipped,
         "trained_on": n_trained,
         "plot": png.name,
         "wall_s": 0.0,

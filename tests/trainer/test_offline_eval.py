@@ -146,6 +146,13 @@ def test_offline_data_with_sidecars_elsewhere(runs, tmp_path, capsys):
     assert doc["source"] == "data" and doc["sidecar_dir"] == str(labels)
     assert [Path(e["path"]).name for e in doc["episodes"]] == ["ep_7.mcap", "ep_8.mcap"]
     assert doc["episodes"][1]["keyframes_s"] == [0.5, 2.0] and doc["trained_on"] == 0
+    assert doc["skipped"] == []
+    # One episode without a sidecar: skipped with one line, named in the JSON, the rest scored.
+    write_episode(new / "ep_9.mcap", seed=9)
+    assert eval_main([*args, *SAMPLES]) == 0
+    assert "bpp-eval: 1 of 3 episodes skipped" in capsys.readouterr().err
+    skipped = _doc(out)["skipped"]
+    assert len(skipped) == 1 and "ep_9.mcap: no sidecar" in skipped[0]
     assert (tmp_path / "o.png").exists()
 
 
