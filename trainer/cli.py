@@ -10,6 +10,7 @@ of the step it was in.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -19,13 +20,17 @@ from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
 from data_schemas.tasks import BUILTIN_TASKS, get_task
 from trainer.config import PRESETS, TrainConfig, make_config
+from trainer.experiment_log import LOG_NAMES, missing_extra
 from trainer.flags import Flag, add_config_flags, config_overrides, preset_summary
+from trainer.saved_config import SavedConfigError, load_saved, rerun_config
 
 if TYPE_CHECKING:
     from trainer.preempt import StopRequest
 
 EXIT_ERROR = 1
 EXIT_NONFINITE = 3
+#: The preset a run starts from when neither --preset nor --config says otherwise.
+DEFAULT_PRESET = "small"
 
 
 #: The TrainConfig fields that are flags (help, type and choices come from the field).
@@ -71,7 +76,9 @@ FLAGS = (
 )
 
 
-def parser() -> argparse.ArgumentParser:
+def parser(rerun: bool = False) -> argparse.ArgumentParser:
+    """The bpp-train parser; `rerun` (a `--config` is on the command line): PATH, --task
+    and --method may come from the saved config instead."""
     p = argparse.ArgumentParser(
         prog="bpp-train",
         description="Train BPP or a baseline on recorded (and, for bpp, labeled) episodes.",
@@ -82,14 +89,23 @@ def parser() -> argparse.ArgumentParser:
     add_version(p)
     p.add_argument(
         "paths",
-        nargs="+",
+        nargs="*" if rerun else "+",
         type=Path,
         metavar="PATH",
-        help="episodes or folders of episodes (MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot)",
+        help="episodes or folders of episodes (MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot); "
+        "with --config, default: the saved run's",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="RUN/config.json",
+        help="train again with a saved run's configuration and episodes (its config.json or "
+        "run folder); the flags given override it, and PATH, --task and --method may be "
+        "left out (default: none, start from --preset)",
     )
     p.add_argument(
         "--task",
-        required=True,
+        required=not rerun,
         help=f"task name: {', '.join(sorted(BUILTIN_TASKS))}, or the name in --task-file",
     )
     p.add_argument(
@@ -104,10 +120,9 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--preset",
-        default="small",
         choices=sorted(PRESETS),
         help="starting values of the flags below, each overridden when given: "
-        + preset_summary(PRESETS, FLAGS, "small").replace("%", "%%"),
+        + preset_summary(PRESETS, FLAGS, DEFAULT_PRESET).replace("%", "%%"),
     )
     p.add_argument(
         "--resume",
@@ -130,16 +145,31 @@ def parser() -> argparse.ArgumentParser:
         "machine shared with other jobs)",
     )
     p.add_argument(
+        "--log",
+        choices=LOG_NAMES,
+        default="none",
+        help="also send the metrics rows to TensorBoard (RUN_DIR/tensorboard/; pip install "
+        "'bpp[tensorboard]') or Weights & Biases (project bpp; pip install 'bpp[wandb]'); "
+        "metrics.jsonl and loss.png are written either way (default none)",
+    )
+    p.add_argument(
         "--strict",
         action="store_true",
         help="stop (exit 1) if any episode cannot be used, instead of skipping it",
     )
-    add_config_flags(p, TrainConfig, FLAGS, PRESETS, "small")
+    flags = [dataclasses.replace(f, required=False) for f in FLAGS] if rerun else FLAGS
+    add_config_flags(p, TrainConfig, flags, PRESETS, DEFAULT_PRESET)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    rerun = any(a == "--config" or a.startswith("--config=") for a in argv)
+    args = parser(rerun).parse_args(argv)
+    problem = missing_extra(args.log)  # before any episode is read or torch imported
+    if problem is not None:
+        print(f"bpp-train: {problem}", file=sys.stderr)
+        return 2
     from trainer.preempt import Interrupted, stop_signals
 
     try:
@@ -167,8 +197,23 @@ def _main(args: argparse.Namespace, signals: StopRequest) -> int:
 
         torch.set_num_threads(max(1, args.threads))
     try:
-        task = get_task(args.task, args.task_file)
-        cfg = make_config(args.preset, task=task.name, **overrides)
+        saved = load_saved(args.config) if args.config is not None else None
+        if saved is not None and args.preset is not None:
+            print(
+                f"bpp-train: --preset and --config: pick one ({saved.path} already holds "
+                "its preset's values; flags override them)",
+                file=sys.stderr,
+            )
+            return 2
+        task = get_task(args.task or (saved.cfg.task if saved else ""), args.task_file)
+        if saved is not None:
+            cfg = rerun_config(saved, {**overrides, "task": task.name})
+        else:
+            cfg = make_config(args.preset or DEFAULT_PRESET, task=task.name, **overrides)
+        paths = args.paths or (list(saved.paths) if saved else [])
+        if not paths:  # only a saved run can leave PATH out
+            print(f"bpp-train: {args.config}: lists no episodes; pass PATH", file=sys.stderr)
+            return 2
         for name in ("steps", "batch_size", "image_size", "chunk", "log_every", "ckpt_every"):
             if getattr(cfg, name) < 1:
                 print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
@@ -185,7 +230,7 @@ def _main(args: argparse.Namespace, signals: StopRequest) -> int:
             return 2
         given = frozenset(k for k, v in overrides.items() if v is not None)
         result = train(
-            args.paths,
+            paths,
             cfg,
             task,
             args.out,
@@ -194,8 +239,9 @@ def _main(args: argparse.Namespace, signals: StopRequest) -> int:
             given=given,
             strict=args.strict,
             signals=signals,
+            log=args.log,
         )
-    except ResumeFlagError as e:
+    except (ResumeFlagError, SavedConfigError) as e:
         print(f"bpp-train: {e}", file=sys.stderr)
         return 2
     except NonFiniteError as e:

@@ -68,6 +68,7 @@ from trainer.episodes import (
     load_episode,
     with_sources,
 )
+from trainer.experiment_log import ExperimentLog, open_log
 from trainer.frame_cache import default_cache_dir
 from trainer.history import default_latency
 from trainer.metrics import append_row, open_metrics, plot_loss, trim_metrics
@@ -445,8 +446,10 @@ def train(
     given: frozenset[str] = RESUMABLE,
     strict: bool = False,
     signals: StopRequest | None = None,
+    log: str = "none",
 ) -> RunResult:
-    """Train (or continue) a run in `run_dir`. On resume, the `RESUMABLE` fields named in
+    """Train (or continue) a run in `run_dir`. `log`: an experiment logger besides
+    metrics.jsonl (`trainer.experiment_log`). On resume, the `RESUMABLE` fields named in
     `given` (the flags the user set) and the `MACHINE` ones come from `cfg`, the rest from
     the saved run. `strict`: refuse the run if any episode cannot be used. `signals`: the
     signals seen (`trainer.preempt.stop_signals`); a signal during the steps ends the run
@@ -456,7 +459,9 @@ def train(
     info = ddp.init(probe.type)
     try:
         with claim_all_ranks(run_dir, resume, info, resolve_device(cfg, info.local_rank)):
-            return _train(paths, cfg, task, run_dir, resume, stop_at, info, given, strict, signals)
+            return _train(
+                paths, cfg, task, run_dir, resume, stop_at, info, given, strict, signals, log
+            )
     finally:
         ddp.shutdown(info)
 
@@ -472,6 +477,7 @@ def _train(
     given: frozenset[str],
     strict: bool,
     signals: StopRequest | None,
+    log: str = "none",
 ) -> RunResult:
     device = resolve_device(cfg, info.local_rank)
     if cfg.batch_size % info.world:
@@ -503,7 +509,7 @@ def _train(
         meta = trainer.restore(run_dir)
         start, time_offset = int(meta["step"]), float(meta.get("time_s", 0.0))
     stop = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
-    run = _Run(run_dir, task, info, device, trainer, ds, val_ds, cameras)
+    run = _Run(run_dir, task, info, device, trainer, ds, val_ds, cameras, paths=tuple(paths))
     if info.is_main:
         try:
             run.write_config()
@@ -513,7 +519,12 @@ def _train(
                 run.metrics_path.unlink()
         except OSError as e:
             raise write_failure(run_dir, "config.json and metrics.jsonl", e) from None
-    last = run.fit(start, stop, time_offset, signals)
+    run.xlog = open_log(log, run_dir, cfg.to_json()) if info.is_main else None
+    try:
+        last = run.fit(start, stop, time_offset, signals)
+    finally:
+        if run.xlog is not None:
+            run.xlog.close()
     return RunResult(step=stop, last_loss=last["loss"])
 
 
@@ -555,6 +566,10 @@ class _Run:
     cameras: tuple[str, ...]
     #: The latest held-out chunk error (`val_chunk_mae`), for the progress lines.
     last_val: float | None = None
+    #: The PATHs the run was given (config.json keeps them for `bpp-train --config`).
+    paths: tuple[Path, ...] = ()
+    #: TensorBoard or W&B, when asked for (`--log`): gets each metrics row too.
+    xlog: ExperimentLog | None = None
 
     @property
     def cfg(self) -> TrainConfig:
@@ -582,6 +597,7 @@ class _Run:
             {"path": os.path.abspath(e.path), "sha256": e.sha256, "root": os.path.abspath(e.root)}
             for e in (self.val_ds.eps if self.val_ds is not None else [])
         ]
+        doc["paths"] = [os.path.abspath(p) for p in self.paths]  # rerun from any folder
         doc["code"] = code_version()  # which code trained it (commit, source digest)
         atomic_bytes(self.run_dir / "config.json", (json.dumps(doc, indent=1) + "\n").encode())
 
@@ -596,6 +612,8 @@ class _Run:
         with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
         self.last_val = err["val_chunk_mae"]
+        if self.xlog is not None:
+            self.xlog.scalars(step, {f"val/{k}": v for k, v in err.items()})
 
     def checkpoint(self, step: int, elapsed: float) -> None:
         """Validate, save the checkpoint of `step` and plot (main process). A failed write
@@ -682,6 +700,9 @@ class _Run:
                     assert mf is not None
                     append_row(mf, self.run_dir, row)
                     bar.report(self._progress_note(last))
+                    if self.xlog is not None:
+                        scalars = {f"train/{k}": v for k, v in row.items() if k != "step"}
+                        self.xlog.scalars(step, scalars)
                 if done % cfg.ckpt_every == 0 and done != stop:
                     self.checkpoint(done, time_offset + time.perf_counter() - t0)
                     saved = done
