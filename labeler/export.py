@@ -50,6 +50,7 @@ import numpy as np
 from data_schemas import messages as M
 from data_schemas.readers import lerobot_meta as lrmeta
 from data_schemas.readers import open_episode
+from data_schemas.readers.lerobot_keyframes import column_name
 from data_schemas.sidecar import Sidecar
 from labeler import foxglove as fg
 from labeler.errors import ExportError
@@ -74,11 +75,6 @@ class LabeledEpisode:
 
     path: Path
     sidecar: Sidecar | None
-
-
-def column_name(task: str) -> str:
-    """`bpp_keyframe_<task>`, the task name reduced to [a-z0-9_]."""
-    return "bpp_keyframe_" + re.sub(r"[^a-z0-9_]", "_", task.lower())
 
 
 def summary(sc: Sidecar) -> dict[str, str]:

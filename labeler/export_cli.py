@@ -5,7 +5,11 @@ bpp-label export PATH... --task T --to lerobot|mcap --dest DIR [--out SIDECAR_DI
 ```
 
 `--to lerobot` takes LeRobot dataset folders (or their `<dataset>/episode_NNNNNN` episodes)
-and writes `DIR/<dataset name>/`, a copy with the `bpp_keyframe_<task>` column;
+and writes `DIR/<dataset name>/`, a copy with the `bpp_keyframe_<task>` column; MCAP, ROS
+1/2 bag and ALOHA episodes found under one PATH folder become the new LeRobot v3.0 dataset
+`DIR/<folder name>/` (videos, `action` and `observation.state` from the streams
+`--action-topic/--proprio-topic/--camera` pick as bpp-train does, the same keyframe column
+and events table; see `labeler.export_episodes`);
 `--to mcap` writes each episode as `DIR/<path relative to PATH>.mcap` with a `/bpp/keyframes`
 channel (see `labeler.export`). Sidecars are read next to the episodes, or under `--out`
 as `bpp-label --out` wrote them. A sidecar must describe the episode's current bytes
@@ -21,7 +25,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -48,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         type=Path,
         metavar="PATH",
-        help="episodes or folders (--to lerobot: LeRobot datasets or their episodes; --to "
-        "mcap: any readable episode)",
+        help="episodes or folders (--to lerobot: LeRobot datasets or their episodes, or MCAP, "
+        "bag and ALOHA episodes, each folder's as one new dataset; --to mcap: any readable "
+        "episode)",
     )
     p.add_argument("--task", default="", help="task name the sidecars were labeled for; required")
     p.add_argument(
@@ -64,8 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         choices=("lerobot", "mcap"),
         help="output format: lerobot (a copy of each dataset with a bpp_keyframe_<task> "
-        "column, no sidecars or lock files) or mcap (each episode with a /bpp/keyframes "
-        "channel)",
+        "column, no sidecars or lock files; other formats: a new LeRobot v3.0 dataset) or "
+        "mcap (each episode with a /bpp/keyframes channel)",
     )
     p.add_argument(
         "--dest", required=True, type=Path, metavar="DIR", help="output folder, outside the sources"
@@ -76,6 +81,36 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SIDECAR_DIR",
         help="where the sidecars are, as bpp-label --out wrote them (default: beside the episodes)",
+    )
+    p.add_argument(
+        "--action-topic",
+        default=None,
+        metavar="TOPIC",
+        help="--to lerobot from MCAP, bags or ALOHA: the stream written as the action column, "
+        "a topic or the format's own name, as bpp-train reads it (default: /action, else the "
+        "one topic whose name contains 'action'; two such are refused)",
+    )
+    p.add_argument(
+        "--proprio-topic",
+        default=None,
+        metavar="TOPIC",
+        help="--to lerobot from MCAP, bags or ALOHA: the stream written as observation.state "
+        "(default: /joint_states, else the one other JointState topic)",
+    )
+    p.add_argument(
+        "--camera",
+        action="append",
+        default=[],
+        metavar="TOPIC",
+        help="--to lerobot from MCAP, bags or ALOHA: an image topic written as a video "
+        "observation.images.<camera> (repeatable; default: every colour camera)",
+    )
+    p.add_argument(
+        "--video-codec",
+        choices=("av1", "h264"),
+        default="av1",
+        help="--to lerobot from MCAP, bags or ALOHA: video codec, as LeRobot encodes it (AV1 "
+        "with libsvtav1, or H.264 with libx264; default: av1)",
     )
     return p
 
@@ -105,6 +140,52 @@ def _under_any(ep: Path, folders: Sequence[Path]) -> bool:
     return any(where.is_relative_to(f.resolve()) for f in folders)
 
 
+def _export_foreign(
+    args: argparse.Namespace,
+    task: str,
+    groups: dict[Path, list[tuple[Path, Path]]],
+    report: Callable[[str], None],
+) -> int:
+    """Each folder's MCAP, bag and ALOHA episodes as the LeRobot v3.0 dataset
+    `--dest/<folder name>` (`labeler.export_episodes`). Returns the datasets written."""
+    from labeler.export import LabeledEpisode
+    from labeler.export_episodes import StreamFlags, export_episodes
+
+    refused = _sources_holding(args.dest, list(groups))
+    for src in refused:
+        report(
+            f"{args.dest}: inside the source folder {src}; pick a --dest outside it (the "
+            f"next bpp-label {src} would read the copies as episodes)"
+        )
+    flags = StreamFlags(args.action_topic, args.proprio_topic, tuple(args.camera))
+    written = 0
+    for root, members in groups.items():
+        if root in refused:
+            continue
+        labeled = []
+        try:
+            for ep, ep_root in dict.fromkeys(members):
+                side, why = _sidecar(ep, task, args.out, ep_root)
+                if side is None:
+                    report(f"{why} (exported with no keyframes marked)")
+                labeled.append(LabeledEpisode(ep, side))
+            done = export_episodes(labeled, task, args.dest / root.name, flags, args.video_codec)
+        except BppError as e:
+            report(str(e))
+            continue
+        except OSError as e:  # reading the source (writing is ExportError)
+            report(f"{root}: {e.strerror or e}; not exported")
+            continue
+        written += 1
+        cams = ", ".join(f"{t} -> {k}" for t, k in done.cameras.items())
+        print(
+            f"{done.path}: {done.episodes} episodes, {done.frames} frames at {done.fps} fps, "
+            f"{done.keyframes} keyframes (action {done.sources.action}, state "
+            f"{done.sources.proprio}; {cams})"
+        )
+    return written
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     from data_schemas.readers import discover_items
@@ -132,12 +213,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         report(msg)
     if args.to == "lerobot":
         datasets: dict[Path, list[tuple[Path, Path]]] = {}
+        # Episodes of other formats, by the folder they were found under: one new dataset each.
+        foreign: dict[Path, list[tuple[Path, Path]]] = {}
         for ep, root in items:
             parsed = lrmeta.parse_episode_path(ep)
             if parsed is None:
-                report(f"{ep}: not an episode of a LeRobot dataset; use --to mcap")
+                foreign.setdefault(root, []).append((ep, root))
                 continue
             datasets.setdefault(parsed[0], []).append((ep, root))
+        if foreign:
+            written += _export_foreign(args, task, foreign, report)
         for ds_root, members in datasets.items():
             labeled = []
             try:

@@ -17,6 +17,7 @@ from data_schemas.episode import Episode, StreamNames, vector_from_msg
 from data_schemas.errors import BppError, EpisodeError
 from data_schemas.hashing import episode_sha256
 from data_schemas.readers import open_episode
+from data_schemas.readers.lerobot_keyframes import exported_keyframes
 from data_schemas.sidecar import load as load_sidecar
 from data_schemas.sidecar import sidecar_path
 from data_schemas.tasks import Task
@@ -98,9 +99,14 @@ def _task_vector(ep: Episode) -> np.ndarray:
 def _keyframes(
     path: Path, sha256: str, task: Task, sidecar_dir: Path | None = None, root: Path | None = None
 ) -> tuple[np.ndarray, str]:
-    """Keyframe times (K,) int64 ns from the episode's sidecar, and its labeling backend."""
+    """Keyframe times (K,) int64 ns from the episode's sidecar, and its labeling backend;
+    with no sidecar, a LeRobot episode's `bpp_keyframe_<task>` column as `bpp-label export
+    --to lerobot` wrote it (backend "")."""
     sc_path = sidecar_path(path, task.name, sidecar_dir, root)
     if not sc_path.exists():
+        exported = exported_keyframes(path, task.name)
+        if exported is not None:
+            return exported, ""
         raise DatasetError(
             f"{path}: no sidecar {sc_path.name}; run `bpp-label {path} --task {task.name}` first"
         )

@@ -19,6 +19,10 @@ recognizes and `LeRobotReader` opens. Topics, so that the episode looks like a b
 Topics are known by their column names too (`StreamNames`): `action`, `observation.state`,
 `observation.images.cam_high`.
 
+An exported episode (`bpp-label export --to lerobot` from MCAP, bags, ALOHA) also has its
+source's metadata records (`bpp.episode`: task vector, control rate, ...) from the
+`bpp/metadata` column of `meta/episodes`.
+
 Row i is logged at its `timestamp` (s from episode start) in ns, snapped to the 1/fps grid
 when it lies within float32 noise of it (`snap_times`).
 The content hash (`content_sha256`) covers the episode's rows (Arrow IPC bytes of its table)
@@ -46,6 +50,8 @@ from data_schemas.readers.lerobot_video import VideoFile
 JOINT_TOPIC = "/joint_states"
 ACTION_TOPIC = "/action"
 METADATA_NAME = "lerobot.episode"
+#: Per-episode column of `meta/episodes` holding the source episode's metadata records.
+SOURCE_METADATA = "bpp/metadata"
 _STATE = "observation.state"
 _VELOCITY = "observation.velocity"
 _EFFORT = "observation.effort"
@@ -186,9 +192,25 @@ class LeRobotReader:
             topics,
             int(self._times[0]),
             int(self._times[-1]),
-            {METADATA_NAME: md},
+            {**self._source_metadata(), METADATA_NAME: md},
             StreamNames("column", "COLUMN", own, str(lay.data_path)),
         )
+
+    def _source_metadata(self) -> dict[str, dict[str, str]]:
+        """The metadata records of the episode an export came from (`bpp/metadata` in
+        `meta/episodes`, JSON, written by `bpp-label export --to lerobot`), else none."""
+        raw = meta.episodes_meta(self._root).get(self._index, {}).get(SOURCE_METADATA)
+        try:
+            recs = json.loads(raw) if isinstance(raw, str) else {}
+        except ValueError:
+            return {}
+        if not isinstance(recs, dict):
+            return {}
+        return {
+            str(n): {str(k): str(v) for k, v in r.items()}
+            for n, r in recs.items()
+            if isinstance(r, dict)
+        }
 
     # -- fetch
     def fetch(self, topic: str, times_ns: Sequence[int]) -> dict[int, Any]:

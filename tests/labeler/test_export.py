@@ -272,7 +272,9 @@ def test_missing_or_stale_sidecar_is_reported(
         label_main(["export", str(src), "--task", TASK, "--to", "lerobot", "--dest", str(dest)])
         == 1
     )
-    assert "not an episode of a LeRobot dataset" in capsys.readouterr().err
+    # ALOHA becomes a new LeRobot dataset; the stale sidecar is reported, nothing marked.
+    assert "labels another version" in capsys.readouterr().err
+    assert (dest / "a" / "meta" / "info.json").is_file()
     assert (
         label_main(["export", str(src), "--task", "nope", "--to", "mcap", "--dest", str(dest)]) == 2
     )
