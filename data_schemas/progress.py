@@ -85,6 +85,13 @@ class Progress:
         if self.every > 0 and (self.done % self.every == 0 or self.done == self.total):
             self.report(note)
 
+    def grow(self, n: int) -> None:
+        """`n` more units to do (work planned as it goes, like a labeling run's queries)."""
+        self.total += n
+        if self._bar is not None:
+            self._bar.total = self.total
+            self._bar.refresh()
+
     def report(self, note: str = "") -> None:
         """A line for the count so far with `note` (beside the bar on a terminal)."""
         if self._bar is not None:

@@ -168,7 +168,7 @@ class LabelFlags:
     )
     stub_latency: float = flag(0.0, "stub: seconds per answer (default 0)", metavar="S")
     seed: int = flag(0, "seed of the stub's noise and of retry jitter (default 0)", metavar="N")
-    quiet: bool = flag(False, "no progress bar", short="-q")
+    quiet: bool = flag(False, "no progress bar (or progress lines in a log)", short="-q")
     verbose: bool = flag(False, "debug logging", short="-v")
 
     def label_config(self, task: Task) -> LabelConfig:

@@ -1,14 +1,15 @@
 """`--executor local` (the default): the engine in this process, one asyncio loop, a
-progress bar on a terminal, and SIGINT/SIGTERM as a clean stop."""
+progress bar on a terminal (progress lines in a log file), and SIGINT/SIGTERM as a clean
+stop."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import signal
-import sys
 from collections.abc import Iterator
 
+from data_schemas.progress import Progress
 from labeler.engine import Labeler
 from labeler.errors import RunStopped
 from labeler.executors.base import Executed, ExecutorJob, Items
@@ -22,21 +23,14 @@ def execute(job: ExecutorJob, items: Items) -> Executed:
 
 
 async def _execute(job: ExecutorJob, items: Items) -> Executed:
-    from tqdm import tqdm
-
     cfg = job.cfg
-    bar = tqdm(
-        total=0,
-        unit="query",
-        disable=job.quiet or not sys.stderr.isatty(),
-        file=sys.stderr,
-        dynamic_ncols=True,
-        desc=f"{cfg.task.name}",
-    )
+    # A bar on a terminal; in a log file a line per ~5% of the queries planned so far (the
+    # total grows as episodes are planned, a few at a time), before the summary table.
+    bar = Progress("bpp-label", 0, "query", every=1, quiet=job.quiet)
 
     def planned(n: int) -> None:
-        bar.total = (bar.total or 0) + n
-        bar.refresh()
+        bar.grow(n)
+        bar.every = max(1, bar.total // 20)
 
     gate = LocalGate(cfg.concurrency, cfg.rpm, job.quota)
     labeler = Labeler(

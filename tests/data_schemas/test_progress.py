@@ -74,3 +74,18 @@ def test_a_pipe_gets_lines_not_a_bar() -> None:
         "bpp-sim: episode 2/2 b",
     ]
     assert done.stderr == ""
+
+
+def test_work_planned_as_it_goes_grows_the_total() -> None:
+    out = io.StringIO()
+    p = Progress("bpp-label", 0, "query", every=2, bar=False, out=out)
+    p.grow(2)
+    p.update()
+    p.update()  # 2/2: a line
+    p.grow(2)
+    p.update()
+    p.update()  # 4/4
+    assert [x.split(" | ")[0] for x in out.getvalue().splitlines()] == [
+        "bpp-label: query 2/2",
+        "bpp-label: query 4/4",
+    ]

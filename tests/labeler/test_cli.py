@@ -266,3 +266,19 @@ def test_summary_reports_keyframes_and_tokens(make_episode, capsys) -> None:
     assert "2 labeled" in out and "keyframes per episode: 0.50 (min 0, max 1)" in out
     assert "tokens:" in out
     assert json.loads(sc.sidecar_path(ep, "drawer_search").read_text())["keyframes"] == []
+
+
+def test_progress_lines_off_a_terminal_and_none_with_quiet(make_episode, capsys) -> None:
+    """In a log file (capsys is no terminal): a line per ~5% of the queries, before the
+    summary; -q prints none."""
+    eps = [make_episode(f"ep{i}", "mcap") for i in range(3)]  # 7 queries each
+    assert main([*map(str, eps), "--task", "drawer_search"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    progress = [x for x in lines if x.startswith("bpp-label: query ")]
+    assert progress and progress[-1].startswith("bpp-label: query 21/21")
+    assert all(" | " in x for x in progress)
+    assert lines.index(progress[-1]) < next(i for i, x in enumerate(lines) if "labeled" in x)
+    for ep in eps:
+        sc.sidecar_path(ep, "drawer_search").unlink()
+    assert main([*map(str, eps), "--task", "drawer_search", "-q"]) == 0
+    assert "bpp-label: query" not in capsys.readouterr().out
