@@ -2,13 +2,16 @@
 
 Layout: the control panel (right) holds the episode picker, playback, keyframe editing and
 "why the VLM said so" (answers plot; the nearest query's answer, latency and cache flag).
-On the left, one panel shows every camera of the episode at the slider time and one beside
-it the images that query sent (previous and current frame per detector camera).
+On the left, one panel shows every camera of the episode at the slider time, as large as
+the panel allows, or one camera large (`viewer.tiles`), and one beside it the images that
+query sent (previous and current frame per detector camera). A new tab opens the first
+labeled, unreviewed episode (the first episode when every one has been reviewed).
 
-Every action has a hotkey (`viewer.keys.HOTKEYS`, registered with viser's command palette and
-listed in the "Keys" folder): Space play/pause, ←/→ one frame, Shift+←/→ previous/next
-keyframe, K add, Delete (or Backspace) remove the nearest keyframe, A accept, N next
-unreviewed.
+Every action has a hotkey (`viewer.keys.HOTKEYS`, registered with viser's command palette,
+listed in the "Keys" folder and shown as an overlay on `?`): Space play/pause, ←/→ one
+frame, Shift+←/→ previous/next keyframe, K add, Delete (or Backspace) remove the nearest
+keyframe, A accept, N next unreviewed, Ctrl+Z undo this tab's last edit (a new saved
+revision), 1-9 one camera large, 0 all cameras.
 
 Slider moves are coalesced: while a frame set is being sent, newer slider values replace
 older pending ones, so a fast scrub never queues stale work.
@@ -25,14 +28,13 @@ import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
-import numpy as np
 import viser
-from viser._messages import GuiSliderMark
+from viser._gui_handles import GuiModalHandle
+from viser._messages import GuiSliderMark, HotkeyKey
 
 from data_schemas.errors import BppError
-from data_schemas.images import encode_jpeg
 from data_schemas.sidecar import Sidecar
 from data_schemas.tasks import Task
 from viewer import keys
@@ -41,28 +43,21 @@ from viewer.frames import CameraFrame, EpisodePool, FrameSource
 from viewer.plot import answers_base, cursor_svg, legend_html
 from viewer.robot import JointTrack, Robot, RobotView
 from viewer.session import EditOp, Outcome, Session
+from viewer.tiles import PLACEHOLDER, CameraTiles, set_jpeg
 
 log = logging.getLogger(__name__)
 
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 PLAY_HZ = 15.0
-CAMERA_PANEL_PX = 420
-SENT_PANEL_PX = 380
+SENT_PANEL_PX = 320
+MAIN_PANEL_PX = 460
 #: Slider marks get labels only while they stay readable.
 MAX_LABELED_MARKS = 12
-_PLACEHOLDER = np.full((48, 64, 3), 40, np.uint8)
-_NO_FRAME_JPEG = encode_jpeg(np.full((48, 64, 3), 90, np.uint8), 70)
 
 
 def _assign(handle: Any, value: object) -> None:
     """Set a GUI input's value from the server (viser's setter; mypy sees it read-only)."""
     handle.value = value
-
-
-def _set_jpeg(handle: viser.GuiImageHandle, data: bytes | None) -> None:
-    """Show JPEG bytes as they are (no decode, no re-encode); equal bytes are not resent."""
-    handle._format = "jpeg"
-    handle._data = data if data is not None else _NO_FRAME_JPEG
 
 
 _COLORS: dict[str, Literal["green", "red", "yellow"]] = {
@@ -87,7 +82,8 @@ class ClientView:
         self._busy = False
         self._seek_lock = threading.Lock()
         self._label_to_key: dict[str, str] = {}
-        self._cam_images: dict[str, viser.GuiImageHandle] = {}
+        #: the `?` overlay while it is shown
+        self._help: GuiModalHandle | None = None
         #: per detector camera: (previous-query image or None when not sent, current image)
         self._query_images: list[tuple[viser.GuiImageHandle | None, viser.GuiImageHandle]] = []
         #: the answers plot without its cursor, for the sidecar object it was drawn from
@@ -99,18 +95,18 @@ class ClientView:
         gui = self.client.gui
         gui.configure_theme(show_share_button=False, control_width="large")
         gui.set_panel_label(f"bpp review · {self.app.task.name}")
-        # The viser client puts the later-made left-docked panel at the edge: make the sent
-        # images' panel first so the cameras sit at the left edge with the sent images beside.
-        self.sent_panel = gui.add_panel()
-        self.query_folder = self.sent_panel.add_tab("Sent to the VLM")
+        # The cameras alone in the left dock region: viser's set_width sets a region's width
+        # (split among its columns in proportion), so only a lone column gets what it asks
+        # for. The sent images float at the top right of the space in between.
         self.cam_panel = gui.add_panel()
         self.cam_tab = self.cam_panel.add_tab("Cameras")
         self.cam_panel.dock_left()
-        self.sent_panel.dock_left()
-        self.cam_panel.set_width(CAMERA_PANEL_PX)
-        self.sent_panel.set_width(SENT_PANEL_PX)
+        self.tiles = CameraTiles(gui, self.cam_tab, self.cam_panel)
+        self.sent_panel = gui.add_panel()
+        self.query_folder = self.sent_panel.add_tab("Sent to the VLM")
+        self.sent_panel.float(x=-12, y=12, width=SENT_PANEL_PX)
         gui.main_panel.dock_right()
-        gui.main_panel.set_width(460)
+        gui.main_panel.set_width(MAIN_PANEL_PX)
 
         labels = self._labels()
         with gui.add_folder("Episode"):
@@ -128,8 +124,9 @@ class ClientView:
             self.del_btn = gui.add_button("Delete keyframe", color="red")
             self.nudge_back_btn = gui.add_button("◀ Nudge")
             self.nudge_fwd_btn = gui.add_button("Nudge ▶")
+            self.undo_btn = gui.add_button("Undo last edit (Ctrl+Z)")
             self.last_action = gui.add_html("")
-        with gui.add_folder("Keys", expand_by_default=False):
+        with gui.add_folder("Keys (?)", expand_by_default=False):
             self.keys_help = gui.add_html(keys.help_html())
         with gui.add_folder("Why the VLM said so"):
             self.plot = gui.add_html("")
@@ -147,26 +144,31 @@ class ClientView:
         self.del_btn.on_click(lambda _: self._edit("delete"))
         self.nudge_back_btn.on_click(lambda _: self._edit("nudge_back"))
         self.nudge_fwd_btn.on_click(lambda _: self._edit("nudge_forward"))
+        self.undo_btn.on_click(lambda _: self._edit("undo"))
         self.play_btn.on_click(lambda _: self._set_playing(True))
         self.pause_btn.on_click(lambda _: self._set_playing(False))
         self.speed.on_update(self._on_speed)
         self.slider.on_update(lambda ev: self.request_seek(float(ev.target.value)))
         self._register_hotkeys()
-        first = self.app.catalog.lookup(self._label_to_key[labels[0]])
+        cat = self.app.catalog
+        first = cat.next_unreviewed() or cat.lookup(self._label_to_key[labels[0]])
         if first is not None:
             self.open(first)
 
     def _register_hotkeys(self) -> None:
         gui = self.client.gui
         for h in keys.HOTKEYS:
-            cmd = gui.add_command(h.label, description=h.shown, hotkey=h.key, modifier=h.modifier)
-            cmd.on_trigger(self._trigger(h.action))
+            # `?` is not in viser's HotkeyKey names; the page matches it by its character.
+            key = cast(HotkeyKey, h.key)
+            cmd = gui.add_command(h.label, description=h.shown, hotkey=key, modifier=h.modifier)
+            cmd.on_trigger(self._trigger(h.action, h.camera))
 
-    def _trigger(self, action: keys.Action) -> Callable[[Any], None]:
-        return lambda _: self.hotkey(action)
+    def _trigger(self, action: keys.Action, camera: int) -> Callable[[Any], None]:
+        return lambda _: self.hotkey(action, camera)
 
-    def hotkey(self, action: keys.Action) -> None:
-        """Do what the key bound to `action` does (also called by tests and benchmarks).
+    def hotkey(self, action: keys.Action, camera: int = 0) -> None:
+        """Do what the key bound to `action` does (also called by tests and benchmarks);
+        `camera`: for `show_camera`, which one (1-based, 0: all).
 
         Moves read and set the slider under the view's lock, so keys pressed faster than
         the server answers (a held arrow key) each count, from where the last one landed.
@@ -182,8 +184,35 @@ class ClientView:
                 self._step_keyframe(-1 if action == "prev_keyframe" else 1)
         elif action == "next_unreviewed":
             self._next_unreviewed()
-        elif action in ("add", "delete", "accept"):
+        elif action in ("add", "delete", "accept", "undo"):
             self._edit(action)
+        elif action == "show_camera":
+            with self.lock:
+                why = self.tiles.show(camera)
+            if why is not None:
+                self._report(Outcome("refused", why))
+        elif action == "help":
+            self.toggle_help()
+        elif action == "close_help":
+            self.toggle_help(False)
+
+    def toggle_help(self, show: bool | None = None) -> None:
+        """Show or hide the `?` overlay listing the keys (`show` None: the other way)."""
+        with self.lock:
+            shown = self._help is not None
+            if show is None:
+                show = not shown
+            if show == shown:
+                return
+            if self._help is not None:
+                self._help.close()
+                self._help = None
+                return
+            gui = self.client.gui
+            with gui.add_modal("Keys") as modal:
+                gui.add_html(keys.help_html())
+                gui.add_button("Close (Esc)").on_click(lambda _: self.toggle_help(False))
+            self._help = modal
 
     def _move_slider(self, t_s: float | None) -> None:
         if t_s is not None:
@@ -267,15 +296,10 @@ class ClientView:
                 self._refresh_keyframes()
 
     def _rebuild_for_episode(self) -> None:
-        gui, s = self.client.gui, self.session
+        s = self.session
         assert s.source is not None
-        for h in self._cam_images.values():
-            h.remove()
         self._remove_query_images()
-        self._cam_images = {}
-        with self.cam_tab:
-            for cam in s.source.cameras:
-                self._cam_images[cam] = gui.add_image(_PLACEHOLDER, label=cam, format="jpeg")
+        self.tiles.rebuild(s.source.cameras)
         dur = max(0.01, (s.end_ns - s.start_ns) / 1e9)
         self._suppress += 1
         try:
@@ -303,11 +327,11 @@ class ClientView:
             for cam in sc.detector.cameras:
                 if cam in src.episode.topics:
                     prev = (
-                        gui.add_image(_PLACEHOLDER, label=f"previous · {cam}", format="jpeg")
+                        gui.add_image(PLACEHOLDER, label=f"previous · {cam}", format="jpeg")
                         if sc.detector.use_previous
                         else None
                     )
-                    cur = gui.add_image(_PLACEHOLDER, label=f"current · {cam}", format="jpeg")
+                    cur = gui.add_image(PLACEHOLDER, label=f"current · {cam}", format="jpeg")
                     self._query_images.append((prev, cur))
 
     def refresh_options(self, labels: list[str] | None = None) -> None:
@@ -426,9 +450,7 @@ class ClientView:
             frames = s.frames()
             with self.client.atomic():
                 for f in frames:
-                    h = self._cam_images.get(f.topic)
-                    if h is not None:
-                        _set_jpeg(h, f.jpeg)
+                    self.tiles.set_frame(f.topic, f.jpeg)
                 self._draw_query()
                 if self.robot_view is not None and self.track is not None:
                     self.robot_view.pose(self.track.at(s.t_ns))
@@ -460,9 +482,9 @@ class ClientView:
         for (prev_h, cur_h), (cam, prev, cur) in zip(self._query_images, qv.images, strict=False):
             if prev_h is not None:
                 prev_h.label = f"previous · {cam} · {self._frame_label(prev)}"
-                _set_jpeg(prev_h, _jpeg(prev))
+                set_jpeg(prev_h, _jpeg(prev))
             cur_h.label = f"current · {cam} · {self._frame_label(cur)}"
-            _set_jpeg(cur_h, _jpeg(cur))
+            set_jpeg(cur_h, _jpeg(cur))
 
     def _frame_label(self, frame: CameraFrame | None) -> str:
         if frame is None or frame.t_ns is None:

@@ -5,19 +5,24 @@ Each edit sets `review.status` ("edited", or "accepted" for `accept`) and append
 the save will produce (loaded revision + 1; `data_schemas.sidecar.save` bumps it). Human
 keyframes carry `source="human"`. Edits never touch queries or the detector record.
 Times are ns on the episode clock.
+
+`undo` is an edit too: it puts back the keyframes and review status from before an earlier
+edit and appends `Edit("undo", ...)` naming that edit's step and time, so an undo is a new
+revision in the history, never a rewind of it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Literal
 
 from data_schemas.errors import BppError
-from data_schemas.sidecar import MAX_KEYFRAMES, Edit, Keyframe, Review, Sidecar
+from data_schemas.sidecar import MAX_KEYFRAMES, Edit, Keyframe, Review, ReviewStatus, Sidecar
 
-Op = Literal["add", "delete", "nudge", "accept"]
+Op = Literal["add", "delete", "nudge", "accept", "undo"]
 #: step index of the newest step at or before a time (Episode.step_at)
 StepAt = Callable[[int], int]
 
@@ -38,7 +43,7 @@ def _with(
     step: int,
     t_ns: int,
     now: datetime,
-    status: Literal["edited", "accepted"] = "edited",
+    status: ReviewStatus = "edited",
 ) -> Sidecar:
     entry = Edit(op=op, step=step, t_ns=t_ns, time=iso_utc(now), revision=sc.review.revision + 1)
     review = Review(status=status, revision=sc.review.revision, history=(*sc.review.history, entry))
@@ -129,3 +134,25 @@ def nudge_keyframe(
 def accept(sc: Sidecar, now: datetime) -> Sidecar:
     """Mark the episode's keyframes as reviewed and correct as they stand."""
     return _with(sc, sc.keyframes, "accept", -1, sc.episode.start_ns, now, status="accepted")
+
+
+@dataclass(frozen=True)
+class Before:
+    """What an edit changed, as it was before: what `undo` puts back.
+
+    `edit`: the history entry that edit appended (its op, step and time)."""
+
+    keyframes: tuple[Keyframe, ...]
+    status: ReviewStatus
+    edit: Edit
+
+    @staticmethod
+    def of(old: Sidecar, new: Sidecar) -> Before:
+        """What the edit that turned `old` into `new` would need to be undone."""
+        return Before(old.keyframes, old.review.status, new.review.history[-1])
+
+
+def undo(sc: Sidecar, before: Before, now: datetime) -> Sidecar:
+    """Put back the keyframes and review status of `before`, as a new edit `undo`."""
+    e = before.edit
+    return _with(sc, before.keyframes, "undo", e.step, e.t_ns, now, status=before.status)

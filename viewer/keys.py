@@ -2,7 +2,14 @@
 
 The targets are pure functions of the slider position, frame times and keyframe times, so
 they are tested without a browser; `viewer.app` registers the table with viser's
-`gui.add_command(label, hotkey=..., modifier=...)` and lists it in the page.
+`gui.add_command(label, hotkey=..., modifier=...)`, lists it in the page and shows it as an
+overlay on `?`.
+
+Beyond DESIGN.md's keys: Ctrl+Z (Cmd+Z) undoes this tab's last edit as a new saved revision,
+1-9 show one camera large (the same key again, or 0, shows them all), `?` the key overlay
+and Escape closes it. viser's `HotkeyKey` names no `?` key; the page's matcher (Mantine's
+`useHotkeys`) compares the key's character, so `?` is passed through as it is (both with and
+without Shift, since keyboards differ in whether `?` needs it).
 
 Slider positions are seconds from the episode start on the slider's 0.01 s grid. A frame or
 keyframe at time t is reached at the first grid point at or after t, so the frame shown there
@@ -11,9 +18,10 @@ keyframe at time t is reached at the first grid point at or after t, so the fram
 
 from __future__ import annotations
 
+import html
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -27,20 +35,54 @@ Action = Literal[
     "delete",
     "accept",
     "next_unreviewed",
+    "undo",
+    "show_camera",
+    "help",
+    "close_help",
 ]
+Key = Literal[
+    "space",
+    "arrowleft",
+    "arrowright",
+    "K",
+    "delete",
+    "backspace",
+    "A",
+    "N",
+    "Z",
+    "0",
+    "1",
+    "2",
+    "3",
+    "4",
+    "5",
+    "6",
+    "7",
+    "8",
+    "9",
+    "?",
+    "escape",
+]
+#: Cameras reachable by a digit key (1-9).
+MAX_CAMERA_KEYS = 9
 #: The slider's resolution, ns (0.01 s).
 GRID_NS = 10_000_000
 
 
 @dataclass(frozen=True)
 class Hotkey:
-    """One binding: viser's key and modifier names, and how the page shows it."""
+    """One binding: viser's key and modifier names, and how the page shows it.
+
+    `camera`: for `show_camera`, which camera (1-based; 0 = all of them)."""
 
     action: Action
     label: str
-    key: Literal["space", "arrowleft", "arrowright", "K", "delete", "backspace", "A", "N"]
-    modifier: Literal["shift"] | None
+    key: Key
+    modifier: Literal["shift", "cmd/ctrl"] | None
     shown: str
+    camera: int = 0
+    #: shown in the key table (False for a second binding of a row already listed)
+    listed: bool = True
 
 
 HOTKEYS: tuple[Hotkey, ...] = (
@@ -55,7 +97,26 @@ HOTKEYS: tuple[Hotkey, ...] = (
     Hotkey("delete", "Delete the nearest keyframe", "backspace", None, "Backspace"),
     Hotkey("accept", "Accept the episode", "A", None, "A"),
     Hotkey("next_unreviewed", "Next unreviewed episode", "N", None, "N"),
+    Hotkey("undo", "Undo the last edit (saved as a new revision)", "Z", "cmd/ctrl", "Ctrl+Z"),
+    *(
+        Hotkey(
+            "show_camera",
+            f"Show camera {i} large (again: all cameras)",
+            cast(Key, str(i)),
+            None,
+            str(i),
+            camera=i,
+            listed=False,
+        )
+        for i in range(1, MAX_CAMERA_KEYS + 1)
+    ),
+    Hotkey("show_camera", "Show all cameras", "0", None, "0", camera=0),
+    Hotkey("help", "Show / hide this list of keys", "?", None, "?"),
+    Hotkey("help", "Show / hide this list of keys", "?", "shift", "?", listed=False),
+    Hotkey("close_help", "Close the list of keys", "escape", None, "Esc"),
 )
+#: What the key table shows for the digit keys (one row, not nine).
+CAMERA_ROW = ("1 … 9", "Show camera N large (the same key again: all cameras)")
 
 
 def slider_at(t_ns: int, start_ns: int) -> float:
@@ -90,8 +151,11 @@ def keyframe_step(
 
 
 def help_html() -> str:
-    """The key table shown in the page."""
-    rows = "".join(f"<tr><td><kbd>{h.shown}</kbd></td><td>{h.label}</td></tr>" for h in HOTKEYS)
+    """The key table shown in the page and in the `?` overlay."""
+    listed = [(h.shown, h.label) for h in HOTKEYS if h.listed]
+    at = next(i for i, (shown, _) in enumerate(listed) if shown == "0")
+    listed.insert(at, CAMERA_ROW)
+    rows = "".join(f"<tr><td><kbd>{k}</kbd></td><td>{html.escape(t)}</td></tr>" for k, t in listed)
     return (
         f'<table data-hotkeys style="font: 12px sans-serif; border-spacing: 8px 2px">{rows}</table>'
     )

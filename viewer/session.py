@@ -5,6 +5,12 @@ A `Session` knows nothing about the GUI. Each browser tab has its own; they shar
 loaded (the very bytes it read, `data_schemas.sidecar.save`): when another tab or a labeler
 run wrote the sidecar meanwhile, or it was deleted and labeled again, nothing is
 overwritten, the session reloads what is on disk and says in words what changed.
+
+Undo: each tab keeps, per episode, what its own saved edits changed (`edits.Before`), and
+the content hash of the sidecar it last wrote. `undo` applies only while the tab still shows
+exactly that sidecar, and saves like any edit: a new revision, compare-and-swap on the
+loaded record, so an undo after another tab or a labeler run saved conflicts (and forgets
+the undo steps, which no longer describe the file) instead of reverting their work.
 """
 
 from __future__ import annotations
@@ -26,7 +32,9 @@ from viewer.catalog import Catalog, Entry, is_inside
 from viewer.frames import CameraFrame, EpisodePool, FrameSource
 
 OutcomeKind = Literal["saved", "conflict", "refused", "error"]
-EditOp = Literal["add", "delete", "nudge_back", "nudge_forward", "accept"]
+EditOp = Literal["add", "delete", "nudge_back", "nudge_forward", "accept", "undo"]
+#: Undo steps kept per episode and tab.
+MAX_UNDO = 200
 NO_SIDECAR = (
     "no keyframes sidecar for this episode yet; run `bpp-label {path} --task {task}` "
     "first, then reload"
@@ -94,6 +102,10 @@ class Session:
         self.speed = 1.0
         #: sha256 of the episode's bytes, computed in the background after `open`
         self.episode_sha256: str | None = None
+        #: entry key -> what this tab's saved edits changed, oldest first
+        self._undo: dict[str, list[edits.Before]] = {}
+        #: entry key -> content sha256 of the sidecar this tab last wrote
+        self._wrote: dict[str, str] = {}
 
     # -- episode
     def open(self, entry: Entry) -> None:
@@ -183,16 +195,71 @@ class Session:
         )
 
     # -- edits
+    def _refusal(self) -> Outcome | None:
+        """Why no edit can be made now, or None."""
+        entry, sc = self.entry, self.sidecar
+        if entry is None or self.source is None:
+            return Outcome("refused", "pick an episode first")
+        if sc is None:
+            if self.sidecar_error:
+                return Outcome("refused", self.sidecar_error)
+            return Outcome("refused", NO_SIDECAR.format(path=entry.key, task=self.catalog.task))
+        return None
+
+    def can_undo(self) -> bool:
+        """Whether `undo` has an edit of this tab to undo on the sidecar shown."""
+        with self.lock:
+            entry, sc = self.entry, self.sidecar
+            return (
+                entry is not None
+                and sc is not None
+                and bool(self._undo.get(entry.key))
+                and self._wrote.get(entry.key) == sc.content_sha256
+            )
+
+    def undo(self) -> Outcome:
+        """Undo this tab's last saved edit of the episode shown, saved as a new revision."""
+        with self.lock:
+            refusal = self._refusal()
+            if refusal is not None:
+                return refusal
+            entry, sc = self.entry, self.sidecar
+            assert entry is not None and sc is not None
+            steps = self._undo.get(entry.key, [])
+            if steps and self._wrote.get(entry.key) != sc.content_sha256:
+                self._forget(entry)  # the sidecar shown is not the one this tab wrote
+                return Outcome(
+                    "refused",
+                    "nothing to undo: the sidecar was reloaded since this tab's last edit",
+                )
+            if not steps:
+                return Outcome("refused", "nothing to undo: this tab has not edited this episode")
+            before = steps[-1]
+            out = self._save(entry, edits.undo(sc, before, self.clock()))
+            if out.kind != "saved":
+                return out
+            steps.pop()
+            assert self.sidecar is not None
+            self._wrote[entry.key] = self.sidecar.content_sha256
+            e = before.edit
+            at = (e.t_ns - sc.episode.start_ns) / 1e9
+            what = "the acceptance" if e.op == "accept" else f"{e.op} at {at:.2f} s"
+            return Outcome("saved", f"undid {what}: {out.message}")
+
+    def _forget(self, entry: Entry) -> None:
+        self._undo.pop(entry.key, None)
+        self._wrote.pop(entry.key, None)
+
     def edit(self, op: EditOp) -> Outcome:
         """Apply `op` at the slider time and save it compare-and-swap."""
+        if op == "undo":
+            return self.undo()
         with self.lock:
+            refusal = self._refusal()
+            if refusal is not None:
+                return refusal
             entry, sc, src = self.entry, self.sidecar, self.source
-            if entry is None or src is None:
-                return Outcome("refused", "pick an episode first")
-            if sc is None:
-                if self.sidecar_error:
-                    return Outcome("refused", self.sidecar_error)
-                return Outcome("refused", NO_SIDECAR.format(path=entry.key, task=self.catalog.task))
+            assert entry is not None and sc is not None and src is not None
             now, t = self.clock(), self.t_ns
             step_at = src.episode.step_at
             try:
@@ -208,7 +275,15 @@ class Session:
                     new = edits.accept(sc, now)
             except edits.EditError as e:
                 return Outcome("refused", str(e))
-            return self._save(entry, new)
+            out = self._save(entry, new)
+            if out.kind == "saved" and self.sidecar is not None:
+                steps = self._undo.setdefault(entry.key, [])
+                if self._wrote.get(entry.key) != sc.content_sha256:
+                    steps.clear()  # earlier steps were for a sidecar this tab no longer shows
+                steps.append(edits.Before.of(sc, new))
+                del steps[:-MAX_UNDO]
+                self._wrote[entry.key] = self.sidecar.content_sha256
+            return out
 
     def _save(self, entry: Entry, new: Sidecar) -> Outcome:
         bases = [self.catalog.out_dir] if self.catalog.out_dir else self.catalog.bases
@@ -220,6 +295,7 @@ class Session:
         try:
             saved = save(entry.sidecar, new, loaded)
         except SidecarConflict:
+            self._forget(entry)
             self.reload()
             was = None if loaded is None else (loaded.generation, loaded.review.revision)
             exists = self.sidecar is not None or bool(self.sidecar_error)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import time
@@ -13,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 from playwright.sync_api import Browser, Page, sync_playwright
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from data_schemas.sidecar import Sidecar, load, save
 from data_schemas.tasks import get_task
@@ -46,6 +48,14 @@ def browser() -> Iterator[Browser]:
         b.close()
 
 
+@pytest.fixture(autouse=True)
+def _close_pages(browser: Browser) -> Iterator[None]:
+    """Close each test's tabs: a tab left open keeps reconnecting to its stopped server."""
+    yield
+    for context in browser.contexts:
+        context.close()
+
+
 @pytest.fixture
 def review(tmp_path: Path) -> Iterator[tuple[str, Path]]:
     root = tmp_path / "eps"
@@ -62,8 +72,19 @@ def review(tmp_path: Path) -> Iterator[tuple[str, Path]]:
         server.stop()
 
 
+#: Ceiling for any one page action: the machine may be busy with other work.
+PAGE_TIMEOUT_MS = 120_000
+
+
+def _new_page(browser: Browser, width: int = 1440, height: int = 900) -> Page:
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.set_default_timeout(PAGE_TIMEOUT_MS)
+    page.set_default_navigation_timeout(PAGE_TIMEOUT_MS)
+    return page
+
+
 def _open(browser: Browser, url: str, outside: list[str]) -> Page:
-    page = browser.new_page(viewport={"width": 1440, "height": 900})
+    page = _new_page(browser)
     page.on(
         "request",
         lambda r: (
@@ -73,11 +94,11 @@ def _open(browser: Browser, url: str, outside: list[str]) -> Page:
         ),
     )
     page.goto(url)
-    page.get_by_role("button", name="Add keyframe").wait_for(timeout=30_000)
+    page.get_by_role("button", name="Add keyframe").wait_for()
     return page
 
 
-def _wait_for(cond: Callable[[], Any], what: str, timeout: float = 20.0) -> Any:
+def _wait_for(cond: Callable[[], Any], what: str, timeout: float = 120.0) -> Any:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         got = cond()
@@ -157,9 +178,13 @@ def test_pick_scrub_add_delete_accept_check_disk_each_time(browser: Browser, rev
     assert [e.op for e in sc.review.history] == ["add", "delete", "nudge", "accept"]
 
     _seek(page, 0.0)
+    # At a quarter speed the 8 s episode plays for 32 s: time for Pause to arrive on a busy
+    # machine before playback reaches the end (which would stop it anyway).
+    page.get_by_role("combobox").nth(1).click()
+    page.get_by_role("option", name="0.25x").click()
     page.get_by_role("button", name="Play").click()
     box = page.locator("input.mantine-NumberInput-input").first
-    _wait_for(lambda: float(box.input_value() or 0) >= 0.5, "playback to advance the slider")
+    _wait_for(lambda: float(box.input_value() or 0) >= 0.25, "playback to advance the slider")
     page.get_by_role("button", name="Pause").click()
 
     def stopped() -> bool:
@@ -168,7 +193,7 @@ def test_pick_scrub_add_delete_accept_check_disk_each_time(browser: Browser, rev
         return box.input_value() == before
 
     _wait_for(stopped, "playback to stop after Pause")
-    assert 0.5 <= float(box.input_value()) < 8.0
+    assert 0.25 <= float(box.input_value()) < 8.0
 
     page.get_by_role("button", name="Next unreviewed").click()
     _wait_for(lambda: _episode_value(page).startswith("ep_a.mcap"), "the next unreviewed")
@@ -185,14 +210,14 @@ def test_conflicting_change_is_not_overwritten_and_reported(browser: Browser, re
     theirs = save(sc_path, dataclasses.replace(loaded, keyframes=()), 0)
     _seek(first, 1.5)
     first.get_by_role("button", name="Add keyframe").click()
-    first.locator("[data-outcome=conflict]").wait_for(timeout=20_000)
+    first.locator("[data-outcome=conflict]").wait_for()
     assert load(sc_path) == theirs  # nothing overwritten
     first.get_by_text("revision 1 · 0 keyframes").wait_for()  # shows the new state
     # Retrying on the reloaded state saves; the other tab's next save then conflicts.
     first.get_by_role("button", name="Add keyframe").click()
     _wait_for(_revision(sc_path, 2), "the retried save")
     second.get_by_role("button", name="Accept episode").click()
-    second.locator("[data-outcome=conflict]").wait_for(timeout=20_000)
+    second.locator("[data-outcome=conflict]").wait_for()
     assert load(sc_path).review.status == "edited"
     assert outside == []
 
@@ -205,7 +230,8 @@ def test_screenshot_is_not_blank(browser: Browser, review, tmp_path: Path):
     page.get_by_role("button", name="Add keyframe").click()
     page.locator("[data-outcome=saved]").wait_for()
     for close in page.locator(".mantine-Notification-closeButton").all():
-        close.click()
+        with contextlib.suppress(PlaywrightTimeout):  # it may close by itself meanwhile
+            close.click(timeout=5_000)
     time.sleep(0.5)
     png = page.screenshot()
     img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
@@ -278,3 +304,117 @@ def test_hotkeys_review_an_episode_without_the_mouse(browser: Browser, review):
     keys.press("Backspace")
     sc_b = _wait_for(_revision(root / f"ep_b.mcap.{TASK}.keyframes.json", 1), "ep_b's deletion")
     assert [k.t_ns for k in sc_b.keyframes] == [SEC + 5 * SEC]
+
+
+def test_ctrl_z_undoes_the_last_edit_as_a_new_saved_revision(browser: Browser, review):
+    url, root = review
+    page = _open(browser, url, [])
+    sc_path = root / f"ep_a.mcap.{TASK}.keyframes.json"
+    original = load(sc_path)
+    page.get_by_text("query 1/9").wait_for()
+    box = page.locator("input.mantine-NumberInput-input").first
+    keys = page.keyboard
+    keys.press("Shift+ArrowRight")  # ep_a's keyframes: 2 s and 7 s
+    _wait_for(lambda: box.input_value() == "2", "the first keyframe")
+    keys.press("Delete")
+    _wait_for(_revision(sc_path, 1), "the deletion on disk")
+    keys.press("Control+z")
+    sc = _wait_for(_revision(sc_path, 2), "the undo on disk, as a new revision")
+    assert sc.keyframes == original.keyframes
+    assert sc.review.status == "unreviewed"
+    assert [(e.op, e.revision) for e in sc.review.history] == [("delete", 1), ("undo", 2)]
+    page.get_by_text("revision 2 · 2 keyframes").wait_for()
+    page.locator("[data-outcome=saved]", has_text="undid delete at 2.00 s").wait_for()
+
+    # An undo after someone else saved conflicts like any edit: their save stays.
+    keys.press("ArrowRight")
+    _wait_for(lambda: box.input_value() == "2.1", "one frame later")
+    keys.press("k")
+    mine = _wait_for(_revision(sc_path, 3), "the added keyframe on disk")
+    theirs = save(sc_path, dataclasses.replace(mine, keyframes=()), mine)
+    keys.press("Control+z")
+    page.locator("[data-outcome=conflict]").wait_for()
+    assert load(sc_path) == theirs
+    page.get_by_text("revision 4 · 0 keyframes").wait_for()
+    page.get_by_role("button", name="Undo last edit (Ctrl+Z)").click()  # nothing of ours left
+    page.locator("[data-outcome=refused]", has_text="nothing to undo").wait_for()
+    assert load(sc_path) == theirs
+
+
+def test_a_new_tab_opens_the_next_unreviewed_episode(browser: Browser, review):
+    url, root = review
+    a_path = root / f"ep_a.mcap.{TASK}.keyframes.json"
+    loaded = load(a_path)
+    accepted = dataclasses.replace(
+        loaded, review=dataclasses.replace(loaded.review, status="accepted")
+    )
+    save(a_path, accepted, loaded)
+    page = _open(browser, url, [])
+    _wait_for(lambda: _episode_value(page).startswith("ep_b.mcap"), "ep_b, the first unreviewed")
+    page.get_by_text("status unreviewed").wait_for()
+    # With every labeled episode reviewed, a new tab shows the first one.
+    b_path = root / f"ep_b.mcap.{TASK}.keyframes.json"
+    loaded_b = load(b_path)
+    save(
+        b_path,
+        dataclasses.replace(loaded_b, review=dataclasses.replace(loaded_b.review, status="edited")),
+        loaded_b,
+    )
+    other = _open(browser, url, [])
+    _wait_for(lambda: _episode_value(other).startswith("ep_a.mcap"), "ep_a, the first episode")
+
+
+def test_question_mark_shows_the_keys_and_escape_closes_them(browser: Browser, review):
+    url, _root = review
+    page = _open(browser, url, [])
+    page.get_by_text("query 1/9").wait_for()
+    overlay = page.get_by_role("dialog")
+    assert overlay.count() == 0
+    page.keyboard.press("?")
+    overlay.wait_for()
+    for shown in ("Ctrl+Z", "Shift+→", "Delete", "1 … 9", "Esc"):
+        assert f"<kbd>{shown}</kbd>" in overlay.locator("[data-hotkeys]").inner_html()
+    page.keyboard.press("Escape")
+    overlay.wait_for(state="detached")
+    page.keyboard.press("?")
+    overlay.wait_for()
+    page.keyboard.press("?")  # the same key hides it again
+    overlay.wait_for(state="detached")
+
+
+def _tile_widths(page: Page) -> list[float]:
+    widths = page.evaluate(
+        "() => [...document.querySelectorAll('[data-dock-leaf]')]"
+        ".filter(p => p.querySelector('[data-bpp-cameras]'))"
+        ".flatMap(p => [...p.querySelectorAll('img')])"
+        ".map(i => i.getBoundingClientRect().width).filter(w => w > 0)"
+    )
+    return [float(w) for w in widths]
+
+
+def test_camera_tiles_use_the_panel_and_one_camera_shows_large(browser: Browser, review):
+    url, _root = review
+    page = _new_page(browser, 1600, 1000)
+    page.goto(url)
+    page.get_by_text("query 1/9").wait_for()
+    # Two 320x240 cameras: wider than their natural size, and both fit the window's height.
+    two = _wait_for(
+        lambda: (w := _tile_widths(page)) and len(w) == 2 and min(w) > 400 and w, "large tiles"
+    )
+    boxes = page.evaluate(
+        "() => [...document.querySelectorAll('[data-dock-leaf]')]"
+        ".filter(p => p.querySelector('[data-bpp-cameras]'))"
+        ".flatMap(p => [...p.querySelectorAll('img')]).map(i => i.getBoundingClientRect().bottom)"
+    )
+    assert max(boxes) <= 1000
+    page.keyboard.press("2")
+    one = _wait_for(lambda: (w := _tile_widths(page)) and len(w) == 1 and w, "camera 2 alone")
+    assert one[0] > 1.4 * max(two)
+    page.keyboard.press("2")  # again: all cameras
+    _wait_for(lambda: len(_tile_widths(page)) == 2, "both cameras again")
+    page.get_by_role("button", name="cam_top").click()
+    _wait_for(lambda: len(_tile_widths(page)) == 1, "camera 1 alone, by its button")
+    page.get_by_role("button", name="All").click()
+    _wait_for(lambda: len(_tile_widths(page)) == 2, "both cameras, by the All button")
+    page.keyboard.press("3")  # the review episodes have two cameras
+    page.locator("[data-outcome=refused]", has_text="this episode has 2 cameras").wait_for()

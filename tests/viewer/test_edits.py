@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from datetime import UTC, datetime
 
 import pytest
@@ -115,3 +116,52 @@ def test_any_edit_sequence_leaves_a_valid_sidecar(ops):
         assert times == sorted(set(times))
         assert all(START <= x <= END for x in times)
     assert loads(dumps(sc)) == sc
+
+
+def test_undo_puts_back_keyframes_and_status_as_a_new_history_entry():
+    sc = sidecar()
+    added = edits.add_keyframe(sc, START + SEC // 2, step_at, NOW)
+    back = edits.undo(added, edits.Before.of(sc, added), NOW)
+    assert back.keyframes == sc.keyframes
+    assert back.review.status == "unreviewed"
+    assert [e.op for e in back.review.history] == ["add", "undo"]
+    undo_entry = back.review.history[-1]
+    assert (undo_entry.step, undo_entry.t_ns) == (25, START + SEC // 2)  # names what it undid
+    assert undo_entry.revision == added.review.revision + 1
+    assert loads(dumps(back)) == back
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["add", "delete", "back", "fwd", "accept"]), st.integers(0, 7 * SEC)
+        ),
+        max_size=15,
+    )
+)
+def test_undoing_every_edit_in_turn_walks_back_through_each_state(ops):
+    sc = sidecar("nnyynnyy")
+    states = [sc]
+    undo: list[edits.Before] = []
+    for op, t in ops:
+        try:
+            if op == "add":
+                new = edits.add_keyframe(sc, t, step_at, NOW)
+            elif op == "delete":
+                new = edits.delete_keyframe(sc, t, NOW)
+            elif op == "accept":
+                new = edits.accept(sc, NOW)
+            else:
+                new = edits.nudge_keyframe(sc, t, -1 if op == "back" else 1, step_at, NOW)
+        except edits.EditError:
+            continue
+        undo.append(edits.Before.of(sc, new))
+        sc = dataclasses.replace(new, review=dataclasses.replace(new.review, revision=len(undo)))
+        states.append(sc)
+    n_edits = len(undo)
+    while undo:
+        sc = edits.undo(sc, undo.pop(), NOW)
+        states.pop()
+        assert (sc.keyframes, sc.review.status) == (states[-1].keyframes, states[-1].review.status)
+    assert len(sc.review.history) == 2 * n_edits  # every edit and every undo is recorded

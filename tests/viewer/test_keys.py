@@ -13,23 +13,29 @@ START = 7 * SEC
 
 
 def test_every_design_hotkey_is_bound_once() -> None:
-    bound = {(h.key, h.modifier) for h in keys.HOTKEYS}
-    assert len(bound) == len(keys.HOTKEYS) == 10
-    assert {h.shown for h in keys.HOTKEYS} == {
-        "Space",
-        "←",
-        "→",
-        "Shift+←",
-        "Shift+→",
-        "K",
-        "Delete",
-        "Backspace",
-        "A",
-        "N",
-    }
+    bound = [(h.key, h.modifier) for h in keys.HOTKEYS]
+    assert len(set(bound)) == len(bound)  # no key does two things
+    design = {"Space", "←", "→", "Shift+←", "Shift+→", "K", "Delete", "Backspace", "A", "N"}
+    assert design <= {h.shown for h in keys.HOTKEYS}
     assert {h.action for h in keys.HOTKEYS if h.shown in ("Delete", "Backspace")} == {"delete"}
     html = keys.help_html()
-    assert all(f"<kbd>{h.shown}</kbd>" in html for h in keys.HOTKEYS)
+    assert all(f"<kbd>{h.shown}</kbd>" in html for h in keys.HOTKEYS if h.listed)
+
+
+def test_undo_help_and_camera_keys_are_bound() -> None:
+    by_action = {}
+    for h in keys.HOTKEYS:
+        by_action.setdefault(h.action, []).append(h)
+    ((undo,),) = [by_action["undo"]]
+    assert (undo.key, undo.modifier, undo.shown) == ("Z", "cmd/ctrl", "Ctrl+Z")
+    assert {(h.key, h.modifier) for h in by_action["help"]} == {("?", None), ("?", "shift")}
+    assert [h.key for h in by_action["close_help"]] == ["escape"]
+    cams = sorted((h.camera, h.key) for h in by_action["show_camera"])
+    assert cams == [(i, str(i)) for i in range(keys.MAX_CAMERA_KEYS + 1)]
+    html = keys.help_html()
+    for shown in ("Ctrl+Z", "?", "Esc", "0", keys.CAMERA_ROW[0]):
+        assert f"<kbd>{shown}</kbd>" in html
+    assert html.count("<tr>") == sum(h.listed for h in keys.HOTKEYS) + 1  # + the 1-9 row
 
 
 @given(

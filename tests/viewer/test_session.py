@@ -137,3 +137,66 @@ def test_a_changed_episode_file_is_flagged_stale(tmp_path: Path):
     assert not s.stale  # unknown until hashed
     s.hash_episode()
     assert s.stale
+
+
+def test_undo_saves_each_step_back_as_a_new_revision(tmp_path: Path):
+    _, sc_path = write_labeled(tmp_path, "ep.mcap")
+    s = _session(tmp_path)
+    s.open(s.catalog.entries[0])
+    original = load(sc_path)
+    assert s.undo().kind == "refused"  # nothing done yet
+    assert not s.can_undo()
+    s.seek(s.start_ns + 500_000_000)
+    assert s.edit("add").kind == "saved"
+    assert s.edit("accept").kind == "saved"
+    assert s.can_undo()
+    out = s.edit("undo")
+    assert out.kind == "saved", out.message
+    assert "undid the acceptance" in out.message
+    sc = load(sc_path)
+    assert sc.review.revision == 3
+    assert sc.review.status == "edited"
+    assert len(sc.keyframes) == 2
+    out = s.undo()
+    assert out.kind == "saved" and "undid add at 0.50 s" in out.message
+    sc = load(sc_path)
+    assert sc.review.revision == 4
+    assert (sc.keyframes, sc.review.status) == (original.keyframes, "unreviewed")
+    assert [e.op for e in sc.review.history] == ["add", "accept", "undo", "undo"]
+    assert [e.revision for e in sc.review.history] == [1, 2, 3, 4]
+    assert s.undo().kind == "refused"  # both undone
+
+
+def test_undo_after_another_tab_saved_conflicts_and_keeps_their_edit(tmp_path: Path):
+    _, sc_path = write_labeled(tmp_path, "ep.mcap")
+    pool = EpisodePool()
+    cat = Catalog([tmp_path], TASK)
+    a, b = Session(cat, pool), Session(cat, pool)
+    a.open(cat.entries[0])
+    a.seek(a.start_ns + SEC)
+    assert a.edit("add").kind == "saved"
+    b.open(cat.entries[0])
+    assert b.edit("accept").kind == "saved"
+    theirs = load(sc_path)
+    out = a.undo()
+    assert out.kind == "conflict"
+    assert "nothing was overwritten" in out.message
+    assert load(sc_path) == theirs
+    assert a.sidecar == theirs  # a shows what is on disk now
+    assert not a.can_undo()  # and has nothing of its own left to undo there
+    assert a.undo().kind == "refused"
+    assert load(sc_path) == theirs
+
+
+def test_undo_is_refused_once_the_tab_reloaded_another_version(tmp_path: Path):
+    _, sc_path = write_labeled(tmp_path, "ep.mcap")
+    s = _session(tmp_path)
+    s.open(s.catalog.entries[0])
+    s.seek(s.start_ns + SEC)
+    assert s.edit("add").kind == "saved"
+    overwrite(sc_path, make_sidecar(s.start_ns, s.end_ns, "yyyyyy"))
+    written = load(sc_path)
+    s.open(s.catalog.entries[0])  # shows the relabeled file now
+    out = s.undo()
+    assert out.kind == "refused" and "reloaded" in out.message
+    assert load(sc_path) == written
