@@ -183,6 +183,11 @@ def _export_foreign(
             f"{done.keyframes} keyframes (action {done.sources.action}, state "
             f"{done.sources.proprio}; {cams})"
         )
+        for topic in done.slow_cameras():
+            print(
+                f"note: {topic} runs at {done.camera_hz[topic]:.3g} Hz: its frames repeat on "
+                f"the {done.fps} fps rows (bpp-train on the export samples every row)"
+            )
     return written
 
 

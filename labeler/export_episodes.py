@@ -32,7 +32,7 @@ import json
 import os
 import shutil
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +75,12 @@ class Exported:
     fps: int
     cameras: dict[str, str]
     sources: Sources
+    #: camera topic -> its median frame rate in the first episode, Hz.
+    camera_hz: dict[str, float] = field(default_factory=dict)
+
+    def slow_cameras(self) -> list[str]:
+        """The cameras more than 2% slower than the rows (their frames repeat on rows)."""
+        return [t for t, hz in self.camera_hz.items() if hz < 0.98 * self.fps]
 
 
 def camera_key(topic: str) -> str:
@@ -119,6 +125,13 @@ def _frames(ep: Episode, topic: str, at_ns: np.ndarray) -> Iterator[np.ndarray]:
             yield decoded[t]
 
 
+def _rate_hz(times_ns: np.ndarray) -> float:
+    """The median rate of (S,) times (ns), Hz (0 for fewer than two)."""
+    if len(times_ns) < 2:
+        return 0.0
+    return NS / float(np.median(np.diff(times_ns)))
+
+
 def rate_fps(times_ns: np.ndarray) -> int:
     """The median rate of (S,) times (ns), rounded to whole frames per second (>= 1)."""
     if len(times_ns) < 2:
@@ -138,6 +151,7 @@ class _Dataset:
     names: tuple[list[str], list[str]] = ([], [])
     videos: dict[str, v3.VideoOut] | None = None
     den: int = 0
+    camera_hz: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.rows: list[v3.EpisodeRows] = []
@@ -181,7 +195,9 @@ def export_episodes(
         raise
     assert ds.first is not None and ds.keys is not None
     n_frames = sum(len(r.timestamps) for r in ds.rows)
-    return Exported(out, len(ds.rows), n_frames, len(ds.events), ds.fps, ds.keys, ds.first)
+    return Exported(
+        out, len(ds.rows), n_frames, len(ds.events), ds.fps, ds.keys, ds.first, ds.camera_hz
+    )
 
 
 def _add_episode(ds: _Dataset, e: int, item: Any, task: str, flags: StreamFlags) -> None:
@@ -200,6 +216,7 @@ def _add_episode(ds: _Dataset, e: int, item: Any, task: str, flags: StreamFlags)
             ds.fps = rate_fps(a_t)
             ds.names = (a_names, p_names)
             ds.videos = {}
+            ds.camera_hz = {t: _rate_hz(ep.topics[t].times_ns) for t in src.cameras}
         t0 = int(a_t[0])
         rel = (a_t - t0) / NS
         on_grid = bool(np.all(np.abs(rel * ds.fps - np.round(rel * ds.fps)) < 0.01))

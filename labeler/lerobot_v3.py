@@ -3,9 +3,9 @@
 The layout LeRobot 0.4 writes (`codebase_version` "v3.0"), all episodes in one file each:
 
 - `data/chunk-000/file-000.parquet`: per row `action` and `observation.state` (lists of
-  float32), `timestamp` (float32, s from the episode's first row), `frame_index`,
-  `episode_index`, `index`, `task_index` (int64) and the keyframe column
-  `bpp_keyframe_<task>` (bool);
+  float32; a float32 where the vector has one entry, as LeRobot stores shape [1]),
+  `timestamp` (float32, s from the episode's first row), `frame_index`, `episode_index`,
+  `index`, `task_index` (int64) and the keyframe column `bpp_keyframe_<task>` (bool);
 - `videos/observation.images.<cam>/chunk-000/file-000.mp4`: one video per camera, the
   episodes one after the other (yuv420p; AV1 with libsvtav1 or H.264 with libx264, keyframe
   every 2 frames, as LeRobot encodes them), frame i of an episode at its
@@ -241,10 +241,17 @@ def data_table(rows: Sequence[EpisodeRows], tasks: dict[str, int], keyframe_col:
         scalars["task_index"].append(np.full(n, tasks[r.task], np.int64))
         scalars[keyframe_col].append(np.asarray(r.keyframe, bool))
         start += n
+
+    def column(values: list[list[float]]) -> Any:
+        # LeRobot stores a feature of shape [1] as a scalar (`datasets.Value`), not a list.
+        if values and len(values[0]) == 1:
+            return pa.array([v[0] for v in values], pa.float32())
+        return pa.array(values, vec)
+
     return pa.table(
         {
-            "action": pa.array(cols["action"], vec),
-            "observation.state": pa.array(cols["observation.state"], vec),
+            "action": column(cols["action"]),
+            "observation.state": column(cols["observation.state"]),
             **{k: pa.array(np.concatenate(v)) for k, v in scalars.items()},
         }
     )

@@ -13,14 +13,23 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from data_schemas import messages as m
+from data_schemas.images import encode_jpeg
 from data_schemas.readers import open_episode
 from data_schemas.readers.lerobot_keyframes import exported_keyframes
 from data_schemas.tasks import get_task
+from data_schemas.writer import McapEpisodeWriter
 from labeler.cli import main as label_main
 from labeler.export_episodes import camera_key
 from tests.episode_factory import FORMATS, EpisodeSpec, Format, episode_path
 from tests.episode_factory import write_episode as write_any
-from tests.formats_factory import AlohaSpec, write_aloha, write_keyframes
+from tests.formats_factory import (
+    AlohaSpec,
+    LeRobotSpec,
+    write_aloha,
+    write_keyframes,
+    write_lerobot,
+)
 from tests.trainer.factory import write_episode, write_sidecar
 from trainer.config import make_config
 from trainer.loop import build_dataset
@@ -191,3 +200,52 @@ def test_lerobot_loads_the_export(tmp_path: Path) -> None:
     item = ds[16]
     assert bool(item["bpp_keyframe_" + TASK]) and item["task"] == TASK
     assert tuple(item["observation.images.cam_top"].shape) == (3, 32, 32)
+
+
+def test_off_grid_times_and_one_joint_keep_their_values(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Rows off the 1/fps grid (a lab's jittery clock, absolute ns) keep their times: the
+    video has a frame at each row's time; a 1-D vector is a scalar column, as LeRobot
+    stores shape [1]; a camera slower than the actions is said to repeat frames."""
+    rng = np.random.default_rng(0)
+    d = tmp_path / "lab"
+    d.mkdir()
+    t0 = 1_700_000_000 * NS
+    with McapEpisodeWriter(d / "run.mcap") as w:
+        for i in range(40):
+            t = t0 + i * NS // 20 + int(rng.integers(-3, 4)) * 1_000_000
+            w.write("/joint_states", m.JOINT_STATE, t, m.joint_state(t, ["a"], [0.1 * i]))
+            w.write("/action", m.JOINT_STATE, t, m.joint_state(t, ["a"], [1 + 0.1 * i]))
+            if i % 2 == 0:
+                img = np.full((32, 32, 3), 6 * i, np.uint8)
+                cam = m.compressed_image(t, encode_jpeg(img, 95))
+                w.write("/cam/image/compressed", m.COMPRESSED_IMAGE, t, cam)
+    assert _export(d, tmp_path / "out", "--video-codec", "h264", task="drawer_search") == 1
+    out = capsys.readouterr().out
+    assert "40 frames at 20 fps" in out and "/cam/image/compressed runs at 10 Hz" in out
+    copy = tmp_path / "out" / "lab"
+    table = pq.read_table(copy / "data/chunk-000/file-000.parquet")
+    assert str(table.schema.field("action").type) == "float"
+    with open_episode(copy / "episode_000000") as got, open_episode(d / "run.mcap") as src:
+        a, b = got.step_times(), src.step_times()
+        # The reader puts times within 1% of a period of the grid on it (float32 noise).
+        assert np.abs((a - a[0]) - (b - b[0])).max() <= 0.01 * NS / 20
+        acts = [float(msg.position[0]) for _, msg in got.reader.iter_topic("/action")]
+        assert np.allclose(acts, [1 + 0.1 * i for i in range(40)], atol=1e-6)
+        frames = got.frames("/cam", [int(t) for t in a])
+        levels = [float(frames[int(t)].rgb().mean()) for t in a]
+        assert np.allclose(levels, [6 * (i - i % 2) for i in range(40)], atol=3)
+
+
+def test_a_lerobot_copy_trains_from_its_column_without_sidecars(tmp_path: Path) -> None:
+    """The LeRobot -> LeRobot copy: bpp-train reads the sidecar's keyframe times back."""
+    root = write_lerobot(tmp_path / "src" / "ds", LeRobotSpec(version="v3.0"))
+    write_keyframes(root / "episode_000000", "drawer_search", (NS, 2_050_000_000))
+    assert _export(root, tmp_path / "export", task="drawer_search") == 1  # ep 1 unlabeled
+    copy = tmp_path / "export" / "ds"
+    got = exported_keyframes(copy / "episode_000000", "drawer_search")
+    assert got is not None and got.tolist() == [NS, 2_050_000_000]
+    assert exported_keyframes(copy / "episode_000001", "drawer_search").tolist() == []
+    assert exported_keyframes(copy / "episode_000000", "other_task") is None
+    assert exported_keyframes(root / "episode_000000", "drawer_search") is None
