@@ -26,7 +26,7 @@ import random
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from labeler.schedule import NS_PER_S, rising_edges
 # defined apart so that bpp-eval --help lists them without this module's imports
 from trainer.eval_choices import DETECTOR_NAMES as DETECTOR_NAMES
 from trainer.eval_choices import DetectorName as DetectorName
+
+if TYPE_CHECKING:
+    from labeler.vlm.base import VlmRequest
 
 #: JPEG quality of frames sent to a VLM (what sim.record writes, so online = offline bytes).
 VLM_JPEG_QUALITY = 90
@@ -124,6 +127,20 @@ class Detector(Protocol):
     def ask(self, query: DetectorQuery) -> DetectorAnswer: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class ConcurrentDetector(Protocol):
+    """A detector whose queries can be in flight together (`VlmDetector`): `request` is
+    built in query order, then `answer` is awaited on `loop`. Others are asked one at a
+    time."""
+
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop: ...
+
+    def request(self, query: DetectorQuery) -> VlmRequest: ...
+
+    async def answer(self, request: VlmRequest) -> DetectorAnswer: ...
 
 
 def flip_u(seed: int, episode_seed: int, t_ns: int) -> float:
@@ -224,16 +241,31 @@ class VlmDetector:
             self._cameras = select_topics(list(images), self.task.cameras)
         return {c: (encode_jpeg(images[c], VLM_JPEG_QUALITY), t_ns) for c in self._cameras}
 
-    def ask(self, query: DetectorQuery) -> DetectorAnswer:
-        from labeler.parse import parse_answer
-        from labeler.vlm.base import AuthError, VlmError
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop:
+        """The loop the backend's client lives on (`answer` must run on it)."""
+        return self._loop
 
+    def ask(self, query: DetectorQuery) -> DetectorAnswer:
+        return self._loop.run_until_complete(self.answer(self.request(query)))
+
+    def request(self, query: DetectorQuery) -> VlmRequest:
+        """The request for `query` (its JPEGs and the previous query's); call in query
+        order, since each request shows the frames of the one before."""
         cur = self._jpegs(query.images, query.t_ns)
         assert self._cameras is not None
         request = build_request(
             self.task, self._cameras, query.t_ns, cur, self._prev, self._episode_key
         )
         self._prev = cur
+        return request
+
+    async def answer(self, request: VlmRequest) -> DetectorAnswer:
+        """Ask the backend (re-asking unparseable replies); the latency is the measured
+        wall time plus `settings.latency_s`. Several may be awaited at once on `loop`."""
+        from labeler.parse import parse_answer
+        from labeler.vlm.base import AuthError, VlmError
+
         t0 = time.monotonic()
         text = ""
         s = self.settings
@@ -241,8 +273,8 @@ class VlmDetector:
         for attempt in range(s.reasks + 1):
             req = dataclasses.replace(request, strict=attempt > 0)
             try:
-                reply = self._loop.run_until_complete(
-                    asyncio.wait_for(self.backend.ask(req, s.timeout_s), s.timeout_s + 5.0)
+                reply = await asyncio.wait_for(
+                    self.backend.ask(req, s.timeout_s), s.timeout_s + 5.0
                 )
             except AuthError as e:
                 raise DetectorError(f"{s.vlm}: {e}") from None

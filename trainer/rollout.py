@@ -3,7 +3,8 @@
 Per 50 Hz control step at sim time t:
 1. if a query is due (the task's rate), the detector is asked about the current frames
    (and the ground-truth signals latched since the previous query, for the stub);
-   its answer is released `latency` s later on the sim clock (`detector.OnlineKeyframes`);
+   its answer is released `latency` s later on the sim clock (`keyframe_loop.KeyframeLoop`,
+   shared with the robot runtime `trainer.runtime`);
 2. answers released by t update the rising-edge keyframes; a keyframe's images are the
    frames of its query time;
 3. every `execute_steps` steps (default: once the whole chunk has run) the policy plans a
@@ -23,48 +24,21 @@ and once control comes back it plans a fresh chunk.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
-import cv2
 import numpy as np
 
-from data_schemas.images import encode_jpeg
 from data_schemas.tasks import Task
 from sim.env import NS_PER_STEP, Observation, SimEnv
-from trainer.detector import (
-    DetectedKeyframe,
-    Detector,
-    DetectorQuery,
-    OnlineKeyframes,
-    next_query_due,
-)
+from trainer.chunk_policy import ChunkPolicy as ChunkPolicy  # defined apart: no MuJoCo there
+from trainer.chunk_policy import jpeg_roundtrip as jpeg_roundtrip
+from trainer.detector import DetectedKeyframe, Detector
 from trainer.eval_choices import DEFAULT_EXECUTE_STEPS as DEFAULT_EXECUTE_STEPS  # measured
-from trainer.policy import PolicyConfig
+from trainer.keyframe_loop import KeyframeLoop
+from trainer.keyframe_loop import latch as latch  # where tests and older callers look
 from trainer.shifts import ShiftDriver
-
-
-class ChunkPolicy(Protocol):
-    """What a rollout drives: `trainer.policy.LoadedPolicy`, or `trainer.probes`' expert
-    and handover policies that share its interface."""
-
-    @property
-    def config(self) -> PolicyConfig: ...
-
-    def reset(self, seed: int = 0) -> None: ...
-
-    def observe(self, obs_images: Mapping[str, np.ndarray], t_s: float) -> None: ...
-
-    def act(
-        self,
-        obs_images: Mapping[str, np.ndarray],
-        proprio: Sequence[float] | np.ndarray,
-        task_vector: Sequence[float] | np.ndarray | None = None,
-        keyframe_images: Sequence[Mapping[str, np.ndarray]] = (),
-        oracle: Sequence[float] | np.ndarray | None = None,
-        t_s: float | None = None,
-    ) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -134,17 +108,6 @@ class EpisodeResult:
         }
 
 
-def jpeg_roundtrip(img: np.ndarray, quality: int) -> np.ndarray:
-    """`img` `(H, W, 3) uint8` RGB as a decoder sees it after JPEG at `quality`."""
-    if quality <= 0:
-        return img
-    buf = np.frombuffer(encode_jpeg(img, quality), np.uint8)
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError("JPEG round trip failed")
-    return np.ascontiguousarray(bgr[..., ::-1])
-
-
 class _Frames:
     """The policy's view of the cameras: round-tripped once per new frame."""
 
@@ -181,32 +144,20 @@ def run_episode(
         shift.start(env, seed)
     last_action = np.asarray(env.data.ctrl, np.float64).copy()
     first_act_s: float | None = None
-    tracker = OnlineKeyframes(cap=task.max_keyframes)
-    rate = cfg.query_rate_hz or task.rate_hz
+    # Asked inline: the sim clock stands still while the detector answers.
+    keyframes = KeyframeLoop(detector, cfg.query_rate_hz or task.rate_hz, task.max_keyframes)
     frames = _Frames(cfg.jpeg_quality)
-    query_images: list[dict[str, np.ndarray]] = []
-    kf_images: list[dict[str, np.ndarray]] = []
     kept: list[tuple[int, dict[str, np.ndarray]]] = []
     chunk: np.ndarray | None = None
     in_chunk = 0
     steps = calls = 0
     policy_s = 0.0
     limit = cfg.max_steps if cfg.max_steps is not None else 1 << 30
-    latched: dict[str, bool] = {}
     while True:
         fresh = frames.update(obs)
         if fresh and cfg.keep_frames:
             kept.append((obs.t_ns, dict(obs.images)))
-        latched = latch(latched, obs.signals)
-        if detector is not None and next_query_due(obs.t_ns, len(tracker.query_ns), rate):
-            prev = query_images[-1] if query_images else None
-            cur = dict(frames.images)
-            ans = detector.ask(DetectorQuery(obs.t_ns, obs.images, prev, latched))
-            latched = {}
-            query_images.append(cur)
-            tracker.add(obs.t_ns, ans)
-        for kf in tracker.advance(obs.t_ns):
-            kf_images.append(query_images[kf.query])
+        keyframes.tick(obs.t_ns, obs.images, frames.images, obs.signals)
         if env.done or steps >= limit:
             break
         t_s = obs.t_ns / 1e9
@@ -225,7 +176,7 @@ def run_episode(
                 _cams(frames.images, policy),
                 obs.proprio,
                 obs.task_vector,
-                [_cams(k, policy) for k in kf_images],
+                [_cams(k, policy) for k in keyframes.keyframe_images],
                 oracle=obs.oracle if policy.config.oracle_dim else None,
                 t_s=t_s,
             )
@@ -239,6 +190,8 @@ def run_episode(
         obs = env.step(chunk[in_chunk])
         in_chunk += 1
         steps += 1
+    tracker = keyframes.tracker
+    kf_images = keyframes.keyframe_images
     counts = {a: tracker.answers.count(a) for a in ("yes", "no", "unknown")}
     return EpisodeResult(
         seed=seed,
@@ -263,14 +216,6 @@ def run_episode(
 
 def _seconds(t_ns: int | None) -> float | None:
     return None if t_ns is None else round(t_ns / 1e9, 3)
-
-
-def latch(held: Mapping[str, bool], signals: Mapping[str, bool]) -> dict[str, bool]:
-    """Signals OR-ed since the last query: an event that began and ended between two
-    queries is still reported at the next one, as a VLM shown the previous and current
-    frames sees it. Without the latch a 2 Hz stub missed the policy's own short presses
-    (1.15 keyframes per 4-press episode on variable_password)."""
-    return {k: bool(v) or held.get(k, False) for k, v in signals.items()}
 
 
 def _cams(images: Mapping[str, np.ndarray], policy: ChunkPolicy) -> dict[str, np.ndarray]:
