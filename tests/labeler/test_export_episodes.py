@@ -249,3 +249,21 @@ def test_a_lerobot_copy_trains_from_its_column_without_sidecars(tmp_path: Path) 
     assert exported_keyframes(copy / "episode_000001", "drawer_search").tolist() == []
     assert exported_keyframes(copy / "episode_000000", "other_task") is None
     assert exported_keyframes(root / "episode_000000", "drawer_search") is None
+
+
+@pytest.mark.slow
+def test_bpp_train_runs_on_the_export_with_no_sidecar(tmp_path: Path) -> None:
+    from tests.trainer.factory import TINY
+    from trainer.cli import main as train_main
+
+    src = _sim_like(tmp_path / "demos")
+    assert _export(src, tmp_path / "export", "--video-codec", "h264") == 0
+    copy = tmp_path / "export" / "demos"
+    assert not list(copy.rglob("*.keyframes.json"))
+    run = tmp_path / "run"
+    args = [str(copy), "--task", TASK, "--method", "bpp", "--out", str(run), "--steps", "2"]
+    assert train_main([*args, "--ckpt-every", "2", *TINY]) == 0
+    saved = json.loads((run / "config.json").read_text())
+    cfg = saved["config"]
+    assert (cfg["action_topic"], cfg["proprio_topic"]) == ("/action", "/joint_states")
+    assert saved["cameras"] == ["/cam_top", "/cam_wrist"]
