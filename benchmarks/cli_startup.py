@@ -8,13 +8,16 @@ includes Python's start and every module the command imports before it parses. T
 is about a second on a 2-core machine; the `heavy` column names torch, mujoco, viser, cv2,
 matplotlib or a VLM SDK when one was imported before `--help` printed (it should be empty:
 commands import them after parsing). The last line is the slowest command against the
-target. Not a pass/fail test (tests/test_commands.py checks the imports, not the clock).
+target. `cpu s` is the median user + system time of the run: on a machine other jobs keep
+busy the wall time measures the queue, the CPU time still what the command costs. Not a
+pass/fail test (tests/test_commands.py checks the imports, not the clock).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -49,9 +52,12 @@ sys.stderr.write("HEAVY=" + ",".join(heavy) + "\\n")
 """
 
 
-def run_once(module: str, argv: tuple[str, ...]) -> tuple[float, str]:
-    """Wall seconds of one `--help` in a fresh interpreter, and the heavy modules it loaded."""
+def run_once(module: str, argv: tuple[str, ...]) -> tuple[float, float, str]:
+    """Wall and CPU (user + system) seconds of one `--help` in a fresh interpreter, and the
+    heavy modules it loaded. The CPU time barely moves when other jobs load the machine,
+    the wall time does."""
     code = _PROBE.format(module=module, argv=[*argv, "--help"], heavy=HEAVY)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=os.environ.copy()
@@ -59,30 +65,42 @@ def run_once(module: str, argv: tuple[str, ...]) -> tuple[float, str]:
     if done.returncode != 0:  # a command that fails to start is not fast, it is broken
         raise SystemExit(f"{module} {' '.join(argv)} --help failed:\n{done.stderr[-2000:]}")
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     heavy = ""
     for line in done.stderr.splitlines():
         if line.startswith("HEAVY="):
             heavy = line.removeprefix("HEAVY=")
-    return wall, heavy
+    return wall, cpu, heavy
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3, help="runs per command (default 3)")
     args = ap.parse_args()
-    print(f"--help wall time, median of {args.runs}, {os.cpu_count()} CPUs, {sys.executable}")
-    head = f"{'command':18s} {'median s':>8s} {'min s':>6s} {'max s':>6s}  heavy imports"
+    load = os.getloadavg()[0]
+    print(
+        f"--help wall time, median of {args.runs}, {os.cpu_count()} CPUs, load {load:.1f}, "
+        f"{sys.executable}"
+    )
+    head = (
+        f"{'command':18s} {'median s':>8s} {'min s':>6s} {'max s':>6s} {'cpu s':>6s}  heavy imports"
+    )
     print(head)
     print("-" * len(head))
     worst = ("", 0.0)
     for name, module, argv in COMMANDS:
-        times, heavy = [], ""
+        times, cpus, heavy = [], [], ""
         for _ in range(max(1, args.runs)):
-            wall, heavy = run_once(module, argv)
+            wall, cpu, heavy = run_once(module, argv)
             times.append(wall)
+            cpus.append(cpu)
         med = statistics.median(times)
         worst = max(worst, (name, med), key=lambda x: x[1])
-        print(f"{name:18s} {med:8.2f} {min(times):6.2f} {max(times):6.2f}  {heavy or '-'}")
+        print(
+            f"{name:18s} {med:8.2f} {min(times):6.2f} {max(times):6.2f} "
+            f"{statistics.median(cpus):6.2f}  {heavy or '-'}"
+        )
     print(
         f"slowest: {worst[0]} {worst[1]:.2f} s = {worst[1] / TARGET_S:.1f}x the "
         f"{TARGET_S:g} s target"
