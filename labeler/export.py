@@ -50,7 +50,7 @@ import numpy as np
 from data_schemas import messages as M
 from data_schemas.readers import lerobot_meta as lrmeta
 from data_schemas.readers import open_episode
-from data_schemas.readers.lerobot_keyframes import column_name
+from data_schemas.readers.lerobot_keyframes import column_name, labeled_metadata
 from data_schemas.sidecar import Sidecar
 from labeler import foxglove as fg
 from labeler.errors import ExportError
@@ -215,7 +215,7 @@ def export_lerobot(
         shutil.copytree(root, tmp, copy_function=_clone_or_copy, ignore=not_exported)
         for f in sorted((tmp / "data").rglob("*.parquet")):
             _mark_rows(f, col, marked, events if _declares_language(info) else None, task)
-        _write_meta(tmp, info, col, len(marked), events)
+        _write_meta(tmp, info, col, len(marked), events, _labeled(episodes))
         os.replace(tmp, out)
     except BaseException as e:
         _undo(tmp, folders)
@@ -289,11 +289,23 @@ def _mark_rows(
     _replace(f, sink.getvalue().to_pybytes())
 
 
+def _labeled(episodes: Sequence[LabeledEpisode]) -> list[int]:
+    """The indices of the LeRobot `episodes` that have a sidecar."""
+    parsed = [lrmeta.parse_episode_path(e.path) for e in episodes if e.sidecar is not None]
+    return [p[1] for p in parsed if p is not None]
+
+
 def _write_meta(
-    tmp: Path, info: dict[str, Any], col: str, n_marked: int, events: list[dict[str, Any]]
+    tmp: Path,
+    info: dict[str, Any],
+    col: str,
+    n_marked: int,
+    events: list[dict[str, Any]],
+    labeled: list[int],
 ) -> None:
     """The copy's metadata: `col` in info.json's features and stats.json (when there is
-    one), and the events table `meta/bpp_keyframes_<task>.parquet`."""
+    one), and the events table `meta/bpp_keyframes_<task>.parquet` (its schema metadata
+    names the `labeled` episodes: `lerobot_keyframes.LABELED_KEY`)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -306,6 +318,7 @@ def _write_meta(
         stats[col] = column_stats(n_rows, n_marked, _stat_keys(stats))
         _replace(stats_path, json.dumps(stats, indent=4).encode())
     ev = pa.Table.from_pylist(events, schema=_events_schema(pa))
+    ev = ev.replace_schema_metadata(labeled_metadata(labeled))
     sink = pa.BufferOutputStream()
     pq.write_table(ev, sink)
     _replace(

@@ -41,7 +41,7 @@ import numpy as np
 from data_schemas.episode import TRANSPORTS, Episode, newest_at_or_before, vector_from_msg
 from data_schemas.errors import EpisodeError
 from data_schemas.readers import open_episode
-from data_schemas.readers.lerobot_keyframes import column_name, events_path
+from data_schemas.readers.lerobot_keyframes import column_name, events_path, labeled_metadata
 from data_schemas.streams import Sources, episode_sources, pick_sources
 from labeler import lerobot_v3 as v3
 from labeler.errors import ExportError
@@ -156,6 +156,7 @@ class _Dataset:
     def __post_init__(self) -> None:
         self.rows: list[v3.EpisodeRows] = []
         self.events: list[dict[str, Any]] = []
+        self.labeled: list[int] = []  # indices of the episodes that had a sidecar
         self.spans: dict[str, list[tuple[float, float]]] = {}
         self.stats: list[dict[str, dict[str, Any]]] = []
         self.sizes: dict[str, tuple[int, int]] = {}
@@ -281,6 +282,8 @@ def _add_episode(ds: _Dataset, e: int, item: Any, task: str, flags: StreamFlags)
             stats[name] = v3.vector_stats(x)
         ds.rows.append(rows)
         ds.stats.append(stats)
+        if sc is not None:
+            ds.labeled.append(e)
 
 
 def _camera_keys(topics: Sequence[str]) -> dict[str, str]:
@@ -327,4 +330,5 @@ def _write_files(ds: _Dataset, task: str) -> None:
     stats = {f: v3.merge_stats([s[f] for s in ds.stats]) for f in ds.stats[0]}
     (meta / "stats.json").write_text(json.dumps(stats, indent=4))
     events = pa.Table.from_pylist(ds.events, schema=_events_schema(pa))
+    events = events.replace_schema_metadata(labeled_metadata(ds.labeled))
     pq.write_table(events, events_path(ds.tmp, task))

@@ -11,6 +11,7 @@ name (the column edited by hand, or the table left out) is at its row's time.
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -21,6 +22,14 @@ from data_schemas.errors import EpisodeError
 
 COLUMN_PREFIX = "bpp_keyframe_"
 EVENTS_PREFIX = "bpp_keyframes_"
+#: Schema metadata key of the events table: the JSON list of the episode indices that had
+#: a sidecar when exported (the others are unmarked, not "labeled with no keyframes").
+LABELED_KEY = b"bpp.labeled_episodes"
+
+
+def labeled_metadata(labeled: list[int]) -> dict[bytes, bytes]:
+    """The events table's schema metadata naming the `labeled` episode indices."""
+    return {LABELED_KEY: json.dumps(sorted(labeled)).encode()}
 
 
 def column_name(task: str) -> str:
@@ -36,8 +45,9 @@ def events_path(root: Path, task: str) -> Path:
 
 def exported_keyframes(path: Path, task: str) -> np.ndarray | None:
     """(K,) int64 keyframe times, ns on the episode's clock (row i at `timestamp_i`), of the
-    LeRobot episode `path` for `task`; None when `path` is no LeRobot episode or its dataset
-    has no `bpp_keyframe_<task>` column. Raises `EpisodeError` for unreadable files."""
+    LeRobot episode `path` for `task`; None when `path` is no LeRobot episode, its dataset
+    has no `bpp_keyframe_<task>` column, or the episode had no sidecar when it was exported
+    (the events table's `LABELED_KEY`). Raises `EpisodeError` for unreadable files."""
     from data_schemas.readers.lerobot import snap_times
 
     parsed = meta.parse_episode_path(path)
@@ -48,12 +58,14 @@ def exported_keyframes(path: Path, task: str) -> np.ndarray | None:
     info = meta.load_info(root)
     if col not in info["features"]:
         return None
+    labeled, exact = _events(root, task, index)
+    if not labeled:
+        return None
     lay = meta.layout(root, index)
     rows = meta.read_rows(lay, ["frame_index", "timestamp", col])
     frames = rows.column("frame_index").to_numpy()
     marked = np.asarray(rows.column(col).to_numpy(zero_copy_only=False), bool)
     ts = snap_times(np.asarray(rows.column("timestamp").to_numpy(), np.float64), lay.fps)
-    exact = _event_times(root, task, index)
     out = [
         t
         for f, row_t in zip(frames[marked], ts[marked], strict=True)
@@ -62,21 +74,24 @@ def exported_keyframes(path: Path, task: str) -> np.ndarray | None:
     return np.asarray(sorted(out), dtype=np.int64)
 
 
-def _event_times(root: Path, task: str, index: int) -> dict[int, list[int]]:
-    """frame_index -> the t_ns (ns) of episode `index`'s keyframes on that row in the events
-    table (empty when there is none; a row may hold several keyframes)."""
+def _events(root: Path, task: str, index: int) -> tuple[bool, dict[int, list[int]]]:
+    """Whether episode `index` was labeled when exported (True for tables that do not say:
+    written before they did, or no table) and frame_index -> the t_ns (ns) of its keyframes
+    on that row in the events table (a row may hold several)."""
     table_path = events_path(root, task)
     if not table_path.is_file():
-        return {}
+        return True, {}
     pq = meta._pq()
     try:
-        rows = pq.read_table(table_path, columns=["episode_index", "frame_index", "t_ns"])
-    except Exception as e:  # pyarrow raises ArrowInvalid, OSError, KeyError, ...
+        table = pq.read_table(table_path, columns=["episode_index", "frame_index", "t_ns"])
+        raw = (table.schema.metadata or {}).get(LABELED_KEY)
+        labeled = raw is None or index in json.loads(raw)
+    except Exception as e:  # pyarrow raises ArrowInvalid, OSError, KeyError; json ValueError
         raise EpisodeError(
             f"{table_path}: unreadable ({type(e).__name__}); export the dataset again"
         ) from None
     out: dict[int, list[int]] = {}
-    for r in rows.to_pylist():
+    for r in table.to_pylist():
         if int(r["episode_index"]) == index:
             out.setdefault(int(r["frame_index"]), []).append(int(r["t_ns"]))
-    return out
+    return labeled, out

@@ -246,7 +246,8 @@ def test_a_lerobot_copy_trains_from_its_column_without_sidecars(tmp_path: Path) 
     copy = tmp_path / "export" / "ds"
     got = exported_keyframes(copy / "episode_000000", "drawer_search")
     assert got is not None and got.tolist() == [NS, 2_050_000_000]
-    assert exported_keyframes(copy / "episode_000001", "drawer_search").tolist() == []
+    # Episode 1 had no sidecar: unmarked, and not taken for "labeled, no keyframes".
+    assert exported_keyframes(copy / "episode_000001", "drawer_search") is None
     assert exported_keyframes(copy / "episode_000000", "other_task") is None
     assert exported_keyframes(root / "episode_000000", "drawer_search") is None
 
