@@ -148,6 +148,7 @@ def _export_foreign(
 ) -> int:
     """Each folder's MCAP, bag and ALOHA episodes as the LeRobot v3.0 dataset
     `--dest/<folder name>` (`labeler.export_episodes`). Returns the datasets written."""
+    from data_schemas.progress import Progress
     from labeler.export import LabeledEpisode
     from labeler.export_episodes import StreamFlags, export_episodes
 
@@ -169,7 +170,15 @@ def _export_foreign(
                 if side is None:
                     report(f"{why} (exported with no keyframes marked)")
                 labeled.append(LabeledEpisode(ep, side))
-            done = export_episodes(labeled, task, args.dest / root.name, flags, args.video_codec)
+            with Progress(PROG, len(labeled), "episode") as bar:
+                done = export_episodes(
+                    labeled,
+                    task,
+                    args.dest / root.name,
+                    flags,
+                    args.video_codec,
+                    lambda path: bar.update(1, path.name),
+                )
         except BppError as e:
             report(str(e))
             continue

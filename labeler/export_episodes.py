@@ -31,7 +31,7 @@ import contextlib
 import json
 import os
 import shutil
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -163,11 +163,16 @@ class _Dataset:
 
 
 def export_episodes(
-    items: Sequence[Any], task: str, out: Path, flags: StreamFlags, codec: str = "av1"
+    items: Sequence[Any],
+    task: str,
+    out: Path,
+    flags: StreamFlags,
+    codec: str = "av1",
+    on_episode: Callable[[Path], None] | None = None,
 ) -> Exported:
     """Write the episodes of `items` (`labeler.export.LabeledEpisode`s, any format but
-    LeRobot) as the LeRobot v3.0 dataset `out`. Raises `ExportError`/`BppError`; a failed
-    export leaves nothing behind."""
+    LeRobot) as the LeRobot v3.0 dataset `out`; `on_episode(path)` after each one (a
+    progress line). Raises `ExportError`/`BppError`; a failed export leaves nothing behind."""
     from labeler.export import _new_folders, _undo, write_error
 
     if out.exists():
@@ -182,6 +187,8 @@ def export_episodes(
         tmp.mkdir()
         for e, item in enumerate(items):
             _add_episode(ds, e, item, task, flags)
+            if on_episode is not None:
+                on_episode(item.path)
         for vo in (ds.videos or {}).values():
             vo.close()
         _write_files(ds, task)
