@@ -3,8 +3,7 @@
 Per 50 Hz control step at sim time t:
 1. if a query is due (the task's rate), the detector is asked about the current frames
    (and the ground-truth signals latched since the previous query, for the stub);
-   its answer is released `latency` s later on the sim clock (`keyframe_loop.KeyframeLoop`,
-   shared with the robot runtime `trainer.runtime`);
+   its answer is released `latency` s later on the sim clock;
 2. answers released by t update the rising-edge keyframes; a keyframe's images are the
    frames of its query time;
 3. every `execute_steps` steps (default: once the whole chunk has run) the policy plans a
@@ -16,6 +15,10 @@ Frames the policy sees are JPEG round-tripped at the recording quality, so they 
 recorded frames it was trained on. History methods (naive/ptp) get every new camera frame
 through `policy.observe` (the camera rate); oracle policies get `Observation.oracle`.
 
+Each step goes through the robot runtime (`trainer.runtime.Runtime`, the API a real robot
+uses) with the detector asked inline instead of in a background thread: the sim waits for
+a VLM's answer and the sim clock does not.
+
 A shift (`trainer.shifts.ShiftDriver`) may take the controls for scripted segments: the
 detector and the policy's history go on seeing every frame, the policy is not asked to act,
 and once control comes back it plans a fresh chunk.
@@ -24,20 +27,19 @@ and once control comes back it plans a fresh chunk.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from data_schemas.tasks import Task
-from sim.env import NS_PER_STEP, Observation, SimEnv
+from sim.env import NS_PER_STEP, SimEnv
 from trainer.chunk_policy import ChunkPolicy as ChunkPolicy  # defined apart: no MuJoCo there
 from trainer.chunk_policy import jpeg_roundtrip as jpeg_roundtrip
 from trainer.detector import DetectedKeyframe, Detector
 from trainer.eval_choices import DEFAULT_EXECUTE_STEPS as DEFAULT_EXECUTE_STEPS  # measured
-from trainer.keyframe_loop import KeyframeLoop
 from trainer.keyframe_loop import latch as latch  # where tests and older callers look
+from trainer.runtime import RobotObservation, Runtime, RuntimeOptions
 from trainer.shifts import ShiftDriver
 
 
@@ -108,20 +110,6 @@ class EpisodeResult:
         }
 
 
-class _Frames:
-    """The policy's view of the cameras: round-tripped once per new frame."""
-
-    def __init__(self, quality: int) -> None:
-        self.quality = quality
-        self.images: dict[str, np.ndarray] = {}
-
-    def update(self, obs: Observation) -> bool:
-        new = obs.new_frames or tuple(t for t in obs.images if t not in self.images)
-        for t in new:
-            self.images[t] = jpeg_roundtrip(obs.images[t], self.quality)
-        return bool(new)
-
-
 def run_episode(
     env: SimEnv,
     policy: ChunkPolicy,
@@ -136,77 +124,57 @@ def run_episode(
     t_wall = time.perf_counter()
     if policy.config.needs.keyframes and detector is None:
         raise ValueError(f"{policy.config.method} rollouts need a detector")
+    # The robot runtime with the detector asked inline: the sim clock stands still while
+    # it answers, and its answer counts `latency` s of sim time after its query.
+    opts = RuntimeOptions(cfg.execute_steps, cfg.query_rate_hz, cfg.jpeg_quality)
+    rt = Runtime(policy, task, detector, opts, inline=True)
     obs = env.reset(seed=seed)
-    policy.reset(seed)
-    if detector is not None:
-        detector.start_episode(seed)
+    rt.reset(obs.task_vector, seed)
     if shift is not None:
         shift.start(env, seed)
     last_action = np.asarray(env.data.ctrl, np.float64).copy()
     first_act_s: float | None = None
-    # Asked inline: the sim clock stands still while the detector answers.
-    keyframes = KeyframeLoop(detector, cfg.query_rate_hz or task.rate_hz, task.max_keyframes)
-    frames = _Frames(cfg.jpeg_quality)
     kept: list[tuple[int, dict[str, np.ndarray]]] = []
-    chunk: np.ndarray | None = None
-    in_chunk = 0
-    steps = calls = 0
-    policy_s = 0.0
+    steps = 0
     limit = cfg.max_steps if cfg.max_steps is not None else 1 << 30
     while True:
-        fresh = frames.update(obs)
+        fresh = bool(obs.new_frames) or steps == 0
         if fresh and cfg.keep_frames:
             kept.append((obs.t_ns, dict(obs.images)))
-        keyframes.tick(obs.t_ns, obs.images, frames.images, obs.signals)
-        if env.done or steps >= limit:
-            break
+        view = RobotObservation(obs.images, obs.proprio, fresh, obs.signals, obs.oracle)
         t_s = obs.t_ns / 1e9
+        if env.done or steps >= limit:
+            rt.detect(view, t_s)  # the final observation is asked too
+            break
         scripted = shift.override(env, last_action) if shift is not None else None
         if scripted is not None:
-            if fresh and policy.config.history_len:
-                policy.observe(_cams(frames.images, policy), t_s)
-            chunk = None  # the policy plans afresh once it has the controls back
+            rt.observe(view, t_s)  # the policy plans afresh once it has the controls back
             obs = env.step(scripted)
             last_action = scripted
             steps += 1
             continue
-        if chunk is None or in_chunk >= min(cfg.execute_steps or len(chunk), len(chunk)):
-            t0 = time.perf_counter()
-            chunk = policy.act(
-                _cams(frames.images, policy),
-                obs.proprio,
-                obs.task_vector,
-                [_cams(k, policy) for k in keyframes.keyframe_images],
-                oracle=obs.oracle if policy.config.oracle_dim else None,
-                t_s=t_s,
-            )
-            policy_s += time.perf_counter() - t0
-            calls += 1
-            in_chunk = 0
-            first_act_s = t_s if first_act_s is None else first_act_s
-        elif fresh and policy.config.history_len:
-            policy.observe(_cams(frames.images, policy), t_s)
-        last_action = np.asarray(chunk[in_chunk], np.float64)
-        obs = env.step(chunk[in_chunk])
-        in_chunk += 1
+        chunk = rt.step(view, t_s)
+        if chunk.fresh and first_act_s is None:
+            first_act_s = t_s
+        last_action = np.asarray(chunk.action, np.float64)
+        obs = env.step(chunk.action)
         steps += 1
-    tracker = keyframes.tracker
-    kf_images = keyframes.keyframe_images
-    counts = {a: tracker.answers.count(a) for a in ("yes", "no", "unknown")}
+    answers = rt.answers
+    counts = {a: answers.count(a) for a in ("yes", "no", "unknown")}
     return EpisodeResult(
         seed=seed,
         score=env.score,
         success=env.success,
         steps=steps,
         sim_s=steps * NS_PER_STEP / 1e9,
-        keyframes=list(tracker.keyframes),
-        queries=len(tracker.query_ns),
+        keyframes=rt.keyframes,
+        queries=rt.queries,
         answers=counts,
-        policy_calls=calls,
+        policy_calls=rt.plans,
         wall_s=time.perf_counter() - t_wall,
-        policy_s=policy_s,
+        policy_s=rt.policy_s,
         frames=kept,
-        keyframe_images=kf_images if cfg.keep_frames else [],
+        keyframe_images=rt.keyframe_images if cfg.keep_frames else [],
         shift=shift.plan.to_json() if shift is not None and shift.name != "none" else None,
         scripted_steps=shift.scripted_steps if shift is not None else 0,
         handback_s=_seconds(shift.handback_ns) if shift is not None else None,
@@ -216,7 +184,3 @@ def run_episode(
 
 def _seconds(t_ns: int | None) -> float | None:
     return None if t_ns is None else round(t_ns / 1e9, 3)
-
-
-def _cams(images: Mapping[str, np.ndarray], policy: ChunkPolicy) -> dict[str, np.ndarray]:
-    return {c: images[c] for c in policy.config.cameras if c in images}

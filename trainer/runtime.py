@@ -36,6 +36,7 @@ the closed-loop evaluator (`bpp-eval`) runs with the detector asked inline.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +46,7 @@ from typing import Self
 import numpy as np
 
 from data_schemas.errors import BppError
+from data_schemas.sidecar import Answer
 from data_schemas.tasks import Task, get_task
 from trainer.chunk_policy import ChunkPolicy, jpeg_roundtrip
 from trainer.detector import DetectedKeyframe, Detector, DetectorSettings, make_detector
@@ -129,7 +131,9 @@ class Runtime:
     """A policy, its detector in a background thread, and one episode's keyframes.
 
     Not thread-safe: call `reset`/`step` from one control thread. Close it (or use `with`)
-    to stop the detector thread.
+    to stop the detector thread. `inline=True` asks the detector inside `step` instead and
+    takes its reported latency as the delay (the closed-loop evaluator, whose sim clock
+    stands still while a VLM answers); the caller then owns and closes the detector.
     """
 
     def __init__(
@@ -138,6 +142,7 @@ class Runtime:
         task: Task,
         detector: Detector | None = None,
         options: RuntimeOptions | None = None,
+        inline: bool = False,
     ) -> None:
         self.policy = policy
         self.task = task
@@ -145,7 +150,9 @@ class Runtime:
         needs = policy.config.needs
         if needs.keyframes and detector is None:
             raise BppError(f"a {policy.config.method} run needs a keyframe detector")
-        self.worker = DetectorWorker(detector) if needs.keyframes and detector else None
+        asks = detector if needs.keyframes else None
+        self.worker = DetectorWorker(asks) if asks is not None and not inline else None
+        self._inline = asks if inline else None
         self.rate_hz = self.options.query_rate_hz or task.rate_hz
         self._loop: KeyframeLoop | None = None
         self._task_vector: np.ndarray | None = None
@@ -153,6 +160,9 @@ class Runtime:
         self._chunk: ActionChunk | None = None
         self._in_chunk = 0  # actions of the current chunk handed out
         self._last_ns: int | None = None
+        #: Planning calls and their wall time this episode, s.
+        self.plans = 0
+        self.policy_s = 0.0
 
     @classmethod
     def load(
@@ -192,26 +202,23 @@ class Runtime:
         self.policy.reset(seed)
         if self.worker is not None:
             self.worker.start_episode(seed)
-        self._loop = KeyframeLoop(None, self.rate_hz, self.task.max_keyframes, self.worker)
+        if self._inline is not None:
+            self._inline.start_episode(seed)
+        cap = self.task.max_keyframes
+        self._loop = KeyframeLoop(self._inline, self.rate_hz, cap, self.worker)
         self._task_vector = None if task_vector is None else np.asarray(task_vector, np.float32)
         self._frames = {}
         self._chunk = None
         self._in_chunk = 0
         self._last_ns = None
+        self.plans = 0
+        self.policy_s = 0.0
 
     def step(self, obs: RobotObservation, t_s: float) -> ActionChunk:
         """Feed the observation at `t_s` (s since reset, not decreasing; call at the
         control rate) and get the plan in effect. Never waits for the detector; raises
         its error (a rejected API key) once it has failed."""
-        kl = self._require_episode()
-        t_ns = round(t_s * NS)
-        if self._last_ns is not None and t_ns < self._last_ns:
-            raise RuntimeUseError(f"step: t_s went backwards ({t_s} s); call reset()")
-        self._last_ns = t_ns
-        if obs.fresh or not self._frames:
-            q = self.options.jpeg_quality
-            self._frames = {c: jpeg_roundtrip(np.asarray(im), q) for c, im in obs.images.items()}
-        kl.tick(t_ns, obs.images, self._frames, obs.signals)
+        kl = self._see(obs, t_s, "step")
         pc = self.policy.config
         plan = self._chunk
         if plan is not None and self._in_chunk < min(
@@ -222,6 +229,7 @@ class Runtime:
             self._in_chunk += 1
             return dataclasses.replace(plan, index=self._in_chunk - 1)
         kfs = [self._cams(k) for k in kl.keyframe_images]
+        t0 = time.perf_counter()
         actions = self.policy.act(
             self._cams(self._frames),
             obs.proprio,
@@ -230,10 +238,38 @@ class Runtime:
             oracle=obs.oracle if pc.oracle_dim else None,
             t_s=t_s,
         )
+        self.policy_s += time.perf_counter() - t0
+        self.plans += 1
         planned = ActionChunk(actions, 0, t_s, len(kfs), True)
         self._chunk = dataclasses.replace(planned, fresh=False)
         self._in_chunk = 1
         return planned
+
+    def observe(self, obs: RobotObservation, t_s: float) -> None:
+        """Feed a step at which something else has the controls (teleoperation, a scripted
+        segment): the detector and a history policy see it, nothing is planned, and the
+        next `step` plans afresh."""
+        self._see(obs, t_s, "observe")
+        if obs.fresh and self.policy.config.history_len:
+            self.policy.observe(self._cams(self._frames), t_s)
+        self._chunk = None
+
+    def detect(self, obs: RobotObservation, t_s: float) -> None:
+        """Only the detector sees this step (an episode's last observation)."""
+        self._see(obs, t_s, "detect")
+
+    def _see(self, obs: RobotObservation, t_s: float, what: str) -> KeyframeLoop:
+        """Check the clock, take in new frames (JPEG round trip) and tick the keyframes."""
+        kl = self._require_episode(what)
+        t_ns = round(t_s * NS)
+        if self._last_ns is not None and t_ns < self._last_ns:
+            raise RuntimeUseError(f"{what}: t_s went backwards ({t_s} s); call reset()")
+        self._last_ns = t_ns
+        if obs.fresh or not self._frames:
+            q = self.options.jpeg_quality
+            self._frames = {c: jpeg_roundtrip(np.asarray(im), q) for c, im in obs.images.items()}
+        kl.tick(t_ns, obs.images, self._frames, obs.signals)
+        return kl
 
     # -- what the episode has seen -------------------------------------------------------
 
@@ -251,6 +287,11 @@ class Runtime:
     def queries(self) -> int:
         """Detector queries sent this episode."""
         return len(self._loop.asked_ns) if self._loop else 0
+
+    @property
+    def answers(self) -> list[Answer]:
+        """The answers taken in this episode, in query order."""
+        return list(self._loop.tracker.answers) if self._loop else []
 
     @property
     def pending(self) -> int:
@@ -280,9 +321,9 @@ class Runtime:
     ) -> None:
         self.close()
 
-    def _require_episode(self) -> KeyframeLoop:
+    def _require_episode(self, what: str) -> KeyframeLoop:
         if self._loop is None:
-            raise RuntimeUseError("step: call reset(task_vector) first")
+            raise RuntimeUseError(f"{what}: call reset(task_vector) first")
         return self._loop
 
     def _cams(self, images: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
