@@ -390,6 +390,7 @@ class ClientView:
                     "labeled</b>: keyframes may not match; relabel with <code>bpp-label</code>"
                 )
         self.info.content = f'<div style="font: 12px sans-serif">{text}</div>'
+        self.undo_btn.disabled = not s.can_undo()
 
     # ------------------------------------------------------------------ playback
     def _on_speed(self, event: Any) -> None:

@@ -336,7 +336,9 @@ def test_ctrl_z_undoes_the_last_edit_as_a_new_saved_revision(browser: Browser, r
     page.locator("[data-outcome=conflict]").wait_for()
     assert load(sc_path) == theirs
     page.get_by_text("revision 4 · 0 keyframes").wait_for()
-    page.get_by_role("button", name="Undo last edit (Ctrl+Z)").click()  # nothing of ours left
+    undo = page.get_by_role("button", name="Undo last edit (Ctrl+Z)")
+    _wait_for(undo.is_disabled, "the Undo button off: nothing of this tab's left to undo")
+    keys.press("Control+z")
     page.locator("[data-outcome=refused]", has_text="nothing to undo").wait_for()
     assert load(sc_path) == theirs
 
