@@ -84,8 +84,10 @@ def one_query_args(ep: Path, backend: str, url: str, cache: Path, *extra: str) -
 
 
 def normalized(path: Path) -> str:
-    """Sidecar text without the two per-run measurements (latency, cache hit)."""
+    """Sidecar text without the two per-run measurements (latency, cache hit) and the
+    file's `generation`, a random id each fresh labeling draws (two runs never share one)."""
     obj = json.loads(path.read_text())
+    obj.pop("generation", None)
     for q in obj["queries"]:
         q.pop("latency_ms")
         q.pop("cached")

@@ -47,11 +47,15 @@ def test_a_missing_field_is_an_error_unless_it_has_a_default() -> None:
         global_cond=False,
         history_window="paper",
         history_pad="mask",
+        action_topic="",
+        proprio_topic="",
     )  # fields saved runs lacked take their legacy values, the rest the defaults
 
 
 def test_detector_spec_errors_say_to_redistill() -> None:
-    spec = DetectorSpec("t", "s", ("/c",), ("c",), True, 64, "resnet10", 16, 2.0)
+    spec = DetectorSpec(
+        "t", "a" * 64, ("/c",), ("c",), True, 64, "resnet10", 16, 2.0, weights_sha256="b" * 64
+    )
     assert DetectorSpec.from_json(json.loads(json.dumps(spec.to_json())), "d.json") == spec
     with pytest.raises(DistillError, match=r"d\.json: field 'image_size': .*re-run bpp-distill"):
         DetectorSpec.from_json({**spec.to_json(), "image_size": "64"}, "d.json")
