@@ -5,8 +5,8 @@ they are tested without a browser; `viewer.app` registers the table with viser's
 `gui.add_command(label, hotkey=..., modifier=...)`, lists it in the page and shows it as an
 overlay on `?`.
 
-Beyond DESIGN.md's keys: Ctrl+Z (Cmd+Z) undoes this tab's last edit as a new saved revision,
-1-9 show one camera large (the same key again, or 0, shows them all), `?` the key overlay
+Beyond the review keys above: Ctrl+Z (Cmd+Z) undoes this tab's last edit as a new saved
+revision, 1-9 show one camera large (the same key again, or 0, shows them all), `?` the key overlay
 and Escape closes it. viser's `HotkeyKey` names no `?` key; the page's matcher (Mantine's
 `useHotkeys`) compares the key's character, so `?` is passed through as it is (both with and
 without Shift, since keyboards differ in whether `?` needs it).
