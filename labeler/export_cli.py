@@ -36,6 +36,7 @@ from labeler.report import usage_error
 # Readers and writers are imported after parsing, so `--help` answers at once.
 if TYPE_CHECKING:
     from data_schemas import sidecar as sc
+    from labeler.export import LabeledEpisode
 
 PROG = "bpp-label export"
 _SUFFIXES = (".mcap", ".bag", ".hdf5")
@@ -135,6 +136,38 @@ def _sources_holding(dest: Path, paths: Sequence[Path]) -> list[Path]:
     return [p for p in dict.fromkeys(paths) if p.is_dir() and where.is_relative_to(p.resolve())]
 
 
+def _refuse_dest_in_sources(
+    dest: Path, paths: Sequence[Path], report: Callable[[str], None]
+) -> list[Path]:
+    """The source folders that hold `dest`, each reported once."""
+    refused = _sources_holding(dest, paths)
+    for src in refused:
+        report(
+            f"{dest}: inside the source folder {src}; pick a --dest outside it (the "
+            f"next bpp-label {src} would read the copies as episodes)"
+        )
+    return refused
+
+
+def _labeled(
+    members: Sequence[tuple[Path, Path]],
+    task: str,
+    out: Path | None,
+    report: Callable[[str], None],
+) -> list[LabeledEpisode]:
+    """`(episode, root)` pairs with their sidecars; one without a usable sidecar is
+    reported and exported unmarked."""
+    from labeler.export import LabeledEpisode
+
+    labeled = []
+    for ep, root in dict.fromkeys(members):
+        side, why = _sidecar(ep, task, out, root)
+        if side is None:
+            report(f"{why} (exported with no keyframes marked)")
+        labeled.append(LabeledEpisode(ep, side))
+    return labeled
+
+
 def _under_any(ep: Path, folders: Sequence[Path]) -> bool:
     where = ep.resolve()
     return any(where.is_relative_to(f.resolve()) for f in folders)
@@ -149,27 +182,16 @@ def _export_foreign(
     """Each folder's MCAP, bag and ALOHA episodes as the LeRobot v3.0 dataset
     `--dest/<folder name>` (`labeler.export_episodes`). Returns the datasets written."""
     from data_schemas.progress import Progress
-    from labeler.export import LabeledEpisode
     from labeler.export_episodes import StreamFlags, export_episodes
 
-    refused = _sources_holding(args.dest, list(groups))
-    for src in refused:
-        report(
-            f"{args.dest}: inside the source folder {src}; pick a --dest outside it (the "
-            f"next bpp-label {src} would read the copies as episodes)"
-        )
+    refused = _refuse_dest_in_sources(args.dest, list(groups), report)
     flags = StreamFlags(args.action_topic, args.proprio_topic, tuple(args.camera))
     written = 0
     for root, members in groups.items():
         if root in refused:
             continue
-        labeled = []
         try:
-            for ep, ep_root in dict.fromkeys(members):
-                side, why = _sidecar(ep, task, args.out, ep_root)
-                if side is None:
-                    report(f"{why} (exported with no keyframes marked)")
-                labeled.append(LabeledEpisode(ep, side))
+            labeled = _labeled(members, task, args.out, report)
             with Progress(PROG, len(labeled), "episode") as bar:
                 done = export_episodes(
                     labeled,
@@ -204,7 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     from data_schemas.readers import discover_items
     from data_schemas.readers import lerobot_meta as lrmeta
-    from labeler.export import LabeledEpisode, export_lerobot, export_mcap
+    from labeler.export import export_lerobot, export_mcap
 
     if not args.task and not args.task_file:
         return usage_error(PROG, "--task is required (or --task-file)")
@@ -238,13 +260,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if foreign:
             written += _export_foreign(args, task, foreign, report)
         for ds_root, members in datasets.items():
-            labeled = []
             try:
-                for ep, root in dict.fromkeys(members):
-                    side, why = _sidecar(ep, task, args.out, root)
-                    if side is None:
-                        report(f"{why} (exported with no keyframes marked)")
-                    labeled.append(LabeledEpisode(ep, side))
+                labeled = _labeled(members, task, args.out, report)
                 out, n = export_lerobot(ds_root, task, labeled, args.dest)
             except BppError as e:
                 report(str(e))
@@ -255,12 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             written += 1
             print(f"{out}: {len(labeled)} episodes, {n} keyframes")
     else:
-        refused = _sources_holding(args.dest, args.paths)
-        for src in refused:
-            report(
-                f"{args.dest}: inside the source folder {src}; pick a --dest outside it (the "
-                f"next bpp-label {src} would read the copies as episodes)"
-            )
+        refused = _refuse_dest_in_sources(args.dest, args.paths, report)
         for ep, root in items:
             if refused and _under_any(ep, refused):
                 continue
