@@ -65,8 +65,12 @@ class KeyframeLoop:
         self.tracker = OnlineKeyframes(cap=cap)
         #: Query times asked so far, ns (answered or not).
         self.asked_ns: list[int] = []
-        #: The policy frames of each query (camera -> (H, W, 3) uint8).
-        self.query_images: list[dict[str, np.ndarray]] = []
+        #: The policy frames of each query (camera -> (H, W, 3) uint8) that could still
+        #: become a keyframe: a released answer's edges never change, so a released query's
+        #: frames are dropped once its keyframes are taken (an hour at 2 Hz would otherwise
+        #: keep 7,200 frame sets).
+        self.query_images: dict[int, dict[str, np.ndarray]] = {}
+        self._last_images: dict[str, np.ndarray] | None = None
         #: The images of each keyframe detected so far, oldest first.
         self.keyframe_images: list[dict[str, np.ndarray]] = []
         self._latched: dict[str, bool] = {}
@@ -100,15 +104,18 @@ class KeyframeLoop:
             self._collect(t_ns)
         new = self.tracker.advance(t_ns)
         self.keyframe_images.extend(self.query_images[k.query] for k in new)
+        released = self.tracker.n_released
+        for k in [k for k in self.query_images if k < released]:  # a few unreleased at most
+            del self.query_images[k]
         return new
 
     def _ask(
         self, t_ns: int, images: Mapping[str, np.ndarray], policy_images: Mapping[str, np.ndarray]
     ) -> None:
-        prev = self.query_images[-1] if self.query_images else None
-        query = DetectorQuery(t_ns, images, prev, self._latched)
+        query = DetectorQuery(t_ns, images, self._last_images, self._latched)
         self._latched = {}
-        self.query_images.append(dict(policy_images))
+        self._last_images = dict(policy_images)
+        self.query_images[len(self.asked_ns)] = self._last_images
         self.asked_ns.append(t_ns)
         if self.worker is not None:
             self.worker.submit(len(self.asked_ns) - 1, query)

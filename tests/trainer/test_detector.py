@@ -220,3 +220,31 @@ def test_vlm_detector_gives_unknown_when_the_server_is_gone(monkeypatch):
     finally:
         det.close()
     assert a.answer == "unknown" and a.raw.startswith("error")
+
+
+def test_keyframe_loop_keeps_only_the_frames_that_can_still_become_keyframes() -> None:
+    """An hour-long loop must not hold every query's frames: once an answer is released
+    its edges are final, so only keyframes' and unreleased queries' frames stay."""
+    from data_schemas.tasks import get_task
+    from trainer.detector import DetectorSettings, make_detector
+    from trainer.keyframe_loop import KeyframeLoop
+
+    task = get_task("variable_password")
+    det = make_detector(DetectorSettings(latency_s=1.0), task)
+    loop = KeyframeLoop(det, rate_hz=2.0)
+    img = {"/cam": np.zeros((4, 4, 3), np.uint8)}
+    step_ns = 20_000_000  # 50 Hz
+    most = 0
+    for i in range(50 * 120):  # two minutes; a press every 10 s, held 1 s
+        t_ns = i * step_ns
+        pressed = (t_ns // 1_000_000_000) % 10 == 5
+        loop.tick(
+            t_ns, img, {"/cam": np.full((4, 4, 3), i % 256, np.uint8)}, {task.signal: pressed}
+        )
+        most = max(most, len(loop.query_images))
+    assert len(loop.asked_ns) == 240
+    assert len(loop.keyframes) == 12
+    assert [int(k[0, 0, 0]) for k in (f["/cam"] for f in loop.keyframe_images)] == [
+        (round(k.t_ns / step_ns)) % 256 for k in loop.keyframes
+    ]
+    assert most <= 4  # 1 s latency at 2 Hz: the unreleased queries, and the one just asked
