@@ -27,3 +27,8 @@ DEFAULT_SEED = 100_000
 #: halfway up re-samples the phase ("hold longer", "press again") and the button registers
 #: a second press; a whole chunk carries the press through.
 DEFAULT_EXECUTE_STEPS: int | None = None
+
+#: `--offline`: sample times scored by default (evenly spread over all the episodes' samples).
+DEFAULT_OFFLINE_SAMPLES = 512
+#: `--offline`: a sample within this many seconds of a keyframe counts as "near" it.
+DEFAULT_KEYFRAME_WINDOW_S = 1.0

@@ -28,7 +28,14 @@ from data_schemas.errors import BppError
 
 # Only the flags' choices and defaults before parsing: torch, MuJoCo and the detectors are
 # imported once the arguments are valid, so --help answers at once.
-from trainer.eval_choices import DEFAULT_EXECUTE_STEPS, DEFAULT_SEED, DETECTOR_NAMES, SHIFTS
+from trainer.eval_choices import (
+    DEFAULT_EXECUTE_STEPS,
+    DEFAULT_KEYFRAME_WINDOW_S,
+    DEFAULT_OFFLINE_SAMPLES,
+    DEFAULT_SEED,
+    DETECTOR_NAMES,
+    SHIFTS,
+)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -168,16 +175,18 @@ def parser() -> argparse.ArgumentParser:
     off.add_argument(
         "--samples",
         type=int,
-        default=512,
+        default=DEFAULT_OFFLINE_SAMPLES,
         metavar="N",
-        help="sample times scored, evenly spread over the episodes (default 512)",
+        help="sample times scored, evenly spread over the episodes (default "
+        f"{DEFAULT_OFFLINE_SAMPLES})",
     )
     off.add_argument(
         "--keyframe-window",
         type=float,
-        default=1.0,
+        default=DEFAULT_KEYFRAME_WINDOW_S,
         metavar="S",
-        help="samples within S seconds of a keyframe count as near it (default 1)",
+        help="samples within S seconds of a keyframe count as near it (default "
+        f"{DEFAULT_KEYFRAME_WINDOW_S:g})",
     )
     p.add_argument(
         "--threads",

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from trainer.episodes import EpisodeArrays
+from trainer.eval_choices import DEFAULT_KEYFRAME_WINDOW_S, DEFAULT_OFFLINE_SAMPLES
 from trainer.offline_data import (
     OfflineError,
     Source,
@@ -53,12 +54,8 @@ from trainer.offline_predict import BATCH, Chunks, memory_removed, predict_chunk
 from trainer.offline_report import build_report, episode_rows, per_sample, seconds
 
 SCHEMA = "bpp.offline_eval/1"
-#: Sample times scored by default (evenly spread over all the episodes' samples).
-DEFAULT_SAMPLES = 512
-#: A sample within this many seconds of a keyframe counts as "near" it.
-DEFAULT_KEYFRAME_WINDOW_S = 1.0
 
-__all__ = ["DEFAULT_SAMPLES", "SCHEMA", "OfflineError", "OfflineSettings", "offline_evaluate"]
+__all__ = ["SCHEMA", "OfflineError", "OfflineSettings", "offline_evaluate"]
 
 
 @dataclass(frozen=True)
@@ -71,7 +68,7 @@ class OfflineSettings:
     #: the run read its held-out episodes' sidecars.
     sidecar_dir: Path | None = None
     #: Sample times to score, at most (evenly spread).
-    samples: int = DEFAULT_SAMPLES
+    samples: int = DEFAULT_OFFLINE_SAMPLES
     #: "Near a keyframe": within this many seconds of one.
     keyframe_window_s: float = DEFAULT_KEYFRAME_WINDOW_S
     #: Seed of the sampler's noise.
