@@ -247,11 +247,19 @@ class Episode:
 
     # -- steps
     def step_topic(self) -> str:
-        """The topic that defines the step timeline: an action stream if there is one, else
-        joint states, else the first camera (DESIGN.md)."""
-        actions = sorted(n for n, t in self.topics.items() if "action" in n and t.count)
+        """The topic that defines the step timeline: the action stream if there is one (the
+        conventional `/action`, else the first vector topic whose name contains "action", as
+        `data_schemas.streams` picks the actions), else joint states, else the first camera."""
+        actions = sorted(
+            n
+            for n, t in self.topics.items()
+            if "action" in n
+            and t.count
+            and t.msgtype not in IMAGE_TYPES
+            and n != GROUND_TRUTH_TOPIC
+        )
         if actions:
-            return actions[0]
+            return "/action" if "/action" in actions else actions[0]
         joints = sorted(n for n, t in self.topics.items() if t.msgtype == JOINT_STATE and t.count)
         if joints:
             return joints[0]

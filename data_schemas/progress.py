@@ -101,6 +101,10 @@ class Progress:
         if not self._quiet:
             print(self.line(note), file=self._out or sys.stdout, flush=True)
 
+    def elapsed(self) -> float:
+        """Seconds since this progress started."""
+        return time.perf_counter() - self._t0
+
     def line(self, note: str = "") -> str:
         """`prog: unit done/total note | rate unit/s, ETA m:ss` (the rate once known)."""
         elapsed = time.perf_counter() - self._t0

@@ -99,9 +99,12 @@ def _nouns(ep: Episode) -> str:
     return n[0].upper() + n[1:] + "s"
 
 
-def pick_topic(ep: Episode, role: Role, given: str | None, exclude: str = "") -> str:
+def pick_topic(
+    ep: Episode, role: Role, given: str | None, exclude: str = "", from_run: bool = False
+) -> str:
     """The topic of `role` in `ep`: `given` (a topic or the format's own name of one);
     None: the default rule, refusing two candidates; `PER_EPISODE`: the first candidate.
+    `from_run`: `given` is what a trained run reads (bpp-eval), not a flag of this command.
     Raises `EpisodeError`, one line naming the file and the flag that fixes it."""
     nouns, flag = _nouns(ep), role.flag
     if given:
@@ -110,9 +113,17 @@ def pick_topic(ep: Episode, role: Role, given: str | None, exclude: str = "") ->
             return topic
         noun = ep.names.noun
         head = f"no {noun} {given}" if topic is None else f"{given} is not a vector {noun}"
+        source = (
+            f"the run's {role.what.removeprefix('the ')}, bpp-train {flag}" if from_run else flag
+        )
+        fix = (
+            "Evaluate on recordings that have it, or train a run on these"
+            if from_run
+            else f"Fix {flag}"
+        )
         return _raise(
-            f"{ep.path}: {head} ({flag}){_where(ep)}; {nouns.lower()} with vectors: "
-            f"{listing(ep, vector_topics(ep))}. Fix {flag}."
+            f"{ep.path}: {head} ({source}){_where(ep)}; {nouns.lower()} with vectors: "
+            f"{listing(ep, vector_topics(ep))}. {fix}."
         )
     cands = candidates(ep, role, exclude)
     if not cands:
@@ -164,19 +175,20 @@ def episode_sources(
     action: str | None,
     proprio: str | None,
     like: Sources | None = None,
+    from_run: bool = False,
 ) -> Sources:
     """`ep`'s sources: `cameras` (topics) checked, the action and proprio topics picked by
-    `pick_topic`. `like`: the run's first episode's, which the picks must equal (unless a
-    name is `PER_EPISODE`: old runs picked per episode). Raises `EpisodeError` naming the
-    file, the difference and the flag."""
+    `pick_topic` (`from_run`: named by a trained run). `like`: the run's first episode's,
+    which the picks must equal (unless a name is `PER_EPISODE`: old runs picked per
+    episode). Raises `EpisodeError` naming the file, the difference and the flag."""
     missing = [c for c in cameras if c not in ep.all_image_topics()]
     if missing:
         raise EpisodeError(
             f"{ep.path}: camera {ep.own_name(missing[0])} not found; image "
             f"{ep.names.noun}s: {listing(ep, ep.all_image_topics())}. Fix --camera."
         )
-    a = pick_topic(ep, ACTION, action)
-    p = pick_topic(ep, PROPRIO, proprio, exclude=a)
+    a = pick_topic(ep, ACTION, action, from_run=from_run)
+    p = pick_topic(ep, PROPRIO, proprio, exclude=a, from_run=from_run)
     if like is not None:
         for role, got, want, name in (
             (ACTION, a, like.action, action),

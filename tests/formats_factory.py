@@ -164,6 +164,8 @@ def _encode(path: Path, images: Iterable[np.ndarray], spec: LeRobotSpec) -> None
         s.time_base = Fraction(1, fps)
         if codec == "libx264":
             s.codec_context.options = {"crf": "18", "preset": "ultrafast"}
+        elif codec == "libsvtav1":  # LeRobot's AV1 encoder; its fastest preset for tests
+            s.codec_context.options = {"crf": "30", "preset": "12"}
         for i, im in enumerate(images):
             fr = av.VideoFrame.from_ndarray(im, format="rgb24")
             fr.pts = i

@@ -171,7 +171,8 @@ class TrainConfig:
     #: keyframes, so bpp encodes fewer distinct keyframe images per batch; a preset's value
     #: applies to bpp only (other methods shuffle plainly unless this is given).
     episode_group: int = 1
-    #: DataLoader worker processes (0: load in the training process).
+    #: Worker processes for data: a cold frame cache is decoded this many episodes at once,
+    #: and the DataLoader uses this many (0: both in the training process).
     num_workers: int = 0
     #: Frame cache folder. None: `.bpp_frame_cache` beside the run folder (RUN_DIR/..).
     cache_dir: str | None = None

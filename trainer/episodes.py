@@ -162,18 +162,22 @@ def load_episode(
     action_topic: str | None = None,
     proprio_topic: str | None = None,
     like: Sources | None = None,
+    sha256: str | None = None,
+    from_run: bool = False,
 ) -> EpisodeArrays:
     """Read one episode (and its sidecar for bpp). Raises `BppError` naming the file.
 
     Sidecars are read beside the episode, or under `sidecar_dir` mirroring the episode's path
     relative to `root` (as `bpp-label --out` writes them). `action_topic`/`proprio_topic`:
     as `TrainConfig` holds them (`trainer.sources.pick_topic`); `like`: the sources of the
-    run's first episode, which this one's must equal.
+    run's first episode, which this one's must equal. `sha256`: the episode's, when the
+    caller hashed it already. `from_run`: the topics are a trained run's (bpp-eval), so
+    errors say so instead of naming bpp-train's flags.
     """
     needs = METHODS[method]
-    sha = episode_sha256(path)
+    sha = sha256 or episode_sha256(path)
     with open_episode(path) as ep:
-        src = episode_sources(ep, cameras, action_topic, proprio_topic, like)
+        src = episode_sources(ep, cameras, action_topic, proprio_topic, like, from_run)
         a_t, a = _vectors(ep, src.action)
         p_t, p = _vectors(ep, src.proprio)
         cams = tuple(cached_frames(ep, sha, c, size, cache_dir) for c in cameras)

@@ -91,6 +91,12 @@ def _open(
     return CachedFrames(data_path, times, frames, built=False)
 
 
+def is_cached(cache_dir: Path, sha256: str, topic: str, size: int) -> bool:
+    """Whether a consistent entry for the episode camera at `size` is in the cache."""
+    data_path, meta_path = entry_paths(cache_dir, sha256, topic, size)
+    return _open(data_path, meta_path, sha256, topic, size) is not None
+
+
 def resize_rgb(rgb: np.ndarray, size: int) -> np.ndarray:
     """(H, W, 3) uint8 -> (size, size, 3) uint8 (INTER_AREA when shrinking)."""
     if rgb.shape[0] == size and rgb.shape[1] == size:

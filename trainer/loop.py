@@ -42,6 +42,7 @@ from data_schemas.readers import discover_items, format_of, open_episode
 from data_schemas.tasks import Task
 from trainer import ddp
 from trainer.batch import FLOAT_KEYS, Batch, to_device
+from trainer.cache_fill import Prefill, fill
 from trainer.checkpoint import (
     INDEX,
     CheckpointError,
@@ -201,7 +202,8 @@ def load_episodes(
     of `paths` was first found under (what --sidecars mirrors), for episodes named one by
     one that were found under a folder before (a run's held-out episodes). `skipped` gets
     the line of each episode skipped. Two candidate action or proprio topics and no flag
-    (`AmbiguousStream`) stop the run instead. `prog`: the command its lines name."""
+    (`AmbiguousStream`) stop the run instead. `prog`: the command its lines name (another
+    than bpp-train reads a trained run's topics, and its errors say so)."""
     # A PATH the user named that does not exist is a typo, not a smaller dataset: refuse.
     missing = next((p for p in paths if not p.exists() and format_of(p) is None), None)
     if missing is not None:
@@ -220,15 +222,23 @@ def load_episodes(
         )
     eps: list[EpisodeArrays] = []
     errors: list[str] = []
-    # The first run over a dataset decodes every frame into the cache: minutes, so a log
-    # file gets a line every ~5% of the episodes (a terminal a bar).
     every, worker = max(1, len(eps_paths) // 20), os.environ.get("RANK", "0") != "0"
+    if cameras is None:
+        cameras = _first_cameras(eps_paths, cfg.cameras)
+    # The first run over a dataset decodes every frame into the cache: minutes, spread over
+    # --num-workers processes; then the load below finds the frames cached.
+    pre = (
+        fill(eps_paths, cameras, cfg.image_size, cache_dir, cfg.num_workers, prog, worker)
+        if cameras is not None
+        else Prefill({}, 0)
+    )
+    # A log file gets a line every ~5% of the episodes (a terminal a bar).
     progress = Progress(prog, len(eps_paths), "episode", every=every, quiet=worker)
-    built = 0
+    built = pre.decoded
     for p in eps_paths:
         # The episode boundary: one bad episode is reported and skipped, the rest train.
         try:
-            if cameras is None:  # the cameras of the first readable episode
+            if cameras is None:  # no episode gave cameras: this one reports why
                 with open_episode(p) as first:
                     cameras = choose_cameras(first, cfg.cameras)
             sidecar_dir = Path(cfg.sidecar_dir) if cfg.sidecar_dir else None
@@ -245,6 +255,8 @@ def load_episodes(
                     cfg.action_topic,
                     cfg.proprio_topic,
                     like=eps[0].sources if eps else None,
+                    sha256=pre.shas.get(p),
+                    from_run=prog != "bpp-train",
                 )
             )
             built += any(c.built for c in eps[-1].cameras)
@@ -269,6 +281,20 @@ def load_episodes(
         print(f"{prog}: {counted} skipped (first: {errors[0]})", file=sys.stderr)
     check_dims(eps)
     return eps, cameras
+
+
+def _first_cameras(paths: list[Path], override: tuple[str, ...]) -> tuple[str, ...] | None:
+    """The cameras of the first readable episode (`override`, the --camera flags, checked
+    against it); None when none is readable (the load reports each)."""
+    for p in paths:
+        try:
+            with open_episode(p) as first:
+                return choose_cameras(first, override)
+        except AmbiguousStream:
+            raise
+        except BppError:
+            continue
+    return None
 
 
 class Trainer:

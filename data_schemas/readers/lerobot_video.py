@@ -19,6 +19,16 @@ import numpy as np
 from data_schemas.errors import EpisodeError
 from data_schemas.readers.common import placeholder
 
+#: Decoder threads per video (0: FFmpeg's choice, about one per core). Worker processes that
+#: each decode their own episodes set 1 (`set_decoder_threads`), so N of them use N cores.
+_DECODER_THREADS = 0
+
+
+def set_decoder_threads(n: int) -> None:
+    """Decoder threads for the videos this process opens from now on (0: FFmpeg's choice)."""
+    global _DECODER_THREADS
+    _DECODER_THREADS = max(0, int(n))
+
 
 def _av() -> Any:
     try:
@@ -64,6 +74,8 @@ class VideoFile:
                 ) from None
             # Slice threads only (the default): frame threads would decode packets ahead that
             # every seek throws away, which costs more than it gains at 1 Hz sampling.
+            if _DECODER_THREADS:
+                self._stream.codec_context.thread_count = _DECODER_THREADS
         return self._container
 
     def close(self) -> None:

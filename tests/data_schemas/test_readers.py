@@ -72,6 +72,19 @@ def test_frame_before_first_is_none_and_step_timeline_is_actions(make_episode) -
         assert ep.step_at(-5) == 0
 
 
+def test_step_timeline_is_a_vector_action_topic_as_training_picks_it(tmp_path) -> None:
+    """A camera whose name holds "action" is not a timeline; /action wins over another."""
+    from tests.episode_factory import EpisodeSpec, write_episode
+
+    cam_spec = EpisodeSpec(duration_s=1.0, cameras=("/action_cam/image/compressed",))
+    spec = EpisodeSpec(duration_s=1.0, cameras=cam_spec.cameras, action_topics=())
+    with open_episode(write_episode(tmp_path / "a.mcap", "mcap", spec)) as ep:
+        assert ep.step_topic() == "/joint_states"
+    both = EpisodeSpec(duration_s=1.0, action_topics=("/action", "/a/action"))
+    with open_episode(write_episode(tmp_path / "b.mcap", "mcap", both)) as ep:
+        assert ep.step_topic() == "/action"
+
+
 def test_ground_truth_records_in_time_order(make_episode, fmt) -> None:
     path = make_episode("ep", fmt, events=((1.0, 2.0),))
     with open_episode(path) as ep:

@@ -214,3 +214,19 @@ def test_an_episode_whose_pick_differs_from_the_first_is_skipped(tmp_path, capsy
     err = capsys.readouterr().err
     assert "ep_1.mcap: the actions would come from /arm/action, the other episodes' from " in err
     assert "/action; pass --action-topic" in err
+
+
+def test_offline_eval_on_recordings_without_the_runs_topic_says_so(tmp_path, capsys):
+    """bpp-eval has no --action-topic: its line names the run's topic and what to do."""
+    from trainer.eval_cli import main as eval_main
+
+    data = _dataset(tmp_path / "data", "mcap", COMMANDS, n=3)
+    run = tmp_path / "run"
+    assert _train(data, run, "--action-topic", "/joint_commands") == 0
+    other = _dataset(tmp_path / "other", "mcap", EpisodeSpec(duration_s=2.0, signal=None))
+    capsys.readouterr()
+    assert eval_main([str(run), "--offline", str(other)]) == 1
+    err = capsys.readouterr().err
+    assert "no topic /joint_commands (the run's actions, bpp-train --action-topic)" in err
+    assert "Evaluate on recordings that have it, or train a run on these." in err
+    assert "Fix --action-topic" not in err
