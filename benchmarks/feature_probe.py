@@ -35,10 +35,9 @@ def _majority(y: Any) -> float:
 def probe_run(run: Path, n_fit: int, n_eval: int) -> dict[str, Any]:
     """Fit the probe for `run` and score it on each set (`SETS`)."""
     from data_schemas.tasks import get_task
-    from sim.env import make_env
     from sim.styles import TRAINING_MIX, style_for_seed
     from trainer.detector import DetectorSettings, make_detector
-    from trainer.evaluate import _recorded_image_size, matched_detector
+    from trainer.evaluate import matched_detector, run_env
     from trainer.feature_probe import ProbeSet, Shadow, Tap, fit_probe
     from trainer.policy import load_policy
     from trainer.rollout import RolloutConfig, run_episode
@@ -47,7 +46,7 @@ def probe_run(run: Path, n_fit: int, n_eval: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     pol = load_policy(run)
     task = get_task(pol.config.task)
-    env = make_env(pol.config.task, image_size=_recorded_image_size(run) or pol.config.image_size)
+    env = run_env(run, pol.config.task, pol.config.image_size)
     det = matched_detector(DetectorSettings(), pol.train_cfg.delta_s, False)
     detector = make_detector(det, task) if pol.config.needs.keyframes else None
     sets = {name: ProbeSet() for name in ("fit", *SETS)}

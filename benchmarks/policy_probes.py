@@ -37,9 +37,8 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     from data_schemas.tasks import get_task
-    from sim.env import make_env
     from trainer.detector import DetectorSettings, make_detector
-    from trainer.evaluate import _recorded_image_size, matched_detector
+    from trainer.evaluate import matched_detector, run_env
     from trainer.policy import load_policy
     from trainer.probes import ExpertPolicy, probe_handover, summarize_handover
     from trainer.rollout import DEFAULT_EXECUTE_STEPS, RolloutConfig, run_episode
@@ -51,8 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         pol = load_policy(run)
         task = get_task(pol.config.task)
-        size = _recorded_image_size(run) or pol.config.image_size
-        env = make_env(pol.config.task, image_size=size)
+        env = run_env(run, pol.config.task, pol.config.image_size)
         det_settings = matched_detector(DetectorSettings(), pol.train_cfg.delta_s, False)
         detector = make_detector(det_settings, task) if pol.config.needs.keyframes else None
         if not rows:  # the expert through the same path, once

@@ -85,8 +85,7 @@ def _ms(x: list[float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     a = _args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from sim.env import make_env
-    from trainer.evaluate import _recorded_image_size
+    from trainer.evaluate import run_env
 
     truth = {"yes": False}
     with _fake_vlm(a.fake_vlm_delay, truth) as fake_url:
@@ -102,8 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         with Runtime.load(a.run, detector=det, options=opts) as rt:
             pc = rt.config
             task = get_task(pc.task)
-            size = a.image_size or _recorded_image_size(a.run) or pc.image_size
-            env = make_env(pc.task, seed=a.seed, image_size=size)
+            env = run_env(a.run, pc.task, pc.image_size, a.seed, a.image_size)
             try:
                 print(
                     f"run {a.run} ({pc.method}, {task.name}); detector {det.name}"

@@ -94,6 +94,8 @@ class Budget:
     record_n: int | None = None
     #: Work subfolder shared with another budget (its demos and runs); None: the name.
     work_name: str | None = None
+    #: `bpp-sim record --appearance` (`sim.appearance` options); "": the paper's scenes.
+    appearance: str = ""
 
     @property
     def recorded(self) -> int:
@@ -119,6 +121,11 @@ BUDGETS = {
         record_n=450,  # Table B trains on 50, 150 and 450 of these
     ),
 }
+#: The oracle gate of the tasks whose details a 32 px frame loses (the digit caps): the
+#: preset a user gets, every camera, with colour-coded caps and the keypad camera.
+BUDGETS["gate"] = Budget(
+    150, 32, 50, "small", styles=None, runs=("oracle",), appearance="colour_caps,keypad_camera"
+)
 #: Table B, data efficiency: naive and bpp trained on 50, 150 and 450 of the shift budget's
 #: demos (the 150 runs are Table A's first seeds), in distribution and on handover.
 BUDGETS["data"] = Budget(
@@ -234,6 +241,8 @@ def record_demos(task: str, b: Budget, work: Path) -> Path:
     args = ["record", task, str(demos), "-n", str(b.recorded), "--image-size", str(b.image_size)]
     if b.styles is not None:
         args += ["--styles", b.styles]
+    if b.appearance:
+        args += ["--appearance", b.appearance]
     key = {"args": args[1:2] + args[3:], "code": code_version()["source_sha256"]}
     stamp = work / task / "demos.json"
     have = sorted(demos.glob("*.mcap")) if demos.is_dir() else []

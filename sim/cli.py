@@ -3,12 +3,14 @@
 ```
 bpp-sim list
 bpp-sim record TASK OUT_DIR -n N [--seed S] [--image-size PX] [--styles a,b,c]
+    [--appearance colour_caps,keypad_camera]
 ```
 Episodes go to `OUT_DIR/<task>_<seed:04d>.mcap` for seeds S, S+1, ...; a failed demo is
 discarded and the next seed is used. The expert's operator style goes round-robin over
 `--styles` by seed (seed S + i gets style i mod len; default: the training mix
 steady,quick,deliberate; `--styles original` records the script from before styles) and is in
-each episode's `bpp.episode` metadata. Exit status: 0 all N recorded, 1 error or too many
+each episode's `bpp.episode` metadata, as are the `--appearance` options (`sim.appearance`:
+what the cameras show, never what happens). Exit status: 0 all N recorded, 1 error or too many
 failures, 2 usage error.
 """
 
@@ -24,6 +26,7 @@ from data_schemas.cli_flags import add_version
 from data_schemas.errors import BppError
 from data_schemas.progress import Progress
 from data_schemas.tasks import BUILTIN_TASKS
+from sim.appearance import AppearanceError
 from sim.styles import (
     HELD_OUT,
     STYLES,
@@ -76,6 +79,14 @@ def _parser() -> argparse.ArgumentParser:
         help="operator styles, round-robin over the episodes (default: the training mix "
         f"{','.join(TRAINING_MIX)}; known: {known_styles()})",
     )
+    r.add_argument(
+        "--appearance",
+        default="",
+        metavar="A,B",
+        help="scene appearance options, which change what the cameras show and nothing "
+        "that happens (the password tasks: colour_caps, keypad_camera; default none; "
+        "recorded in the episode metadata and used by bpp-eval)",
+    )
     return p
 
 
@@ -111,7 +122,13 @@ def _record(args: argparse.Namespace) -> int:
     except UnknownStyleError as e:
         print(f"bpp-sim: --styles: {e}", file=sys.stderr)
         return 2
-    env = make_env(args.task, seed=args.seed, image_size=args.image_size)
+    try:
+        env = make_env(
+            args.task, seed=args.seed, image_size=args.image_size, appearance=args.appearance
+        )
+    except AppearanceError as e:
+        print(f"bpp-sim: --appearance: {e}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     done, failed, seed = 0, [], args.seed
     # One flushed line per episode, on a terminal too (each takes seconds): the log of a
@@ -138,6 +155,7 @@ def _record(args: argparse.Namespace) -> int:
         f"recorded {done}/{args.n} {args.task} episodes in {args.out_dir} "
         f"({time.perf_counter() - t0:.1f} s); expert success rate {done}/{tried} "
         f"({100 * done / tried:.0f}%); styles {','.join(styles)}"
+        + (f"; appearance {env.appearance.text()}" if env.appearance.text() else "")
         + (f"; discarded seeds {failed}" if failed else "")
     )
     return 0 if done == args.n else 1

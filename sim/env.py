@@ -17,6 +17,7 @@ import numpy as np
 
 import sim.robot as robot
 from data_schemas.errors import BppError
+from sim.appearance import KEYPAD_CAMERA, KEYPAD_TOPIC, Appearance
 from sim.render import CameraRenderer
 from sim.scene import build_model
 from sim.styles import get_style
@@ -73,9 +74,20 @@ class SimEnv:
     proprio_dim = len(robot.JOINT_NAMES)
 
     def __init__(
-        self, task: str, seed: int = 0, image_size: int = 128, render: bool = True
+        self,
+        task: str,
+        seed: int = 0,
+        image_size: int = 128,
+        render: bool = True,
+        appearance: Appearance = Appearance(),
     ) -> None:
         self.spec = get_spec(task)
+        Appearance.parse(appearance.text(), task)  # refuses options the task has no use for
+        self.appearance = appearance
+        #: Camera name in the model -> image topic, as recorded.
+        self.camera_topics = dict(CAMERA_TOPICS)
+        if appearance.keypad_camera:
+            self.camera_topics[KEYPAD_CAMERA] = KEYPAD_TOPIC
         self.render = render
         self.seed = seed
         self.image_size = image_size
@@ -115,7 +127,7 @@ class SimEnv:
         self.episode_seed = seed
         self._rng = np.random.default_rng(seed)
         self._task = self.spec.make(self._rng)
-        self.model = build_model(self._task.parts())
+        self.model = build_model(self._task.parts(self.appearance))
         self.data = mujoco.MjData(self.model)
         self.data.qpos[:3] = robot.HOME[:3]
         self.data.qpos[3:5] = robot.HOME[3]
@@ -126,7 +138,7 @@ class SimEnv:
         if self._renderer is not None:
             self._renderer.close()
         if self.render:
-            self._renderer = CameraRenderer(self.model, tuple(CAMERA_TOPICS), self.image_size)
+            self._renderer = CameraRenderer(self.model, tuple(self.camera_topics), self.image_size)
         self._k = 0
         self._images: dict[str, np.ndarray] = {}
         self._expert_rng = np.random.default_rng([seed, 1])
@@ -150,7 +162,7 @@ class SimEnv:
             t0 = time.perf_counter()
             frames = self._renderer.render(self.data)
             self.render_s += time.perf_counter() - t0
-            self._images = {CAMERA_TOPICS[c]: img for c, img in frames.items()}
+            self._images = {self.camera_topics[c]: img for c, img in frames.items()}
             new = tuple(self._images)
         return Observation(
             t_ns=self.t_ns,
@@ -188,9 +200,19 @@ class SimEnv:
             self._renderer = None
 
 
-def make_env(task: str, seed: int = 0, image_size: int = 128, render: bool = True) -> SimEnv:
+def make_env(
+    task: str,
+    seed: int = 0,
+    image_size: int = 128,
+    render: bool = True,
+    appearance: str | Appearance = "",
+) -> SimEnv:
     """The env for sim task `task` (a name in `sim.TASKS`); call `reset()` before `step()`.
 
     `render=False` skips the cameras (observations then hold no images), for physics-only
-    rollouts."""
-    return SimEnv(task, seed=seed, image_size=image_size, render=render)
+    rollouts. `appearance`: `sim.appearance` options (names, comma-separated, or parsed),
+    which change what the cameras show and nothing else; raises `AppearanceError` for an
+    unknown one or one the task has no use for."""
+    if isinstance(appearance, str):
+        appearance = Appearance.parse(appearance, task)
+    return SimEnv(task, seed=seed, image_size=image_size, render=render, appearance=appearance)

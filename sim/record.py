@@ -6,8 +6,10 @@ Recording is running the env with its expert and writing every observation and a
 - `/joint_states`: positions (= `Observation.proprio`) and velocities, 50 Hz
 - `/action`: the commanded joint targets sent at that time, 50 Hz (none at the final state)
 - `/bpp/ground_truth`: `{"signals": {...}, "oracle": [...]}` JSON, 50 Hz
+- `/cam_keypad/image/compressed` as well with the `keypad_camera` appearance option
 - metadata `bpp.episode`: task, seed, style (the expert's operator style), success, score,
-  task_vector, image_size, sim, control_hz, camera_hz
+  task_vector, image_size, appearance (`sim.appearance` options, "" for none), sim,
+  control_hz, camera_hz
 
 Log time = sim time, on an episode clock starting at 0 ns.
 """
@@ -97,13 +99,15 @@ def record_episode(
     env: SimEnv | None = None,
     quality: int = JPEG_QUALITY,
     style: str = "steady",
+    appearance: str = "",
 ) -> RecordResult:
     """Run the expert in operator `style` on episode `seed` of `task` and write
     `out_dir/<task>_<seed:04d>.mcap` (`steady` records the original script's demos).
 
-    A failed demo is discarded (no file; `path` None) unless `keep_failed`."""
+    A failed demo is discarded (no file; `path` None) unless `keep_failed`. `appearance`:
+    `sim.appearance` options of a new env (an `env` passed in has its own)."""
     get_style(style)
-    env = env or make_env(task, seed=seed, image_size=image_size)
+    env = env or make_env(task, seed=seed, image_size=image_size, appearance=appearance)
     env.physics_s = env.render_s = 0.0
     t_start = time.perf_counter()
     path = episode_path(out_dir, task, seed)
@@ -137,6 +141,7 @@ def record_episode(
                     "score": f"{env.score:.6g}",
                     "task_vector": json.dumps([float(v) for v in env.task_vector]),
                     "image_size": str(env.image_size),
+                    "appearance": env.appearance.text(),
                     "sim": "true",
                     "control_hz": str(env.control_hz),
                     "camera_hz": str(env.camera_hz),

@@ -92,12 +92,13 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write(path, (json.dumps(obj, indent=1) + "\n").encode())
 
 
-def _recorded_image_size(run_dir: Path) -> int | None:
-    """The `image_size` metadata of the first demo listed in the run's config, if any."""
+def recorded_scene(run_dir: Path) -> dict[str, str]:
+    """The `bpp.episode` metadata of the first demo listed in the run's config that exists
+    (sim demos hold `image_size` and `appearance` there); {} when none can be read."""
     try:
         doc = json.loads((run_dir / "config.json").read_text())
     except (OSError, ValueError):
-        return None
+        return {}
     for p in doc.get("episodes", []) if isinstance(doc, dict) else []:
         path = Path(p if isinstance(p, str) else p.get("path", ""))
         if not path.is_file():
@@ -106,11 +107,27 @@ def _recorded_image_size(run_dir: Path) -> int | None:
             from data_schemas.readers import open_episode
 
             with open_episode(path) as ep:
-                size = ep.metadata("bpp.episode").get("image_size")
-            return int(size) if size else None
+                return dict(ep.metadata("bpp.episode"))
         except (BppError, ValueError, OSError):
-            return None
-    return None
+            return {}
+    return {}
+
+
+def run_env(
+    run_dir: Path, task: str, default_size: int, seed: int = 0, image_size: int | None = None
+) -> SimEnv:
+    """The sim env a run is evaluated in: its demos' scene as recorded (`image_size`, the
+    `sim.appearance` options), `image_size` if given, else `default_size` for demos that
+    say nothing. Raises EvalError for an appearance this version does not know."""
+    from sim.appearance import AppearanceError
+    from sim.env import make_env
+
+    meta = recorded_scene(run_dir)
+    try:
+        size = image_size or int(meta.get("image_size") or 0) or default_size
+        return make_env(task, seed=seed, image_size=size, appearance=meta.get("appearance", ""))
+    except (AppearanceError, ValueError) as e:
+        raise EvalError(f"{run_dir}: the run's demos were recorded with {e}") from None
 
 
 def matched_detector(
@@ -168,7 +185,6 @@ def evaluate(
     """Evaluate the run in `run_dir`; writes eval.json (and media) and returns its content."""
     import torch
 
-    from sim.env import make_env
     from sim.tasks import TASKS
     from trainer.checkpoint import CheckpointError, read_index
     from trainer.policy import load_policy
@@ -186,16 +202,18 @@ def evaluate(
             f"{run_dir}: task {pc.task!r} has no sim scene (sim tasks: "
             f"{', '.join(sorted(TASKS))}); bpp-eval runs only sim tasks"
         )
-    size = settings.image_size or _recorded_image_size(run_dir) or pc.image_size
     det_settings = matched_detector(settings.detector, policy.train_cfg.delta_s, pc.needs.keyframes)
     settings = dataclasses.replace(settings, detector=det_settings)
     detector = make_detector(det_settings, task) if pc.needs.keyframes else None
-    env = make_env(pc.task, seed=settings.seed, image_size=size)
+    env: SimEnv | None = None
     try:
+        env = run_env(run_dir, pc.task, pc.image_size, settings.seed, settings.image_size)
         check_task(settings.shift, env.spec)
         results, media = _rollouts(env, policy, task, settings, detector, run_dir)
+        appearance = env.appearance.text()
     finally:
-        env.close()
+        if env is not None:
+            env.close()
         if detector is not None:
             detector.close()
     step = int(read_index(run_dir).get("step", -1))
@@ -208,13 +226,15 @@ def evaluate(
         **summarize(results, settings.seed),
         "seed": settings.seed,
         "shift": shift_record(settings.shift, results),
+        #: `sim.appearance` options of the scenes, as the run's demos were recorded
+        "appearance": appearance,
         "detector": settings.detector.to_json() if pc.needs.keyframes else None,
         "rollout": {
             "execute_steps": settings.rollout.execute_steps or pc.chunk,
             "chunk": pc.chunk,
             "max_steps": settings.rollout.max_steps,
             "jpeg_quality": settings.rollout.jpeg_quality,
-            "image_size": size,
+            "image_size": env.image_size,
             "control_hz": env.control_hz,
             "query_rate_hz": settings.rollout.query_rate_hz or task.rate_hz,
         },

@@ -14,6 +14,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from sim.appearance import Appearance
 from sim.scene import SceneParts
 
 
@@ -28,8 +29,9 @@ class TaskEpisode(Protocol):
     success: bool
     done: bool
 
-    def parts(self) -> SceneParts:
-        """The task's MJCF fragments and texture files."""
+    def parts(self, appearance: Appearance = Appearance()) -> SceneParts:
+        """The task's MJCF fragments and texture files, with `appearance`'s options (those
+        that apply to the task: `sim.appearance.APPLIES`)."""
         ...
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:

@@ -13,6 +13,7 @@ import cv2
 import mujoco
 import numpy as np
 
+from sim.appearance import CAP_COLOURS, glyph_colour
 from sim.scene import png
 from sim.tasks.base import joint_qpos
 
@@ -24,9 +25,16 @@ TOP_Z = 0.032
 HALF = 0.028
 
 
-def digit_texture(digit: str, size: int = 96) -> np.ndarray:
-    """A white key cap with a bold black `digit`, (size, size, 3) uint8 RGB."""
-    img = np.full((size, size, 3), 245, np.uint8)
+def digit_texture(
+    digit: str,
+    size: int = 96,
+    cap: tuple[int, int, int] = (245, 245, 245),
+    ink: tuple[int, int, int] = (20, 20, 20),
+) -> np.ndarray:
+    """A key cap of colour `cap` with a bold `digit` in `ink` (default: white cap, black
+    digit), (size, size, 3) uint8 RGB."""
+    img = np.empty((size, size, 3), np.uint8)
+    img[:] = cap
     cv2.rectangle(img, (3, 3), (size - 4, size - 4), (60, 60, 60), 3)
     font = cv2.FONT_HERSHEY_DUPLEX
     scale, thick = size / 36, max(2, size // 14)
@@ -37,18 +45,23 @@ def digit_texture(digit: str, size: int = 96) -> np.ndarray:
         ((size - w) // 2, (size + h) // 2),
         font,
         scale,
-        (20, 20, 20),
+        ink,
         thick,
         cv2.LINE_AA,
     )
     return img
 
 
-def button_assets(labels: dict[str, str]) -> tuple[str, dict[str, bytes]]:
-    """`<asset>` XML and PNG files for key caps; `labels` maps material name -> digit."""
+def button_assets(labels: dict[str, str], colour: bool = False) -> tuple[str, dict[str, bytes]]:
+    """`<asset>` XML and PNG files for key caps; `labels` maps material name -> digit.
+    `colour`: each digit's cap in its own colour (`sim.appearance.CAP_COLOURS`)."""
     xml, files = ['<material name="housing" rgba="0.2 0.21 0.23 1"/>'], {}
     for mat, digit in labels.items():
-        files[f"{mat}.png"] = png(digit_texture(digit))
+        if colour:
+            tex = digit_texture(digit, cap=CAP_COLOURS[digit], ink=glyph_colour(digit))
+        else:
+            tex = digit_texture(digit)
+        files[f"{mat}.png"] = png(tex)
         xml.append(
             f'<texture name="{mat}" type="cube" file="{mat}.png"/>'
             f'<material name="{mat}" texture="{mat}" specular="0.1"/>'

@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 import sim.robot as robot
+from sim.appearance import Appearance
 from sim.expert import Motion
 from sim.scene import SceneParts
 from sim.styles import StyleSpec, chance, draw, get_style
@@ -101,7 +102,8 @@ class DrawerEpisode:
         self.success = False
         self.done = False
 
-    def parts(self) -> SceneParts:
+    def parts(self, appearance: Appearance = Appearance()) -> SceneParts:
+        del appearance  # no appearance option applies to this task (`sim.appearance`)
         cab = "".join(_cabinet_xml(c, x) for c, x in enumerate(CABINET_X))
         kx = CABINET_X[self.key_drawer // 3] + self.key_offset[0]
         ky = FRONT_Y + 0.01 + self.key_offset[1]

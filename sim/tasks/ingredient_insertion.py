@@ -19,6 +19,7 @@ import numpy as np
 
 import sim.robot as robot
 import sim.tasks.buttons as buttons
+from sim.appearance import Appearance
 from sim.expert import Motion
 from sim.scene import SceneParts
 from sim.styles import chance, draw, get_style
@@ -63,7 +64,8 @@ class IngredientEpisode:
         self.success = False
         self.done = False
 
-    def parts(self) -> SceneParts:
+    def parts(self, appearance: Appearance = Appearance()) -> SceneParts:
+        del appearance  # no appearance option applies to this task (`sim.appearance`)
         lx, ly, lz = LEMON_HALF
         lemons = "".join(
             f'<body name="{name}" pos="{x:.4f} {y:.4f} {lz + 0.001}" euler="0 0 {yaw:.3f}">'

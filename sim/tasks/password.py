@@ -21,16 +21,39 @@ import numpy as np
 
 import sim.robot as robot
 import sim.tasks.buttons as buttons
+from sim.appearance import KEYPAD_CAMERA, Appearance
 from sim.expert import DT, Motion
-from sim.scene import SceneParts
+from sim.scene import SceneParts, look_at
 from sim.styles import StyleSpec, chance, draw, get_style
 from sim.tasks.base import one_hot
+
+#: The keypad camera's vertical field of view, degrees.
+KEYPAD_FOVY = 45
+#: Its angle below the horizontal, degrees.
+KEYPAD_ELEVATION = 40
 
 
 def hamming_score(entered: list[str], target: str) -> float:
     """`(n - Hamming(entered[:n], target)) / n`; missing presses count as wrong."""
     n = len(target)
     return sum(a == b for a, b in zip(entered[:n], target, strict=False)) / n
+
+
+def _keypad_camera(cx: float, cy: float, half_x: float, half_y: float) -> str:
+    """A fixed camera in front of the keypad, to the right and above, framed on its panel
+    (half extents `half_x`, `half_y`, m): oblique, so the hand covers less of it than from
+    straight above, where the gantry carriage is."""
+    target = (cx, cy, 0.03)
+    dist = 1.4 * max(half_x, half_y) / math.tan(math.radians(KEYPAD_FOVY / 2))
+    # 40 degrees down, from 30 degrees right of the front: under the hand hovering above
+    # the keypad rather than behind it.
+    down, side = math.radians(KEYPAD_ELEVATION), math.radians(30)
+    flat = dist * math.cos(down)
+    pos = (cx + flat * math.sin(side), cy - flat * math.cos(side), 0.03 + dist * math.sin(down))
+    return (
+        f'<camera name="{KEYPAD_CAMERA}" pos="{pos[0]:.4f} {pos[1]:.4f} {pos[2]:.4f}" '
+        f'xyaxes="{look_at(pos, target)}" fovy="{KEYPAD_FOVY}"/>'
+    )
 
 
 class PasswordEpisode:
@@ -56,9 +79,9 @@ class PasswordEpisode:
         self.success = False
         self.done = False
 
-    def parts(self) -> SceneParts:
+    def parts(self, appearance: Appearance = Appearance()) -> SceneParts:
         mats = {f"cap_{lab}": lab for lab in sorted(set(self.labels))}
-        assets, files = buttons.button_assets(mats)
+        assets, files = buttons.button_assets(mats, colour=appearance.colour_caps)
         world = "".join(
             buttons.button_xml(n, float(p[0]), float(p[1]), f"cap_{lab}")
             for n, p, lab in zip(self.names, self.positions, self.labels, strict=True)
@@ -70,6 +93,8 @@ class PasswordEpisode:
             f'<geom type="box" size="{panel_x:.3f} {panel_y:.3f} 0.002" '
             f'pos="{cx:.3f} {cy:.3f} 0.002" rgba="0.55 0.6 0.68 1"/>'
         ) + world
+        if appearance.keypad_camera:
+            world += _keypad_camera(float(cx), float(cy), panel_x, panel_y)
         return SceneParts(assets_xml=assets, world_xml=world, files=files)
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
