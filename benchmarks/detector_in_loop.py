@@ -1,0 +1,147 @@
+"""bpp with a distilled keyframe detector in the loop, beside bpp on oracle keyframes.
+
+Table A's bpp rows use the stub, which answers from the simulator's ground truth: those
+keyframes are exact. Here every keyframe comes from a model that sees only pixels:
+
+1. `bpp-distill` a detector from the training demos' stub labels (the teacher), at the
+   demos' resolution;
+2. `bpp-label` the same demos with it (`--vlm detector`) into a sidecar folder of its own;
+3. `bpp-train` bpp on those labels, with Table A's settings;
+4. `bpp-eval` it with the same detector online (`--detector vlm --vlm detector --model`),
+   on the Table A shifts, seeds and episode count.
+
+Each step is skipped when its output exists (delete the folder to redo it). The training
+demos are the first `--demos` of a Table A work folder (`benchmarks/sim_table.py --budget
+shift`); the oracle-keyframe row is read from that folder's bpp runs (pooled seeds).
+Writes `docs/detector_in_loop.{md,json}`.
+
+    python benchmarks/detector_in_loop.py --work runs/sim_table/shift [--demos 150]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from shift_report import SHIFTS, wilson  # noqa: E402
+
+TASK = "variable_password"
+TOP = "/cam_top/image/compressed"
+
+
+def _run(cmd: list[str], log: Path) -> None:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+    with open(log, "a") as f:
+        f.write(f"$ {' '.join(cmd)}\n")
+        f.flush()
+        rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
+    if rc != 0:
+        raise SystemExit(f"exit {rc}: {' '.join(cmd[2:5])} (see {log})")
+
+
+def _py(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", module, *args]
+
+
+def _step(name: str, done: bool, cmd: list[str], log: Path) -> None:
+    if done:
+        print(f"{name}: reused", flush=True)
+        return
+    t0 = time.perf_counter()
+    _run(cmd, log)
+    print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+def _pooled(runs: list[Path], name: str) -> dict[str, Any] | None:
+    """Success pooled over the runs' `name` evaluations (None when one is missing)."""
+    docs = [json.loads((r / name).read_text()) for r in runs if (r / name).is_file()]
+    if len(docs) != len(runs) or not docs:
+        return None
+    k = sum(sum(bool(x["success"]) for x in d["results"]) for d in docs)
+    n = sum(len(d["results"]) for d in docs)
+    return {"success": k / n, "ci95": list(wilson(k, n)), "n": n, "seeds": len(docs)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--work", type=Path, required=True, help="a --budget shift work folder")
+    p.add_argument("--demos", type=int, default=150, help="training demos (Table A: 150)")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--steps", type=int, default=8000, help="bpp training steps (Table A's)")
+    p.add_argument("--distill-steps", type=int, default=400, help="bpp-distill's default")
+    p.add_argument("--shifts", default=",".join(SHIFTS))
+    p.add_argument("--docs", type=Path, default=ROOT / "docs")
+    a = p.parse_args()
+    base = a.work / TASK
+    demos = sorted((base / "demos").glob("*.mcap"))[: a.demos]
+    if len(demos) < a.demos:
+        raise SystemExit(f"{base / 'demos'}: {len(demos)} demos, {a.demos} wanted")
+    out = base / "detector_loop"
+    out.mkdir(exist_ok=True)
+    log = out / "log.txt"
+    det, side, run = out / "detector", out / "sidecars", out / "bpp_detector"
+    paths = [str(d) for d in demos]
+    size = "32"  # the demos' resolution (Table A records at 32 px)
+    t0 = time.perf_counter()
+    _step(
+        "distill",
+        (det / "detector.json").is_file(),
+        _py("trainer.distill_cli", *paths, "--task", TASK, "--out", str(det),
+            "--image-size", size, "--steps", str(a.distill_steps), "--threads", "2"),
+        log,
+    )  # fmt: skip
+    _step(
+        "label",
+        side.is_dir() and len(list(side.rglob("*.json"))) >= len(demos),
+        _py("labeler.cli", *paths, "--task", TASK, "--vlm", "detector", "--model", str(det),
+            "--out", str(side)),
+        log,
+    )  # fmt: skip
+    _step(
+        "train",
+        (run / "checkpoint.json").is_file(),
+        _py("trainer.cli", *paths, "--task", TASK, "--method", "bpp", "--preset", "small",
+            "--steps", str(a.steps), "--cameras", TOP, "--sidecars", str(side),
+            "--out", str(run), "--threads", "2"),
+        log,
+    )  # fmt: skip
+    rows: list[dict[str, Any]] = []
+    for shift in a.shifts.split(","):
+        name = "eval.json" if shift == "none" else f"eval_{shift}.json"
+        ev = ["--episodes", str(a.episodes), "--videos", "0", "--shift", shift]
+        ev += ["--detector", "vlm", "--vlm", "detector", "--model", str(det)]
+        _step(f"eval {shift}", (run / name).is_file(),
+              _py("trainer.eval_cli", str(run), *ev, "--out", str(run / name)), log)  # fmt: skip
+        tag = "latency_default" if shift == "none" else f"{shift}_latency_default"
+        oracle_kf = _pooled([base / "bpp", base / "bpp_s1"], f"eval_{tag}.json")
+        mine = _pooled([run], name)
+        rows.append({"shift": shift, "detector": mine, "oracle_keyframes": oracle_kf})
+    doc = {"task": TASK, "demos": a.demos, "steps": a.steps, "rows": rows,
+           "wall_s": round(time.perf_counter() - t0)}  # fmt: skip
+    (a.docs / "detector_in_loop.json").write_text(json.dumps(doc, indent=1) + "\n")
+    lines = [
+        "| shift | bpp, distilled detector in the loop (1 seed) | bpp, oracle keyframes "
+        "(stub, 2 seeds pooled) | difference |",
+        "|---|---|---|---|",
+    ]
+    for r in rows:
+        d, o = r["detector"], r["oracle_keyframes"]
+        cell = lambda x: f"{x['success']:.2f} [{x['ci95'][0]:.2f}, {x['ci95'][1]:.2f}]"  # noqa: E731
+        diff = f"{d['success'] - o['success']:+.2f}" if d and o else "-"
+        lines.append(
+            f"| {r['shift']} | {cell(d) if d else '-'} | {cell(o) if o else '-'} | {diff} |"
+        )
+    (a.docs / "detector_in_loop.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
