@@ -95,7 +95,7 @@ def main() -> None:
         "distill",
         (det / "detector.json").is_file(),
         _py("trainer.distill_cli", *paths, "--task", TASK, "--out", str(det),
-            "--image-size", size, "--steps", str(a.distill_steps), "--threads", "2"),
+            "--image-size", size, "--steps", str(a.distill_steps), "--threads", "1"),
         log,
     )  # fmt: skip
     _step(
@@ -110,7 +110,7 @@ def main() -> None:
         (run / "checkpoint.json").is_file(),
         _py("trainer.cli", *paths, "--task", TASK, "--method", "bpp", "--preset", "small",
             "--steps", str(a.steps), "--cameras", TOP, "--sidecars", str(side),
-            "--out", str(run), "--threads", "2"),
+            "--out", str(run), "--threads", "1"),
         log,
     )  # fmt: skip
     rows: list[dict[str, Any]] = []
