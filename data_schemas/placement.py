@@ -1,8 +1,9 @@
 """Where an episode's sidecar goes under `--out`, and the name a summary gives the episode.
 
-DESIGN.md: sidecars under `--out` mirror each episode's path relative to the *parent* of
-the root it was found under. The root is the folder PATH given on the command line that
-discovery searched, or, for an episode named directly, the folder holding it. So
+Sidecars under `--out` mirror each episode's path relative to the *parent* of the root it
+was found under (docs/design.md, Sidecars). The root is the folder PATH given on the
+command line that discovery searched, or, for an episode named directly, the folder holding
+it. So
 `bpp-label day1/ day2/ --out labels/` writes `labels/day1/ep_0.hdf5.<task>.keyframes.json`
 and `labels/day2/...`; a LeRobot dataset's episodes land under `labels/<dataset>/`; and
 naming `day1/ep_0.hdf5` alone lands where labeling `day1/` would.

@@ -1,13 +1,13 @@
 """Keyframe sidecar files: `<episode path>.<task>.keyframes.json`.
 
-The schema (`bpp.keyframes/1`) is fixed by DESIGN.md. Records are frozen dataclasses; one
-function (`sidecar_from_obj`) validates foreign JSON and raises `SidecarError` for anything
-off. Saves are atomic (temp file in the same folder, fsync, `os.replace`) and
-compare-and-swap under an advisory lock on the identity of what the writer loaded (the
-sha256 of the bytes it read, or the file's `generation` with its `review.revision`), so a
-viewer save and a labeler write can race without losing either's edit, and a sidecar
-deleted and labeled again meanwhile (a new file, revision 0 again) is never mistaken for
-the one that was loaded. Backups of replaced reviews never reuse a name.
+The schema (`bpp.keyframes/1`) is fixed by docs/design.md, Sidecars. Records are frozen
+dataclasses; one function (`sidecar_from_obj`) validates foreign JSON and raises
+`SidecarError` for anything off. Saves are atomic (temp file in the same folder, fsync,
+`os.replace`) and compare-and-swap under an advisory lock on the identity of what the
+writer loaded (the sha256 of the bytes it read, or the file's `generation` with its
+`review.revision`), so a viewer save and a labeler write can race without losing either's
+edit, and a sidecar deleted and labeled again meanwhile (a new file, revision 0 again) is
+never mistaken for the one that was loaded. Backups of replaced reviews never reuse a name.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Writing episodes as ROS 2 MCAP files (CDR payloads, `ros2msg` schemas).
 
-Chunks are ~1 MiB and uncompressed by default: JPEG payloads gain ~0.5% from compression
-while lz4/zstd slow the per-query seeks the labeler depends on (PERF_NOTES.md). The file
+Chunks are ~1 MiB and uncompressed by default: compressing chunks of JPEG payloads saves
+only about 0.5% of the file, while lz4/zstd chunks slow down the per-query seeks the labeler
+depends on (each fetch must decompress a whole chunk). The file
 appears under its final name only once complete (temp file, fsync, rename).
 """
 

@@ -57,7 +57,8 @@ from labeler.writing import write_sidecar
 log = logging.getLogger("bpp.labeler")
 
 T = TypeVar("T")
-#: Tokens an image of <= 384 px per side costs on Gemini-class models (PERF_NOTES.md).
+#: Tokens an image of <= 384 px per side costs on Gemini-class models: one 768 x 768 tile
+#: (the per-model table is `labeler.vlm.pricing.image_tokens`).
 TOKENS_PER_IMAGE = 258
 #: Seconds between tries for the lease of an episode another run is labeling.
 LEASE_POLL_S = 0.2

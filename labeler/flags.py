@@ -6,8 +6,8 @@ Field names are the flag names (`task_file` is `--task-file`); the annotation gi
 type, choices and action as `data_schemas.cli_flags` maps them (`bool`: a switch,
 `tuple[str, ...]`: repeatable, `Literal[...]`: the choices), and each flag defaults to its
 field's default. Help texts may name `{backends}` and `{cache}`, filled in when the parser
-is built (the VLM backends installed, the default cache path). DESIGN.md fixes the flag
-names.
+is built (the VLM backends installed, the default cache path). The flag names are part
+of the command contract (docs/design.md, Commands).
 """
 
 from __future__ import annotations

@@ -1,4 +1,6 @@
-"""The query schedule and rising-edge keyframes: pure functions (DESIGN.md, paper eq. 1).
+"""The query schedule and rising-edge keyframes: pure functions (paper eq. 1).
+
+The contract is docs/design.md, Labeling.
 
 Query times are t_k = start + k / rate for k = 0, 1, ... while t_k <= end. Keyframes are
 rising edges: k with phi(t_k) = YES and phi(t_{k-1}) = NO, phi before the first query counting

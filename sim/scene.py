@@ -1,7 +1,8 @@
 """The shared scene around every task: room, table, lights, the fixed top camera, the robot.
 
 `compose()` wraps a task's MJCF pieces into one model document. Rendering is kept cheap on
-CPUs (PERF_NOTES.md: shadows dominate): no light casts shadows and `offsamples=0`.
+CPUs, where shadow maps are the largest part of a frame's render time: no light casts
+shadows and `offsamples=0` (`benchmarks/sim_record.py` measures the render time per task).
 """
 
 from __future__ import annotations

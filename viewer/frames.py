@@ -1,6 +1,7 @@
 """Camera frames at a time, as JPEG bytes ready to send, with a small LRU cache.
 
-The frame of a camera at time t is the newest one logged at or before t (DESIGN.md).
+The frame of a camera at time t is the newest one logged at or before t (docs/design.md,
+Episodes).
 Recorded JPEG is passed through byte for byte; PNG and raw frames are encoded to JPEG once
 and cached. A camera whose frame cannot be read shows the reason in its own tile. Readers
 are not thread-safe, so each open episode has a lock; several browser tabs on one episode

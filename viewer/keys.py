@@ -1,4 +1,4 @@
-"""Review hotkeys: the key table (DESIGN.md "Review hotkeys") and where each move lands.
+"""Review hotkeys: the key table (docs/design.md, "Review hotkeys") and where each move lands.
 
 The targets are pure functions of the slider position, frame times and keyframe times, so
 they are tested without a browser; `viewer.app` registers the table with viser's

@@ -226,7 +226,7 @@ def test_sidecar_path_next_to_episode_and_under_out(tmp_path: Path) -> None:
     ep = tmp_path / "data" / "day1" / "ep_7"
     assert sc.sidecar_path(ep, "t") == tmp_path / "data" / "day1" / "ep_7.t.keyframes.json"
     out = sc.sidecar_path(ep, "t", tmp_path / "out", tmp_path / "data")
-    # Mirrored relative to the parent of the root (DESIGN.md, second round).
+    # Mirrored relative to the parent of the root (docs/design.md, Sidecars).
     assert out == tmp_path / "out" / "data" / "day1" / "ep_7.t.keyframes.json"
 
 

@@ -107,7 +107,7 @@ def test_out_mirrors_relative_paths(make_episode, tmp_path) -> None:
     ep = make_episode("ep", "bag2_sqlite", folder=root / "day1")
     out = tmp_path / "labels"
     assert main([str(root), "--task", "drawer_search", "-q", "--out", str(out)]) == 0
-    # Mirrored relative to the parent of the root given (DESIGN.md, second round).
+    # Mirrored relative to the parent of the root given (docs/design.md, Sidecars).
     assert (out / "data" / "day1" / "ep.drawer_search.keyframes.json").is_file()
     assert not (root / "day1" / "ep.drawer_search.keyframes.json").exists()
     assert ep.is_dir()
