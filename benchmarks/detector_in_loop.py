@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -32,23 +30,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from shift_report import SHIFTS, wilson  # noqa: E402
+from sim_table import _py, _run  # noqa: E402
 
 TASK = "variable_password"
 TOP = "/cam_top/image/compressed"
-
-
-def _run(cmd: list[str], log: Path) -> None:
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-    with open(log, "a") as f:
-        f.write(f"$ {' '.join(cmd)}\n")
-        f.flush()
-        rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
-    if rc != 0:
-        raise SystemExit(f"exit {rc}: {' '.join(cmd[2:5])} (see {log})")
-
-
-def _py(module: str, *args: str) -> list[str]:
-    return [sys.executable, "-m", module, *args]
 
 
 def _step(name: str, done: bool, cmd: list[str], log: Path) -> None:
