@@ -126,6 +126,15 @@ BUDGETS = {
 BUDGETS["gate"] = Budget(
     150, 32, 50, "small", styles=None, runs=("oracle",), appearance="colour_caps,keypad_camera"
 )
+#: The same with the keypad camera alone at 64 px, where a 32 px frame's single image token
+#: per camera becomes a 2x2 grid of tokens (the keypad's layout is shuffled per episode).
+BUDGETS["gate64"] = Budget(
+    **{
+        **asdict(BUDGETS["gate"]),
+        "image_size": 64,
+        "train_flags": ("--cameras", "/cam_keypad/image/compressed", "--image-size", "64"),
+    }
+)
 #: Table B, data efficiency: naive and bpp trained on 50, 150 and 450 of the shift budget's
 #: demos (the 150 runs are Table A's first seeds), in distribution and on handover.
 BUDGETS["data"] = Budget(
