@@ -1,6 +1,11 @@
 """fixed_password: enter 1112134 on a 3x3 grid of digit buttons shuffled per episode.
 
 Oracle: one-hot of buttons pressed so far (7 classes, 0..6). No task vector.
+
+Appearance options (`sim.appearance`, off by default: the paper's scene): `colour_caps`
+paints each digit's cap its own colour and keeps the glyph; `keypad_camera` adds a fixed
+camera framed on the keypad. Neither changes the layout shuffle, the password, the physics
+or the expert.
 """
 
 from __future__ import annotations

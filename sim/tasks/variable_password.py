@@ -3,6 +3,9 @@
 The password (at least one repeated digit) is given as a 4x3 one-hot task vector, flattened
 to `(12,) float32` (row i is digit i's one-hot over 1..3). Oracle: one-hot of presses so far
 (4 classes, 0..3).
+
+Appearance options (`sim.appearance`, off by default): `colour_caps` and `keypad_camera`,
+as for fixed_password; they change only what the cameras show.
 """
 
 from __future__ import annotations
