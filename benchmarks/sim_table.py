@@ -126,7 +126,10 @@ BUDGETS = {
 BUDGETS["gate"] = Budget(
     150, 32, 50, "small", styles=None, runs=("oracle",), appearance="colour_caps,keypad_camera"
 )
-#: The same with the keypad camera alone at 64 px, where a 32 px frame's single image token
+#: The oracle gate of a task without appearance options (ingredient_insertion): every
+#: camera at 32 px, the training mix, the small preset.
+BUDGETS["gate_plain"] = Budget(150, 32, 50, "small", styles=None, runs=("oracle",))
+#: The password gate with the keypad camera alone at 64 px, where a 32 px frame's single image token
 #: per camera becomes a 2x2 grid of tokens (the keypad's layout is shuffled per episode).
 BUDGETS["gate64"] = Budget(
     **{
