@@ -15,8 +15,10 @@ thread pools, which a forked child inherits locked.
 from __future__ import annotations
 
 import multiprocessing
+import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,12 +105,22 @@ def fill(
     progress.report(f"to decode into the frame cache, {n} worker processes")
     frames = decoded = 0
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_init) as pool:
-        futures = [pool.submit(fill_one, p, shas[p], cameras, size, cache_dir) for p in todo]
-        for fut in as_completed(futures):
-            got = fut.result()
-            frames, decoded = frames + max(0, got), decoded + (got > 0)
-            rate = frames / max(progress.elapsed(), 1e-9)
-            progress.update(1, f"decoded ({frames} frames, {rate:.0f} frames/s)")
-    progress.close()
+    try:
+        with ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_init) as pool:
+            futures = [pool.submit(fill_one, p, shas[p], cameras, size, cache_dir) for p in todo]
+            for fut in as_completed(futures):
+                got = fut.result()
+                frames, decoded = frames + max(0, got), decoded + (got > 0)
+                rate = frames / max(progress.elapsed(), 1e-9)
+                progress.update(1, f"decoded ({frames} frames, {rate:.0f} frames/s)")
+    except BrokenProcessPool:
+        # A worker died (out of memory, a decoder crash): what it cached stays valid, and the
+        # load that follows decodes the rest in this process.
+        print(
+            f"{prog}: a frame-cache worker process died; decoding the rest in this process",
+            file=sys.stderr,
+            flush=True,
+        )
+    finally:
+        progress.close()
     return Prefill(shas, decoded)

@@ -104,3 +104,40 @@ def test_workers_in_help_say_they_decode_the_cache(capsys):
         main(["--help"])
     help_text = " ".join(capsys.readouterr().out.split())
     assert "--num-workers" in help_text and "frame cache" in help_text
+
+
+def test_a_worker_that_dies_leaves_the_rest_to_the_serial_load(tmp_path, capsys, monkeypatch):
+    """A worker killed (SIGKILL, as the OOM killer does) breaks the pool: the run goes on,
+    and the load decodes what the workers did not, to the same frames."""
+    import os
+    import signal
+    from concurrent.futures import ProcessPoolExecutor
+
+    import trainer.cache_fill as cache_fill
+
+    class KillsItsWorkers(ProcessPoolExecutor):
+        """Kills every worker once the first episode is done (mid-run, as memory runs out;
+        a worker killed while it starts can hang the pool's shutdown in CPython 3.11)."""
+
+        killed = False
+
+        def submit(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+            fut = super().submit(*args, **kwargs)
+            if not KillsItsWorkers.killed:
+                KillsItsWorkers.killed = True
+                fut.result(timeout=300)
+                for proc in list(self._processes.values()):  # type: ignore[attr-defined]
+                    os.kill(proc.pid, signal.SIGKILL)
+            return fut
+
+    monkeypatch.setattr(cache_fill, "ProcessPoolExecutor", KillsItsWorkers)
+    data = tmp_path / "data"
+    for i in range(3):
+        write_episode(data / f"ep_{i}.mcap", "mcap", EpisodeSpec(duration_s=1.0, seed=i))
+    eps, _ = load_episodes([data], _cfg(2), TASK, tmp_path / "cache")
+    err = capsys.readouterr().err
+    assert KillsItsWorkers.killed and len(eps) == 3
+    assert "a frame-cache worker process died; decoding the rest in this process" in err
+    serial, _ = load_episodes([data], _cfg(0), TASK, tmp_path / "cache_serial")
+    for a, b in zip(_frames(eps), _frames(serial), strict=True):
+        np.testing.assert_array_equal(a, b)
