@@ -115,7 +115,8 @@ def fill(
                 progress.update(1, f"decoded ({frames} frames, {rate:.0f} frames/s)")
     except BrokenProcessPool:
         # A worker died (out of memory, a decoder crash): what it cached stays valid, and the
-        # load that follows decodes the rest in this process.
+        # load that follows decodes the rest in this process. (CPython 3.11's pool can also
+        # hang in its shutdown after a SIGKILL; not tested, as such a test hangs at times.)
         print(
             f"{prog}: a frame-cache worker process died; decoding the rest in this process",
             file=sys.stderr,
