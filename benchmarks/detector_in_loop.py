@@ -29,7 +29,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from shift_report import SHIFTS, wilson  # noqa: E402
+from shift_report import SHIFTS, pool  # noqa: E402
 from sim_table import _py, _run  # noqa: E402
 
 TASK = "variable_password"
@@ -50,9 +50,8 @@ def _pooled(runs: list[Path], name: str) -> dict[str, Any] | None:
     docs = [json.loads((r / name).read_text()) for r in runs if (r / name).is_file()]
     if len(docs) != len(runs) or not docs:
         return None
-    k = sum(sum(bool(x["success"]) for x in d["results"]) for d in docs)
-    n = sum(len(d["results"]) for d in docs)
-    return {"success": k / n, "ci95": list(wilson(k, n)), "n": n, "seeds": len(docs)}
+    c = pool([(d["success_rate"], d["score"], d["episodes"]) for d in docs])
+    return {"success": c.rate, "ci95": list(c.ci), "n": c.episodes, "seeds": c.seeds}
 
 
 def main() -> None:

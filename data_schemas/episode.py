@@ -245,19 +245,21 @@ class Episode:
             )
         return {t: frame_from_msg(info.msgtype, m, t, where) for t, m in msgs.items()}
 
+    def vector_topics(self) -> list[str]:
+        """Topics with messages that may hold vectors, sorted: not images, not the sim
+        ground truth."""
+        return sorted(
+            n
+            for n, t in self.topics.items()
+            if t.count and t.msgtype not in IMAGE_TYPES and n != GROUND_TRUTH_TOPIC
+        )
+
     # -- steps
     def step_topic(self) -> str:
         """The topic that defines the step timeline: the action stream if there is one (the
         conventional `/action`, else the first vector topic whose name contains "action", as
         `data_schemas.streams` picks the actions), else joint states, else the first camera."""
-        actions = sorted(
-            n
-            for n, t in self.topics.items()
-            if "action" in n
-            and t.count
-            and t.msgtype not in IMAGE_TYPES
-            and n != GROUND_TRUTH_TOPIC
-        )
+        actions = [n for n in self.vector_topics() if "action" in n]
         if actions:
             return "/action" if "/action" in actions else actions[0]
         joints = sorted(n for n, t in self.topics.items() if t.msgtype == JOINT_STATE and t.count)

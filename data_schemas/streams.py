@@ -19,9 +19,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from data_schemas.episode import GROUND_TRUTH_TOPIC, JOINT_STATE, Episode
+from data_schemas.episode import JOINT_STATE, Episode
 from data_schemas.errors import EpisodeError
-from data_schemas.images import IMAGE_TYPES
 
 ACTION_TOPIC = "/action"
 PROPRIO_TOPIC = "/joint_states"
@@ -64,11 +63,7 @@ class Sources:
 
 def vector_topics(ep: Episode) -> list[str]:
     """Topics with messages that may hold vectors: not images, not the sim ground truth."""
-    return sorted(
-        n
-        for n, t in ep.topics.items()
-        if t.count and t.msgtype not in IMAGE_TYPES and n != GROUND_TRUTH_TOPIC
-    )
+    return ep.vector_topics()
 
 
 def candidates(ep: Episode, role: Role, exclude: str = "") -> list[str]:

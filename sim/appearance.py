@@ -66,11 +66,18 @@ class Appearance:
         for n in names:
             if n not in known:
                 raise AppearanceError(f"unknown appearance option {n!r}; known: {', '.join(known)}")
-            if task is not None and task not in APPLIES[n]:
+        out = cls(**{n: True for n in names})
+        if task is not None:
+            out.check(task)
+        return out
+
+    def check(self, task: str) -> None:
+        """Raise AppearanceError for an option that does not apply to `task`."""
+        for n in self.text().split(","):
+            if n and task not in APPLIES[n]:
                 raise AppearanceError(
                     f"appearance option {n} applies to {', '.join(APPLIES[n])}, not {task}"
                 )
-        return cls(**{n: True for n in names})
 
     def text(self) -> str:
         """The options on, comma-separated, in declaration order ("" for none)."""

@@ -82,7 +82,7 @@ class SimEnv:
         appearance: Appearance = Appearance(),
     ) -> None:
         self.spec = get_spec(task)
-        Appearance.parse(appearance.text(), task)  # refuses options the task has no use for
+        appearance.check(task)  # refuses options the task has no use for
         self.appearance = appearance
         #: Camera name in the model -> image topic, as recorded.
         self.camera_topics = dict(CAMERA_TOPICS)
