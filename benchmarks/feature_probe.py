@@ -2,9 +2,9 @@
 
     python benchmarks/feature_probe.py RUN... [--fit 20 --eval 10]
 
-For each password-task run (trainer/feature_probe.py): a linear probe of the press count is
-fit on the policy's pooled features while scripted operators of the training mix drive
-held-out episodes, then scored on features from more such episodes (in distribution), from
+For each password-task run (trainer/evaluation/feature_probe.py): a linear probe of the
+press count is fit on the policy's pooled features while scripted operators of the training
+mix drive held-out episodes, then scored on features from more such episodes (in distribution), from
 the policy's own rollouts, and from its rollouts under `--shift handover` and `freeze`.
 Each column also gives the majority-class rate of that set (what a probe that ignores the
 features reaches). Seeds start at 300000, apart from demos (0, 1, ...) and bpp-eval
@@ -34,21 +34,14 @@ def _majority(y: Any) -> float:
 
 def probe_run(run: Path, n_fit: int, n_eval: int) -> dict[str, Any]:
     """Fit the probe for `run` and score it on each set (`SETS`)."""
-    from data_schemas.tasks import get_task
     from sim.styles import TRAINING_MIX, style_for_seed
-    from trainer.detector import DetectorSettings, make_detector
-    from trainer.evaluate import matched_detector, run_env
-    from trainer.feature_probe import ProbeSet, Shadow, Tap, fit_probe
-    from trainer.policy import load_policy
-    from trainer.rollout import RolloutConfig, run_episode
-    from trainer.shifts import ShiftDriver
+    from trainer.evaluation.evaluate import probe_setting
+    from trainer.evaluation.feature_probe import ProbeSet, Shadow, Tap, fit_probe
+    from trainer.evaluation.rollout import RolloutConfig, run_episode
+    from trainer.evaluation.shifts import ShiftDriver
 
     t0 = time.perf_counter()
-    pol = load_policy(run)
-    task = get_task(pol.config.task)
-    env = run_env(run, pol.config.task, pol.config.image_size)
-    det = matched_detector(DetectorSettings(), pol.train_cfg.delta_s, False)
-    detector = make_detector(det, task) if pol.config.needs.keyframes else None
+    pol, task, env, detector = probe_setting(run)
     sets = {name: ProbeSet() for name in ("fit", *SETS)}
     try:
         for i in range(n_fit + n_eval):

@@ -3,7 +3,7 @@
 Writes a LeRobot v3.0 dataset like a lab's (by default 50 episodes, 2 cameras, 640x480,
 30 fps, 6 s: 18,000 frames, AV1 as LeRobot writes it, textured so frames cost what camera
 frames cost to decode), then, in the same process, loads it the way `bpp-train` does
-(`trainer.loop.load_episodes`) into a fresh cache once per `--workers` value, and once
+(`trainer.train.loop.load_episodes`) into a fresh cache once per `--workers` value, and once
 more warm. Prints a table of wall time, frames decoded per second and the speed-up over
 the first `--workers` value (1: the serial path every run took before workers existed).
 
@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_schemas.tasks import get_task
 from tests.formats_factory import LeRobotSpec, write_lerobot
-from trainer.config import TrainConfig
-from trainer.loop import load_episodes
+from trainer.core.config import TrainConfig
+from trainer.train.loop import load_episodes
 
 os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's errors only, not its settings
 

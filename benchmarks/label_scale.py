@@ -27,6 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from data_schemas.text_table import text_table
 from labeler.cli import main as bpp_label
 from tests.episode_factory import EpisodeSpec, episode_path, write_episode
 from tests.support.batch_servers import FakeOpenAIBatchServer
@@ -46,14 +47,6 @@ def _label(argv: list[str]) -> tuple[int, float, str]:
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
         rc = bpp_label(argv)
     return rc, time.perf_counter() - t0, out.getvalue()
-
-
-def _table(header: tuple[str, ...], rows: list[tuple[object, ...]]) -> str:
-    cells = [header, *[tuple(str(c) for c in r) for r in rows]]
-    widths = [max(len(str(r[i])) for r in cells) for i in range(len(header))]
-    lines = ["  ".join(str(c).rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
 
 
 def episodes_per_minute(folder: Path, work: Path, n: int, rate: float) -> None:
@@ -80,7 +73,7 @@ def episodes_per_minute(folder: Path, work: Path, n: int, rate: float) -> None:
             (f"ray, {cpus} worker(s)", f"{wall:.2f}", f"{epm:.1f}", f"{epm / baseline:.2f}")
         )
     print(f"\nepisodes per minute, stub, {n} episodes, decode+resize per query")
-    print(_table(("executor", "wall s", "episodes/min", "vs local"), rows))
+    print(text_table(("executor", "wall s", "episodes/min", "vs local"), rows, left=0))
 
 
 def request_accounting(folder: Path, work: Path) -> None:
@@ -135,7 +128,7 @@ def request_accounting(folder: Path, work: Path) -> None:
             )
         )
     print("\nrequest accounting (fake OpenAI-compatible server, 20 ms latency)")
-    print(_table(("way", "queries", "billed requests", "HTTP calls", "wall s"), rows))
+    print(text_table(("way", "queries", "billed requests", "HTTP calls", "wall s"), rows, left=0))
     print("(identical frames in two episodes are one request: the cache key is the content)")
 
 

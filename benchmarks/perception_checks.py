@@ -34,7 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import sim
 from sim.appearance import APPLIES
-from sim.styles import HELD_OUT, LEGACY, TRAINING_MIX
+from sim.env import recording_horizon_s
+from sim.styles import ABLATION, HELD_OUT, LEGACY, TRAINING_MIX
 
 #: Distance the commanded hand must move from the keyframe's place to count as leaving, m.
 LEAVE_M = 0.02
@@ -47,7 +48,8 @@ ZOOM = 4
 
 def slacks(task: str, style: str, seeds: range) -> list[float]:
     """Decision slack, s, of every keyframe in expert episodes `seeds` of `task`."""
-    env = sim.make_env(task, render=False)
+    # The recording's horizon: a slower pacing (dwell) needs longer to finish.
+    env = sim.make_env(task, render=False, horizon_s=recording_horizon_s(task, [style]))
     signal = env.spec.signal
     out: list[float] = []
     for seed in seeds:
@@ -105,7 +107,7 @@ def main() -> None:
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     for task in SLACK_TASKS:
-        for style in (*TRAINING_MIX, *HELD_OUT, *LEGACY):
+        for style in (*TRAINING_MIX, *HELD_OUT, *LEGACY, *ABLATION):
             s = np.asarray(slacks(task, style, range(args.episodes)))
             rows.append(
                 {

@@ -3,7 +3,7 @@
     python benchmarks/policy_probes.py runs/vp/oracle runs/vp/bpp --seeds 20
 
 For each run: the scripted expert drives a held-out episode until its k-th press is
-released, then the policy takes over (trainer/probes.py). The table gives how often the
+released, then the policy takes over (trainer/evaluation/probes.py). The table gives how often the
 policy's next press is the password's k-th digit (chance is about 1/3), how often it makes
 no press within 5 s, and how far its chunk moves (mean |delta| in action std, same sampler
 noise) when the task vector's digits are shifted, the oracle's count is moved on, or the
@@ -36,23 +36,16 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from data_schemas.tasks import get_task
-    from trainer.detector import DetectorSettings, make_detector
-    from trainer.evaluate import matched_detector, run_env
-    from trainer.policy import load_policy
-    from trainer.probes import ExpertPolicy, probe_handover, summarize_handover
-    from trainer.rollout import DEFAULT_EXECUTE_STEPS, RolloutConfig, run_episode
+    from trainer.evaluation.evaluate import probe_setting
+    from trainer.evaluation.probes import ExpertPolicy, probe_handover, summarize_handover
+    from trainer.evaluation.rollout import DEFAULT_EXECUTE_STEPS, RolloutConfig, run_episode
 
     execute = args.execute_steps or DEFAULT_EXECUTE_STEPS  # None: whole chunks
     seeds = list(range(args.seed, args.seed + args.seeds))
     rows: list[dict[str, Any]] = []
     for run in args.runs:
         t0 = time.perf_counter()
-        pol = load_policy(run)
-        task = get_task(pol.config.task)
-        env = run_env(run, pol.config.task, pol.config.image_size)
-        det_settings = matched_detector(DetectorSettings(), pol.train_cfg.delta_s, False)
-        detector = make_detector(det_settings, task) if pol.config.needs.keyframes else None
+        pol, task, env, detector = probe_setting(run)
         if not rows:  # the expert through the same path, once
             ok = 0
             for s in seeds:

@@ -1,4 +1,4 @@
-"""A MuJoCo task played in real time through the robot runtime (`trainer.runtime`).
+"""A MuJoCo task played in real time through the robot runtime (`trainer.evaluation.runtime`).
 
 The sim stands in for the robot: every control period (20 ms at 50 Hz) of wall time it hands
 its newest frames and joint positions to `Runtime.step`, which never waits for the
@@ -36,8 +36,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_schemas.tasks import get_task
-from trainer.detector import DetectorSettings
-from trainer.runtime import RobotObservation, Runtime, RuntimeOptions
+from trainer.evaluation.online_detectors import DetectorSettings
+from trainer.evaluation.runtime import RobotObservation, Runtime, RuntimeOptions
 
 if TYPE_CHECKING:
     from sim.env import SimEnv
@@ -85,7 +85,7 @@ def _ms(x: list[float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     a = _args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from trainer.evaluate import run_env
+    from trainer.evaluation.evaluate import run_env
 
     truth = {"yes": False}
     with _fake_vlm(a.fake_vlm_delay, truth) as fake_url:

@@ -18,7 +18,9 @@ import math
 from collections import Counter, defaultdict
 from dataclasses import dataclass
 
-#: The shifts of Table A, in column order (trainer/shifts.py).
+from trainer.evaluation.intervals import wilson
+
+#: The shifts of Table A, in column order (trainer/evaluation/shifts.py).
 SHIFTS = ("none", "handover", "freeze")
 #: The decision rule's thresholds (success-rate differences).
 MARGIN = 0.15
@@ -28,17 +30,6 @@ RULE = (
     f"intervals while |bpp - naive| < {MARGIN} in distribution; refuted at this scale if "
     f"naive >= bpp - {TIE} on both shifts; otherwise inconclusive"
 )
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval for k successes out of n (n > 0)."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 @dataclass(frozen=True)

@@ -32,13 +32,15 @@ Budgets (demos, model, steps, evaluation episodes):
         `--shift none`, `handover` and `freeze` with 50 episodes each, beside the scripted
         expert with privileged state; seeds pooled; the pre-registered rule's verdict.
         Written to docs/sim_table_shift.{md,json,png}.
+- shift_long: Table A at 16,000 steps (the oracle's gate is met there, not at 8,000), naive
+        with its validation-chosen 8 s window; docs/sim_table_shift_long.{md,json,png}.
 
 cpu and full record the `original` operator, the script before styles (their tables were
 measured on it);
 defaults and shift record what bpp-sim records by default (the training mix of styles).
 
 Work files go under --work/BUDGET (default runs/sim_table). A run is reused only when it was
-trained with the same arguments, preset values and source code (trainer.provenance's
+trained with the same arguments, preset values and source code (trainer.core.provenance's
 digest of the packages' sources); an evaluation only when its arguments, the policy's step
 and the source digest match. Tables print the commit they were made at.
 """
@@ -54,7 +56,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -64,7 +66,13 @@ sys.path.insert(0, str(ROOT / "benchmarks"))  # shift_report beside this file
 import shift_report  # noqa: E402
 
 METHODS = ("current", "naive", "ptp", "bpp", "oracle")
-SIM_TASKS = ("fixed_password", "variable_password", "ingredient_insertion", "drawer_search")
+SIM_TASKS = (
+    "fixed_password",
+    "variable_password",
+    "ingredient_insertion",
+    "drawer_search",
+    "fixed_password_layout",  # a control, not the paper's task
+)
 TINY_MODEL = [
     "--image-size", "48", "--chunk", "16", "--encoder-width", "8", "--d-model", "32",
     "--layers", "1", "--heads", "2", "--batch-size", "8", "--warmup-steps", "2",
@@ -96,6 +104,11 @@ class Budget:
     work_name: str | None = None
     #: `bpp-sim record --appearance` (`sim.appearance` options); "": the paper's scenes.
     appearance: str = ""
+    #: First evaluation episode seed; None: bpp-eval's default, the test seeds. A validation
+    #: budget names other seeds, and its evaluations are saved under their own names.
+    eval_seed: int | None = None
+    #: A sentence the table prints under its settings (what is particular to the budget).
+    note: str = ""
 
     @property
     def recorded(self) -> int:
@@ -138,6 +151,66 @@ BUDGETS["gate64"] = Budget(
         "train_flags": ("--cameras", "/cam_keypad/image/compressed", "--image-size", "64"),
     }
 )
+#: The password gate with spatial image tokens: the encoder at output stride 8 gives a 32 px
+#: frame a 4x4 grid of tokens, so where a coloured cap sits stays in the tokens.
+BUDGETS["gate_spatial"] = Budget(
+    **{**asdict(BUDGETS["gate"]), "train_flags": ("--feature-stride", "8")}
+)
+#: The runs naive_select chooses among (naive_clock is shown beside them).
+CANDIDATES = ("naive", "naive_paper", "naive_w8", "naive_w4")
+#: Seeds of the in-distribution validation episodes: apart from the demos' and the test seeds.
+VALIDATION_SEED = 300_000
+#: Naive's window chosen on in-distribution validation success (`--shift none`, seeds
+#: VALIDATION_SEED on): the candidates all replicate-pad (no clock); `naive_clock` is
+#: evaluated beside them for the reader and is not eligible (its padding is the clock).
+BUDGETS["naive_select"] = Budget(
+    **{
+        **asdict(BUDGETS["shift"]),
+        "shifts": ("none",),
+        "runs": (*CANDIDATES, "naive_clock"),
+        "work_name": "shift",
+        "eval_seed": VALIDATION_SEED,
+    }
+)
+#: Detection latency against pacing (the latency plot): bpp trained and evaluated matched at
+#: Delta = 0, 1, 2, 3 s on the shift budget's demos (the training mix, today's pacing) ...
+BUDGETS["latency"] = Budget(
+    **{
+        **asdict(BUDGETS["shift"]),
+        "shifts": ("none",),
+        "runs": ("bpp_d1", "bpp_d2", "bpp_d3", "bpp", "bpp_s1"),
+        "work_name": "shift",
+    }
+)
+#: ... and on demos in the `dwell` pacing, which waits 2.5-3.5 s after every press (an
+#: ablation: the decision a keyframe informs comes seconds later).
+BUDGETS["latency_dwell"] = replace(
+    BUDGETS["latency"],
+    styles="dwell",
+    record_n=None,
+    runs=("bpp_d3", "bpp", "bpp_d2", "bpp_d1"),
+    work_name="latency_dwell",
+)
+#: Table A at 16,000 steps, where the oracle passes its gate (0.94 on every shift at 16k,
+#: 0.74 at 8k): naive with its validation-chosen 8 s window and bpp, two seeds each.
+BUDGETS["shift_long"] = Budget(
+    **{
+        **asdict(BUDGETS["shift"]),
+        "runs": (
+            "naive_w8_long",
+            "bpp_long",
+            "naive_w8_long_s1",
+            "bpp_long_s1",
+            "oracle_long",
+            "current_long",
+            "ptp_long",
+        ),
+        "work_name": "shift",
+        "note": "Every run trains 16,000 steps. The naive row is naive with the 8 s window "
+        "(1 s stride, replicate padding) that `--budget naive_select` chose on "
+        "in-distribution validation seeds.",
+    }
+)
 #: Table B, data efficiency: naive and bpp trained on 50, 150 and 450 of the shift budget's
 #: demos (the 150 runs are Table A's first seeds), in distribution and on handover.
 BUDGETS["data"] = Budget(
@@ -166,6 +239,8 @@ class RunSpec:
     pool: str | None = None
     #: Train on the first N recorded demos (None: the budget's `demos`).
     demos: int | None = None
+    #: Training steps (None: the budget's, else its preset's).
+    steps: int | None = None
 
 
 RUNS = (
@@ -176,6 +251,8 @@ RUNS = (
     # bpp's default Delta follows the labeling detector: 0 s for the stub's sim labels.
     RunSpec("bpp", "bpp", latencies=(None, 3.0)),
     RunSpec("bpp_d3", "bpp", ("--latency", "3"), latencies=(None, 0.0)),
+    RunSpec("bpp_d1", "bpp", ("--latency", "1")),
+    RunSpec("bpp_d2", "bpp", ("--latency", "2")),
     RunSpec("naive_frozen", "naive", frozen_from="current"),
     # Second training seeds, pooled with the first in Table A.
     RunSpec("naive_s1", "naive", ("--seed", "1"), pool="naive"),
@@ -184,6 +261,30 @@ RUNS = (
     # keyframe-count vector.
     RunSpec("naive_clock", "naive", ("--history-pad", "mask")),
     RunSpec("bpp_nocount", "bpp", ("--no-keyframe-count-cond",)),
+    # Naive's window candidates (budget naive_select): the task's table (for the password
+    # tasks 4 s at a 1 s stride, the same window as naive_w4), and 8 s and 4 s at the data
+    # window's 1 s stride.
+    RunSpec("naive_paper", "naive", ("--history-window", "paper")),
+    RunSpec("naive_w8", "naive", ("--history-horizon", "8")),
+    RunSpec("naive_w4", "naive", ("--history-horizon", "4")),
+    # The oracle at twice the preset's steps: is the gate's shortfall the training budget?
+    RunSpec("oracle_long", "oracle", steps=16_000),
+    RunSpec("bpp_long", "bpp", steps=16_000, pool="bpp"),
+    RunSpec("naive_long", "naive", steps=16_000),
+    # Table A at the steps where the oracle passes its gate (budget shift_long): naive with
+    # the window naive_select chose on validation (8 s), two training seeds each. Their rows
+    # pool as "naive" and "bpp", so the pre-registered rule reads them.
+    RunSpec("naive_w8_long", "naive", ("--history-horizon", "8"), steps=16_000, pool="naive"),
+    RunSpec(
+        "naive_w8_long_s1",
+        "naive",
+        ("--history-horizon", "8", "--seed", "1"),
+        steps=16_000,
+        pool="naive",
+    ),
+    RunSpec("bpp_long_s1", "bpp", ("--seed", "1"), steps=16_000, pool="bpp"),
+    RunSpec("current_long", "current", steps=16_000),
+    RunSpec("ptp_long", "ptp", steps=16_000),
     # Table B: the same methods on fewer and more demos.
     RunSpec("naive_n50", "naive", demos=50),
     RunSpec("bpp_n50", "bpp", demos=50),
@@ -192,11 +293,24 @@ RUNS = (
 )
 #: Ablations and extra seeds run only when --runs (or the budget) names them.
 OPTIONAL = (
+    "bpp_d1",
+    "bpp_d2",
     "naive_frozen",
     "naive_s1",
     "bpp_s1",
     "naive_clock",
     "bpp_nocount",
+    "naive_paper",
+    "naive_w8",
+    "naive_w4",
+    "oracle_long",
+    "bpp_long",
+    "naive_long",
+    "naive_w8_long",
+    "naive_w8_long_s1",
+    "bpp_long_s1",
+    "current_long",
+    "ptp_long",
     "naive_n50",
     "bpp_n50",
     "naive_n450",
@@ -247,7 +361,7 @@ def _run(cmd: list[str], log: Path) -> None:
 def record_demos(task: str, b: Budget, work: Path) -> Path:
     """`b.demos` successful expert demos of `task` (reused when recorded with the same
     arguments and source code)."""
-    from trainer.provenance import code_version
+    from trainer.core.provenance import code_version
 
     demos = work / task / "demos"
     args = ["record", task, str(demos), "-n", str(b.recorded), "--image-size", str(b.image_size)]
@@ -287,9 +401,11 @@ def _trained_step(run: Path) -> int | None:
 
 
 def _target_steps(spec: RunSpec, b: Budget) -> int:
+    if spec.steps is not None:
+        return spec.steps
     if b.steps is not None:
         return b.steps
-    from trainer.config import PRESETS
+    from trainer.core.config import PRESETS
 
     return PRESETS[b.preset].steps
 
@@ -318,8 +434,8 @@ def trained_with(spec: RunSpec, b: Budget, work: Path, task: str, steps: int) ->
     arguments, the preset's values (an edited preset is another run), the source code's
     digest and, for a frozen run, the record and step of the run its encoders come from.
     The commit is recorded for the reader, not matched (a docs commit changes no run)."""
-    from trainer.config import PRESETS
-    from trainer.provenance import code_version
+    from trainer.core.config import PRESETS
+    from trainer.core.provenance import code_version
 
     args = ["--task", task, "--method", spec.method, "--preset", b.preset, "--steps", str(steps)]
     key: dict[str, Any] = {
@@ -352,7 +468,7 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     key = trained_with(spec, b, work, task, steps)
     if _record(run) == key and _trained_step(run) == steps:
         return run
-    from trainer.provenance import code_version
+    from trainer.core.provenance import code_version
 
     commit = code_version()["commit"]
     if run.exists():
@@ -374,12 +490,15 @@ def evaluate(
 ) -> EvalRow:
     """Evaluate `run` at detector `latency` on `shift`; reused only when the saved
     evaluation had the same bpp-eval arguments, policy step and source digest."""
-    from trainer.provenance import code_version
+    from trainer.core.provenance import code_version
 
     tag = "default" if latency is None else f"{latency:g}"
-    name = f"eval_latency_{tag}" if shift == "none" else f"eval_{shift}_latency_{tag}"
+    split = "" if b.eval_seed is None else f"seed{b.eval_seed}_"
+    name = f"eval_{split}latency_{tag}" if shift == "none" else f"eval_{split}{shift}_latency_{tag}"
     out = run / f"{name}.json"
     ev = ["--episodes", str(b.episodes), "--videos", "1" if shift == "none" else "0"]
+    if b.eval_seed is not None:
+        ev += ["--seed", str(b.eval_seed)]
     if shift != "none":  # bpp-eval's default is none: the user's line names no shift
         ev += ["--shift", shift]
     if latency is not None:
@@ -451,10 +570,15 @@ def markdown(
     wall_s: float,
     experts: dict[str, dict[str, shift_report.Cell]] | None = None,
 ) -> str:
-    from trainer.provenance import code_version
+    from trainer.core.provenance import code_version
 
     code = code_version()
     dirty = " with uncommitted changes" if code["dirty"] else ""
+    split = (
+        "test seeds from 100000"
+        if b.eval_seed is None
+        else f"in-distribution validation seeds from {b.eval_seed}"
+    )
     lines = [
         "# Simulation comparison at CPU scale",
         "",
@@ -464,12 +588,14 @@ def markdown(
         f"`{code['source_sha256'][:12]}`.",
         "",
         f"{b.demos} expert demos per task at {b.image_size} px (stub-labeled keyframes), "
-        f"preset `{b.preset}`, {b.episodes} evaluation episodes per row (seeds from 100000, "
+        f"preset `{b.preset}`, {b.episodes} evaluation episodes per row ({split}, "
         "never trained on), stub detector. **Success** with its Wilson 95% interval is the "
         "headline; score = the task's metric (bootstrap 95% interval). Latency: the "
         "detector's at evaluation (bpp-eval defaults it to the run's training Delta).",
         "",
     ]
+    if b.note:
+        lines += [b.note, ""]
     if b.shifts != ("none",):
         data = any(s.demos for s in RUNS if s.name in (b.runs or ()))
         for task, rows in results.items():
@@ -512,6 +638,29 @@ def markdown(
     return "\n".join(lines) + "\n"
 
 
+#: The rule naive_select applies, fixed before any candidate was evaluated.
+SELECTION_RULE = (
+    "naive's window is the candidate with the highest in-distribution validation success "
+    "(ties: the higher score, then the fewer window frames); naive_clock is shown, not eligible"
+)
+
+
+def window_frames(run: Path) -> int:
+    """The frames of a trained run's history window (its saved stats' `history_len`)."""
+    doc = _read_json(run / "config.json") or {}
+    return int(doc.get("stats", {}).get("history_len", 0))
+
+
+def naive_choice(rows: list[EvalRow], task_dir: Path) -> str | None:
+    """The naive_select winner among `rows` by SELECTION_RULE, the runs trained under
+    `task_dir` (None: no candidate ran)."""
+    ok = [r for r in rows if r.run in CANDIDATES and not r.error]
+    if not ok:
+        return None
+    key = {r.run: (r.success_rate, r.score, -window_frames(task_dir / r.run)) for r in ok}
+    return max(ok, key=lambda r: key[r.run]).run
+
+
 def table_a(rows: list[EvalRow]) -> dict[str, dict[str, shift_report.Cell]]:
     """Rows pooled over training seeds: Table A's cells by row name, then shift. Only
     evaluations at the run's own latency count (a shifted budget has no others)."""
@@ -532,10 +681,10 @@ def expert_gate(task: str, b: Budget) -> dict[str, shift_report.Cell]:
     is recoverable if it succeeds. Same seeds as the evaluations."""
     from data_schemas.tasks import get_task
     from sim.env import make_env
-    from trainer.evaluate import DEFAULT_SEED
-    from trainer.probes import expert_config
-    from trainer.rollout import RolloutConfig, run_episode
-    from trainer.shifts import ShiftDriver, StateExpert
+    from trainer.evaluation.evaluate import DEFAULT_SEED
+    from trainer.evaluation.probes import expert_config
+    from trainer.evaluation.rollout import RolloutConfig, run_episode
+    from trainer.evaluation.shifts import ShiftDriver, StateExpert
 
     env = make_env(task, render=False)
     out = {}
@@ -601,7 +750,7 @@ def plot(results: dict[str, list[EvalRow]], path: Path) -> None:
 
 
 def _code() -> dict[str, Any]:
-    from trainer.provenance import code_version
+    from trainer.core.provenance import code_version
 
     return code_version()
 
@@ -677,7 +826,13 @@ def main(argv: list[str] | None = None) -> int:
     cmd = "python benchmarks/sim_table.py " + " ".join(argv if argv is not None else sys.argv[1:])
     args.docs.mkdir(parents=True, exist_ok=True)
     md = markdown(results, b, cmd.strip(), wall, experts)
-    stem = {"shift": "sim_table_shift", "data": "sim_table_data"}.get(args.budget, "sim_table")
+    if args.budget == "naive_select":
+        for task, rows in results.items():
+            choice = naive_choice(rows, work / task)
+            md += f"\n{task}: chosen **{choice}**. Rule: {SELECTION_RULE}.\n"
+    # The main table's budgets share its file; every study has its own.
+    main_table = ("tiny", "cpu", "defaults", "full")
+    stem = "sim_table" if args.budget in main_table else f"sim_table_{args.budget}"
     (args.docs / f"{stem}.md").write_text(md)
     doc = {
         "budget": args.budget,

@@ -31,9 +31,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_schemas.tasks import get_task
 from tests.trainer.factory import write_episode, write_sidecar
-from trainer.config import make_config
-from trainer.dataset import BatchPlan
-from trainer.loop import Trainer, build_dataset
+from trainer.core.config import make_config
+from trainer.data.dataset import BatchPlan
+from trainer.train.loop import Trainer, build_dataset
 
 KEYFRAMES_S = (8.0, 18.0, 28.0)
 

@@ -35,9 +35,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from data_schemas import messages as M
 from data_schemas.images import ImageFrame, encode_jpeg
 from data_schemas.sidecar import (
-    DetectorInfo,
     EpisodeRef,
     Keyframe,
+    LabelerInfo,
     Query,
     Review,
     Sidecar,
@@ -105,7 +105,7 @@ def write_sidecar(ep: Path, seconds: float) -> None:
     sc = Sidecar(
         EpisodeRef("ep.mcap", "0" * 64, 0, end),
         TaskRef(TASK, "1" * 64),
-        DetectorInfo("stub", "stub", 1.0, CAMS[:2]),
+        LabelerInfo("stub", "stub", 1.0, CAMS[:2]),
         queries,
         kfs,
         True,

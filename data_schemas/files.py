@@ -10,11 +10,15 @@ refused at once instead of blocking the reader forever.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import stat
 import tempfile
 import threading
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 _umask_lock = threading.Lock()
 
@@ -106,3 +110,51 @@ def atomic_write(path: Path, data: bytes | memoryview) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def nearest_existing(path: Path) -> Path:
+    """`path` if it exists, else its nearest existing ancestor (where making it would start)."""
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+@dataclass(frozen=True)
+class WriteBlock:
+    """Why a folder cannot be written in: `folder` is its nearest existing ancestor (or the
+    folder itself), which is a file (`is_file`) or is read-only for this process."""
+
+    folder: Path
+    is_file: bool
+
+
+def write_block(folder: Path) -> WriteBlock | None:
+    """What stops this process making files in `folder` (which need not exist yet: the
+    folders a write would create are made under its nearest existing ancestor), else None.
+    Checked before long work, so a run is never done only to find its output cannot be
+    saved; the caller words the error with its flag and fix."""
+    folder = nearest_existing(folder)
+    if not folder.is_dir():
+        return WriteBlock(folder, is_file=True)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return WriteBlock(folder, is_file=False)
+    return None
+
+
+def read_json(
+    path: Path,
+    error: Callable[[str], Exception],
+    *,
+    missing: str,
+    unreadable: Callable[[Exception], str],
+) -> Any:
+    """The JSON document at `path`. A missing file raises `error(missing)`; one that cannot
+    be read or parsed raises `error(unreadable(cause))`; both without the traceback chain,
+    since the message already names the file and the fix. The shape is the caller's to
+    check."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(missing) from None
+    except (OSError, ValueError) as e:
+        raise error(unreadable(e)) from None

@@ -1,12 +1,15 @@
-"""One decoder for the project's own JSON records (the run config and stats in config.json
+"""One codec for the project's own JSON records (the run config and stats in config.json
 and checkpoint.json, detector.json, the labeler's batch job state): frozen dataclasses
 checked field by field against their annotations, with errors that name the file and the
-field. It lives in data_schemas, the lowest layer, so every package can decode with it.
+field. It lives in data_schemas, the lowest layer, so every package can use it.
 
-`decode(cls, obj, where, fix)` accepts JSON as `to_json` wrote it: lists for tuple fields,
-ints for float fields. Keys the dataclass does not have are ignored (a newer version wrote
-them); a missing field takes `legacy[name]` (the value that reproduces what runs saved
-before the field existed computed), else the field's default, else it is an error.
+`encode(record)` is the JSON object of a record: its fields in declaration order (the key
+order of files written, which saved runs and tests read back), tuples as lists, nested
+records as objects. `decode(cls, obj, where, fix)` accepts JSON as `encode` wrote it:
+lists for tuple fields, ints for float fields. Keys the dataclass does not have are ignored
+(a newer version wrote them); a missing field takes `legacy[name]` (the value that
+reproduces what runs saved before the field existed computed), else the field's default,
+else it is an error.
 """
 
 from __future__ import annotations
@@ -23,6 +26,23 @@ T = TypeVar("T")
 
 class RecordError(BppError):
     """A saved record does not decode; the message names the file, the field and the fix."""
+
+
+def encode(record: Any) -> dict[str, Any]:
+    """The JSON object of dataclass instance `record` (see the module docstring); what
+    `decode(type(record), ...)` reads back as an equal record."""
+    return {f.name: _plain(getattr(record, f.name)) for f in dataclasses.fields(record)}
+
+
+def _plain(v: Any) -> Any:
+    """`v` as JSON values: records as objects, tuples and lists as lists, dicts copied."""
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return encode(v)
+    if isinstance(v, tuple | list):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    return v
 
 
 def decode(

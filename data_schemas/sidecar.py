@@ -65,8 +65,9 @@ class TaskRef:
 
 
 @dataclass(frozen=True)
-class DetectorInfo:
-    """The detector settings the queries were made with.
+class LabelerInfo:
+    """The labeling backend's settings the queries were made with (the sidecar's `detector`
+    object: the key keeps its name, the record says what it is).
 
     `params` holds backend options that change answers (stub fpr/fnr/seed, temperature);
     a re-run with other settings relabels instead of skipping.
@@ -78,6 +79,10 @@ class DetectorInfo:
     cameras: tuple[str, ...]
     use_previous: bool = True
     params: tuple[tuple[str, str], ...] = ()
+    #: The server the queries went to, `scheme://host[:port]` of `--base-url` (no path,
+    #: user or query); None (and absent from the file) for the provider's own endpoint.
+    #: It tells a model served on this machine from a remote one (the training latency).
+    server: str | None = None
 
 
 @dataclass(frozen=True)
@@ -133,7 +138,7 @@ class Sidecar:
 
     episode: EpisodeRef
     task: TaskRef
-    detector: DetectorInfo
+    detector: LabelerInfo
     queries: tuple[Query, ...]
     keyframes: tuple[Keyframe, ...]
     complete: bool
@@ -188,6 +193,8 @@ def sidecar_to_obj(sc: Sidecar) -> dict[str, Any]:
     det = _flat(sc.detector)
     det["cameras"] = list(sc.detector.cameras)
     det["params"] = dict(sc.detector.params)
+    if det["server"] is None:  # only when set: older files and readers never see it
+        del det["server"]
     return {
         "schema": sc.schema,
         **({"generation": sc.generation} if sc.generation else {}),
@@ -316,16 +323,20 @@ def sidecar_from_obj(obj: Any, where: str = "<sidecar>") -> Sidecar:
     params = c.obj_(dt.get("params", {}), "detector.params")
     if not all(isinstance(v, str) for v in params.values()) or len(params) > 256:
         raise c.fail("detector.params", "must map names to strings")
+    server = dt.get("server")
+    if server is not None and not isinstance(server, str):
+        raise c.fail("detector.server", "must be a string")
     rate = c.num_(dt, "rate_hz", "detector")
     if rate <= 0:
         raise c.fail("detector.rate_hz", "must be positive")
-    detector = DetectorInfo(
+    detector = LabelerInfo(
         backend=c.str_(dt, "backend", "detector"),
         model=c.str_(dt, "model", "detector"),
         rate_hz=rate,
         cameras=tuple(cams),
         use_previous=c.bool_(dt, "use_previous", "detector", default=True),
         params=tuple(sorted(params.items())),
+        server=server,
     )
     queries = tuple(
         _query(c, q, i) for i, q in enumerate(c.list_(top.get("queries"), "queries", MAX_QUERIES))

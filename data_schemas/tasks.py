@@ -69,7 +69,9 @@ class Task:
     #: Naive-history window for the trainer: horizon and stride, seconds (paper appendix).
     history_horizon_s: float = 12.0
     history_stride_s: float = 3.0
-    #: True for tasks that exist as MuJoCo scenes in `sim/`.
+    #: True for tasks that exist as MuJoCo scenes in `sim/`: each is extended by the
+    #: `sim.tasks` spec of the same name, which takes its name and signal from here (so
+    #: `bpp-sim --help` can list them without loading MuJoCo).
     sim: bool = False
 
     @property
@@ -151,7 +153,8 @@ BUILTIN_TASKS: dict[str, Task] = {
                 history_stride_s=1.0,
                 sim=True,
             )
-            for name in ("fixed_password", "variable_password")
+            # fixed_password_layout: a control, not the paper's task (sim/tasks/fixed_password.py)
+            for name in ("fixed_password", "variable_password", "fixed_password_layout")
         ),
         Task(
             name="ingredient_insertion",

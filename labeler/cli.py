@@ -20,11 +20,11 @@ from collections.abc import Iterator, Sequence
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from data_schemas.cli_flags import add_version
+from data_schemas.cli_flags import add_flags, command_parser, from_namespace, range_problem
 from data_schemas.errors import BppError
 from data_schemas.tasks import BUILTIN_TASKS, get_task
 from labeler.cache import default_cache_path
-from labeler.flags import LabelFlags, add_flags, from_namespace
+from labeler.flags import LabelFlags
 from labeler.report import printable, usage_error
 from labeler.vlm import backend_names
 
@@ -40,10 +40,10 @@ USAGE = """%(prog)s [-h] [--version] PATH [PATH ...] --task TASK [options]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
+    p = command_parser(
+        PROG,
         usage=USAGE,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        raw=True,
         epilog="subcommands (each has --help):\n"
         "  export  write the keyframes into LeRobot dataset or MCAP copies\n"
         "  score   score detector keyframes against reviewed labels or sim ground truth\n\n"
@@ -54,9 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Query a VLM at a fixed rate over recorded episodes and write keyframe\n"
         "sidecars (<episode>.<task>.keyframes.json).",
     )
-    add_version(p)
     fill = {"backends": " | ".join(backend_names()), "cache": str(default_cache_path())}
-    add_flags(p, LabelFlags, fill)
+    add_flags(p, LabelFlags, fill=fill)
     return p
 
 
@@ -78,7 +77,7 @@ def plan_run(f: LabelFlags) -> RunPlan:
         task = get_task(f.task, f.task_file)
     except BppError as e:
         raise _Usage(str(e)) from None
-    problem = check_flags(f)
+    problem = range_problem(LabelFlags, f) or check_flags(f)
     if problem is not None:
         raise _Usage(problem)
     if f.executor == "ray":

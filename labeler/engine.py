@@ -52,7 +52,7 @@ from labeler.vlm.base import (
     VlmReply,
     VlmRequest,
 )
-from labeler.writing import write_sidecar
+from labeler.writing import labeler_info, same_labeling, up_to_date, write_sidecar
 
 log = logging.getLogger("bpp.labeler")
 
@@ -274,9 +274,7 @@ class Labeler:
         if (
             existing is not None
             and not cfg.force
-            and existing.episode.sha256 == sha
-            and existing.detector == detector
-            and existing.task.prompt_sha256 == cfg.task.prompt_sha256
+            and same_labeling(existing, detector, cfg.task.prompt_sha256, lambda: sha)
         ):
             known = {q.t_ns: q for q in existing.queries if q.answer != "unknown"}
         self._on_planned(len(plan.requests))
@@ -322,28 +320,14 @@ class Labeler:
 
     def _prepare(
         self, path: Path, sha: str, existing: sc.Sidecar | None
-    ) -> tuple[EpisodePlan | None, sc.DetectorInfo, sc.EpisodeRef]:
+    ) -> tuple[EpisodePlan | None, sc.LabelerInfo, sc.EpisodeRef]:
         """Open the episode, decide whether it needs labeling, and plan its queries."""
         cfg, task = self.cfg, self.cfg.task
         with open_episode(path) as episode:
             cameras = tuple(episode.select_cameras(task.cameras, cfg.cameras))
-            detector = sc.DetectorInfo(
-                backend=self.backend.name,
-                model=self.backend.model,
-                rate_hz=cfg.rate_hz,
-                cameras=cameras,
-                use_previous=task.use_previous,
-                params=tuple(sorted(self._params.items())),
-            )
+            detector = labeler_info(self.backend, self._params, cfg, cameras)
             ep_ref = sc.EpisodeRef(path.name, sha, episode.start_ns, episode.end_ns)
-            if (
-                existing is not None
-                and existing.complete
-                and not cfg.force
-                and existing.episode.sha256 == sha
-                and existing.detector == detector
-                and existing.task.prompt_sha256 == task.prompt_sha256
-            ):
+            if up_to_date(existing, detector, task.prompt_sha256, lambda: sha, cfg.force):
                 return None, detector, ep_ref
             check_rate(episode, cameras, cfg.rate_hz)
             if not cfg.dry_run:

@@ -27,8 +27,9 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, TypeVar
 
+from data_schemas.cli_flags import add_flags, command_parser, flag, flag_set, from_namespace
 from data_schemas.errors import BppError
 from data_schemas.tasks import get_task
 from labeler.report import usage_error
@@ -37,82 +38,55 @@ from labeler.report import usage_error
 if TYPE_CHECKING:
     from data_schemas import sidecar as sc
     from labeler.export import LabeledEpisode
+    from labeler.export_episodes import Exported
 
 PROG = "bpp-label export"
 _SUFFIXES = (".mcap", ".bag", ".hdf5")
+T = TypeVar("T")
+
+
+@flag_set
+class ExportFlags:
+    """What `bpp-label export` was told."""
+
+    #: episodes or folders (--to lerobot: LeRobot datasets or their episodes, or MCAP, bag
+    #: and ALOHA episodes, each folder's as one new dataset; --to mcap: any readable episode)
+    paths: tuple[Path, ...] = flag((), positional=True, nargs="+", metavar="PATH")
+    #: task name the sidecars were labeled for; required
+    task: str = flag("")
+    #: TOML task file (default: none)
+    task_file: Path | None = flag(None, metavar="FILE")
+    #: output format: lerobot (a copy of each dataset with a bpp_keyframe_<task> column, no
+    #: sidecars or lock files; other formats: a new LeRobot v3.0 dataset) or mcap (each
+    #: episode with a /bpp/keyframes channel)
+    to: Literal["lerobot", "mcap"] = flag("lerobot", required=True)
+    #: output folder, outside the sources
+    dest: Path = flag(Path(), required=True, metavar="DIR")
+    #: where the sidecars are, as bpp-label --out wrote them (default: beside the episodes)
+    out: Path | None = flag(None, metavar="SIDECAR_DIR")
+    #: --to lerobot from MCAP, bags or ALOHA: the stream written as the action column, a
+    #: topic or the format's own name, as bpp-train reads it (default: /action, else the
+    #: one topic whose name contains 'action'; two such are refused)
+    action_topic: str | None = flag(None, metavar="TOPIC")
+    #: --to lerobot from MCAP, bags or ALOHA: the stream written as observation.state
+    #: (default: /joint_states, else the one other JointState topic)
+    proprio_topic: str | None = flag(None, metavar="TOPIC")
+    #: --to lerobot from MCAP, bags or ALOHA: an image topic written as a video
+    #: observation.images.<camera> (repeatable; default: every colour camera)
+    camera: tuple[str, ...] = flag((), metavar="TOPIC")
+    #: --to lerobot from MCAP, bags or ALOHA: video codec, as LeRobot encodes it (AV1 with
+    #: libsvtav1, or H.264 with libx264; default: av1)
+    video_codec: Literal["av1", "h264"] = flag("av1")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="Write keyframes from sidecars into LeRobot dataset copies (a per-frame "
+    p = command_parser(
+        PROG,
+        "Write keyframes from sidecars into LeRobot dataset copies (a per-frame "
         "column) or MCAP copies (a /bpp/keyframes channel and metadata).",
+        version=False,
     )
-    p.add_argument(
-        "paths",
-        nargs="+",
-        type=Path,
-        metavar="PATH",
-        help="episodes or folders (--to lerobot: LeRobot datasets or their episodes, or MCAP, "
-        "bag and ALOHA episodes, each folder's as one new dataset; --to mcap: any readable "
-        "episode)",
-    )
-    p.add_argument("--task", default="", help="task name the sidecars were labeled for; required")
-    p.add_argument(
-        "--task-file",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="TOML task file (default: none)",
-    )
-    p.add_argument(
-        "--to",
-        required=True,
-        choices=("lerobot", "mcap"),
-        help="output format: lerobot (a copy of each dataset with a bpp_keyframe_<task> "
-        "column, no sidecars or lock files; other formats: a new LeRobot v3.0 dataset) or "
-        "mcap (each episode with a /bpp/keyframes channel)",
-    )
-    p.add_argument(
-        "--dest", required=True, type=Path, metavar="DIR", help="output folder, outside the sources"
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="SIDECAR_DIR",
-        help="where the sidecars are, as bpp-label --out wrote them (default: beside the episodes)",
-    )
-    p.add_argument(
-        "--action-topic",
-        default=None,
-        metavar="TOPIC",
-        help="--to lerobot from MCAP, bags or ALOHA: the stream written as the action column, "
-        "a topic or the format's own name, as bpp-train reads it (default: /action, else the "
-        "one topic whose name contains 'action'; two such are refused)",
-    )
-    p.add_argument(
-        "--proprio-topic",
-        default=None,
-        metavar="TOPIC",
-        help="--to lerobot from MCAP, bags or ALOHA: the stream written as observation.state "
-        "(default: /joint_states, else the one other JointState topic)",
-    )
-    p.add_argument(
-        "--camera",
-        action="append",
-        default=[],
-        metavar="TOPIC",
-        help="--to lerobot from MCAP, bags or ALOHA: an image topic written as a video "
-        "observation.images.<camera> (repeatable; default: every colour camera)",
-    )
-    p.add_argument(
-        "--video-codec",
-        choices=("av1", "h264"),
-        default="av1",
-        help="--to lerobot from MCAP, bags or ALOHA: video codec, as LeRobot encodes it (AV1 "
-        "with libsvtav1, or H.264 with libx264; default: av1)",
-    )
+    add_flags(p, ExportFlags)
     return p
 
 
@@ -173,8 +147,22 @@ def _under_any(ep: Path, folders: Sequence[Path]) -> bool:
     return any(where.is_relative_to(f.resolve()) for f in folders)
 
 
+def _exporting(what: Path, report: Callable[[str], None], work: Callable[[], T]) -> T | None:
+    """What `work` (the export of one episode, folder or dataset) returns, or None once its
+    failure is reported as one line: an error of ours as it reads, a failure reading the
+    source as "<what>: <reason>; not exported" (writing fails as ExportError, one of ours).
+    The caller goes on with the next one, so one bad source never stops the others."""
+    try:
+        return work()
+    except BppError as e:
+        report(str(e))
+    except OSError as e:
+        report(f"{what}: {e.strerror or e}; not exported")
+    return None
+
+
 def _export_foreign(
-    args: argparse.Namespace,
+    args: ExportFlags,
     task: str,
     groups: dict[Path, list[tuple[Path, Path]]],
     report: Callable[[str], None],
@@ -185,15 +173,16 @@ def _export_foreign(
     from labeler.export_episodes import StreamFlags, export_episodes
 
     refused = _refuse_dest_in_sources(args.dest, list(groups), report)
-    flags = StreamFlags(args.action_topic, args.proprio_topic, tuple(args.camera))
+    flags = StreamFlags(args.action_topic, args.proprio_topic, args.camera)
     written = 0
     for root, members in groups.items():
         if root in refused:
             continue
-        try:
+
+        def folder(root: Path = root, members: list[tuple[Path, Path]] = members) -> Exported:
             labeled = _labeled(members, task, args.out, report)
             with Progress(PROG, len(labeled), "episode") as bar:
-                done = export_episodes(
+                return export_episodes(
                     labeled,
                     task,
                     args.dest / root.name,
@@ -201,11 +190,9 @@ def _export_foreign(
                     args.video_codec,
                     lambda path: bar.update(1, path.name),
                 )
-        except BppError as e:
-            report(str(e))
-            continue
-        except OSError as e:  # reading the source (writing is ExportError)
-            report(f"{root}: {e.strerror or e}; not exported")
+
+        done = _exporting(root, report, folder)
+        if done is None:
             continue
         written += 1
         cams = ", ".join(f"{t} -> {k}" for t, k in done.cameras.items())
@@ -223,7 +210,9 @@ def _export_foreign(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    args = from_namespace(
+        ExportFlags, build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    )
     from data_schemas.readers import discover_items
     from data_schemas.readers import lerobot_meta as lrmeta
     from labeler.export import export_lerobot, export_mcap
@@ -260,39 +249,42 @@ def main(argv: Sequence[str] | None = None) -> int:
         if foreign:
             written += _export_foreign(args, task, foreign, report)
         for ds_root, members in datasets.items():
-            try:
+
+            def dataset(
+                ds_root: Path = ds_root, members: list[tuple[Path, Path]] = members
+            ) -> tuple[Path, int, int]:
                 labeled = _labeled(members, task, args.out, report)
                 out, n = export_lerobot(ds_root, task, labeled, args.dest)
-            except BppError as e:
-                report(str(e))
-                continue
-            except OSError as e:  # reading the source (writing is ExportError)
-                report(f"{ds_root}: {e.strerror or e}; not exported")
+                return out, len(labeled), n
+
+            written_ds = _exporting(ds_root, report, dataset)
+            if written_ds is None:
                 continue
             written += 1
-            print(f"{out}: {len(labeled)} episodes, {n} keyframes")
+            out, n_episodes, n = written_ds
+            print(f"{out}: {n_episodes} episodes, {n} keyframes")
     else:
         refused = _refuse_dest_in_sources(args.dest, args.paths, report)
         for ep, root in items:
             if refused and _under_any(ep, refused):
                 continue
-            try:
+
+            def episode(ep: Path = ep, root: Path = root) -> tuple[Path, int] | None:
                 side, why = _sidecar(ep, task, args.out, root)
                 if side is None:
                     report(why)
-                    continue
+                    return None
                 rel = ep.relative_to(root) if ep.is_relative_to(root) else Path(ep.name)
                 stem = rel.name.removesuffix(rel.suffix) if rel.suffix in _SUFFIXES else rel.name
                 out = args.dest / rel.parent / f"{stem}.mcap"
                 export_mcap(ep, side, out)
-            except BppError as e:
-                report(str(e))
-                continue
-            except OSError as e:  # reading the source (writing is ExportError)
-                report(f"{ep}: {e.strerror or e}; not exported")
+                return out, len(side.keyframes)
+
+            one = _exporting(ep, report, episode)
+            if one is None:
                 continue
             written += 1
-            print(f"{out}: {len(side.keyframes)} keyframes")
+            print(f"{one[0]}: {one[1]} keyframes")
     if not written and not problems:
         print("bpp-label export: no episodes found", file=sys.stderr)
         return 1

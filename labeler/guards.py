@@ -22,6 +22,8 @@ from urllib.parse import urlsplit
 from data_schemas import sidecar as sc
 from data_schemas.episode import Episode
 from data_schemas.errors import EpisodeError
+from data_schemas.files import nearest_existing, write_block
+from labeler.vlm import batch_backends, capabilities
 from labeler.vlm.base import RetryableError
 
 if TYPE_CHECKING:
@@ -60,9 +62,7 @@ def os_error_line(path: Path, e: OSError) -> str:
 def check_writable(path: Path, out_path: Path, out_dir_given: bool) -> None:
     """Fail before any request when the sidecar's folder cannot be written: raises
     `EpisodeError` naming the fix (`out_dir_given`: the sidecars go under `--out`)."""
-    folder = out_path.parent
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
+    folder = nearest_existing(out_path.parent)
     fix = "choose another --out" if out_dir_given else "pass --out DIR"
     if not folder.is_dir():
         raise EpisodeError(f"{path}: cannot write its sidecar: {folder} is not a folder")
@@ -176,25 +176,12 @@ def check_flags(f: LabelFlags) -> str | None:
             f"--rpm {f.rpm}: must be at least 1 request per minute (leave it out for no "
             "limit; --rpd N caps requests per day)"
         )
-    if not (finite(f.timeout) and f.timeout > 0):
-        return f"--timeout {f.timeout}: must be positive (seconds)"
-    if not (finite(f.poll_interval) and f.poll_interval > 0):
-        return f"--poll-interval {f.poll_interval}: must be positive (seconds)"
-    if f.max_image_side is not None and f.max_image_side < 16:
-        return f"--max-image-side {f.max_image_side}: must be at least 16 pixels"
-    for name, p in (("--stub-fpr", f.stub_fpr), ("--stub-fnr", f.stub_fnr)):
-        if not (finite(p) and 0.0 <= p <= 1.0):
-            return f"{name} {p}: must be a probability between 0 and 1"
-    if not (finite(f.stub_latency) and f.stub_latency >= 0):
-        return f"--stub-latency {f.stub_latency}: must be a non-negative number of seconds"
     if f.out is not None and not f.dry_run:
-        folder = f.out
-        while not folder.exists() and folder != folder.parent:
-            folder = folder.parent
-        if not folder.is_dir():
-            return f"--out {f.out}: {folder} is a file, not a folder; pass a folder"
-        if not os.access(folder, os.W_OK | os.X_OK):
-            return f"--out {f.out}: {folder} is read-only; pass a folder you can write"
+        block = write_block(f.out)
+        if block is not None and block.is_file:
+            return f"--out {f.out}: {block.folder} is a file, not a folder; pass a folder"
+        if block is not None:
+            return f"--out {f.out}: {block.folder} is read-only; pass a folder you can write"
     return _cost_and_scale_flags(f)
 
 
@@ -213,8 +200,8 @@ def _cost_and_scale_flags(f: LabelFlags) -> str | None:
         return "--spread-days needs --rpd N"
     if f.rpd is not None and f.rpd < 1:
         return "--rpd must be positive"
-    if f.batch and f.vlm not in ("gemini", "openai"):
-        return "--batch needs --vlm gemini or --vlm openai"
+    if f.batch and capabilities(f.vlm).batch is None:
+        return "--batch needs " + " or ".join(f"--vlm {n}" for n in batch_backends())
     return None
 
 

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from data_schemas.placement import display_name
+from data_schemas.text_table import text_table
 from labeler.records import EpisodeResult
 
 
@@ -25,20 +26,6 @@ def printable(text: str) -> str:
         else:
             out.append(ch)
     return "".join(out)
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
-    cells = [list(map(str, header))] + [[str(c) for c in r] for r in rows]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    lines = [
-        "  ".join(
-            c.ljust(w) if i == 0 else c.rjust(w)
-            for i, (c, w) in enumerate(zip(r, widths, strict=True))
-        )
-        for r in cells
-    ]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
 
 
 def _name(p: Path, roots: Sequence[Path]) -> str:
@@ -69,7 +56,7 @@ def summary(
         tq = sum(r.queries for r in results)
         tc = sum(r.cached for r in results)
         out = (
-            [_table(("episode", "queries", "cached", "images", "est. tokens"), rows)]
+            [text_table(("episode", "queries", "cached", "images", "est. tokens"), rows)]
             if rows
             else []
         )
@@ -92,7 +79,7 @@ def summary(
     }
     kf = [r.keyframes for r in done]
     lines = [
-        _table(
+        text_table(
             ("episode", "status", "queries", "new", "cached", "unknown", "keyframes"), table_rows
         ),
         "",

@@ -5,6 +5,9 @@ are opened once; with `--rpd` a quota preflight (a dry pass counting the request
 compared with what is left of the day); with `--batch` the batch jobs that fill the cache;
 then the executor the plan names (`labeler.executors.EXECUTORS`) labels the episodes.
 `bpp-label`, `bpp-label score --compare` and the benchmarks all label through it.
+
+`RunPlan` is defined beside the executor contract (`labeler.executors.base`), because the
+executor's job carries the plan whole: a new setting is one field there.
 """
 
 from __future__ import annotations
@@ -14,52 +17,23 @@ import dataclasses
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 from labeler.cache import ResponseCache
 from labeler.engine import Labeler
 from labeler.errors import RunStopped
 from labeler.executors import EXECUTORS
-from labeler.executors.base import Executed, ExecutorJob, ExecutorName, Items
+from labeler.executors.base import Executed, ExecutorJob, Items, RunPlan
 from labeler.guards import connect_cause
 from labeler.quota import DailyQuota
 from labeler.records import EpisodeResult, LabelConfig
 from labeler.report import printable, summary
-from labeler.vlm.base import BackendConfig, VlmBackend
+from labeler.vlm.base import VlmBackend
 from labeler.vlm.pricing import Metered, RunCost, Usage
 
+__all__ = ["RunOutcome", "RunPlan", "count_new_requests", "quota_line", "report", "run"]
+
 BAD = ("failed", "conflict", "incomplete")
-
-
-@dataclass(frozen=True)
-class RunPlan:
-    """One labeling run, resolved: what labels, with which budget, where it runs."""
-
-    cfg: LabelConfig
-    #: Registry name of the backend and its settings (with the key; Ray workers and batch
-    #: providers rebuild from them).
-    vlm: str
-    backend_cfg: BackendConfig = field(repr=False)
-    #: The backend, built once when planning (a bad name or setting is a usage error before
-    #: any episode is read). `run` closes it.
-    backend: VlmBackend = field(repr=False, compare=False)
-    executor: ExecutorName = "local"
-    #: The response cache file; None: no cache (--no-cache, or a backend not cacheable).
-    cache_path: Path | None = None
-    #: At most `rpd` requests per UTC day, counted in `quota_path`; `spread_days` waits for
-    #: the next day at the quota instead of stopping.
-    rpd: int | None = None
-    quota_path: Path | None = None
-    spread_days: bool = False
-    #: Send the uncached queries as batch jobs first (they fill the cache), polled every
-    #: `poll_s` seconds.
-    batch: bool = False
-    poll_s: float = 30.0
-    ray_address: str | None = None
-    quiet: bool = False
-    #: The cost line printed after the summary; None prints none.
-    cost: RunCost | None = None
 
 
 @dataclass(frozen=True)
@@ -119,19 +93,7 @@ def _run(
         backend = CacheOnlyBackend(backend)
         quota = None  # the cache-only pass sends nothing; batch jobs have their own limits
     metered = Metered(backend)
-    job = ExecutorJob(
-        cfg,
-        metered,
-        cache,
-        plan.cache_path,
-        quota,
-        plan.vlm,
-        plan.backend_cfg,
-        cache_only=cache_only,
-        ray_address=plan.ray_address,
-        spread_days=plan.spread_days,
-        quiet=plan.quiet,
-    )
+    job = ExecutorJob(plan, metered, cache, quota, cache_only=cache_only)
     executor = "local" if cfg.dry_run else plan.executor  # counting needs no cluster
     t0 = time.monotonic()
     executed = EXECUTORS[executor](job, items)

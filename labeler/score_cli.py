@@ -43,15 +43,22 @@ from pathlib import Path
 from typing import Any, Literal
 
 from data_schemas import sidecar as sc
+from data_schemas.cli_flags import (
+    add_flags,
+    command_parser,
+    flag,
+    flag_set,
+    parse_command,
+    shared,
+)
 from data_schemas.errors import BppError
 from data_schemas.tasks import Task, get_task
 from labeler import scoring
 from labeler.cache import default_cache_path
 from labeler.errors import RunStopped, ScoreError
-from labeler.flags import add_flags, flag, flag_set, from_namespace
+from labeler.flags import BackendFlags
 from labeler.records import LabelConfig
 from labeler.report import printable, usage_error
-from labeler.schedule import effective_answers
 from labeler.scoring import ground_truth_of
 from labeler.vlm import configured, make_backend
 from labeler.vlm.base import BackendConfig
@@ -59,6 +66,7 @@ from labeler.vlm.pricing import (
     EFFORTS,
     MEDIA_RESOLUTIONS,
     Usage,
+    bills_tokens,
     estimate,
     money,
     price_for,
@@ -99,7 +107,7 @@ class VariantUsage:
         self, v: Variant, price_in: float | None, price_out: float | None
     ) -> tuple[str, str]:
         """(estimated cost of labeling with `v`, cost billed this run) as table cells."""
-        if v.vlm not in ("gemini", "openai"):
+        if not bills_tokens(v.vlm):
             return "$0", "$0"
         price = price_for(self.model, price_in, price_out)
         if price is None:
@@ -194,26 +202,8 @@ def parse_spec(spec: str, task: Task, vlm: str, model: str, base_url: str | None
 
 
 def reviewed_reference(path: Path, keep_phi: bool) -> tuple[scoring.Reference, sc.Sidecar]:
-    """The reviewed keyframes of the sidecar at `path`. Raises ScoreError if unreviewed.
-
-    phi is the sidecar's answers for accepted sidecars (the person kept the edges they
-    give) and unknown for edited ones; `keep_phi=False` drops it (when the same answers
-    are the detector being scored).
-    """
-    try:
-        side = sc.load(path)
-    except BppError as e:
-        raise ScoreError(str(e)) from None
-    if not side.human_reviewed:
-        raise ScoreError(
-            f"{path}: not reviewed yet; review it in bpp-view or use --against ground-truth"
-        )
-    phi: tuple[bool, ...] = ()
-    times: tuple[int, ...] = ()
-    if keep_phi and side.review.status == "accepted":
-        times = tuple(q.t_ns for q in side.queries)
-        phi = tuple(effective_answers([q.answer for q in side.queries]))
-    return scoring.Reference(tuple(k.t_ns for k in side.keyframes), times, phi), side
+    """The reviewed keyframes of the sidecar at `path` (`scoring.load_reviewed_reference`)."""
+    return scoring.load_reviewed_reference(path, keep_phi)
 
 
 def detection_of(path: Path, task: Task) -> scoring.Detection:
@@ -290,67 +280,61 @@ def run_variant(
 class ScoreFlags:
     """What `bpp-label score` was told."""
 
-    paths: tuple[Path, ...] = flag((), "episodes or folders", metavar="PATH")
-    task: str = flag("", "task name (or the name in --task-file); required")
-    task_file: Path | None = flag(
-        None, "custom task as TOML ([task] table); default: none", metavar="FILE"
-    )
-    against: Literal["reviewed", "ground-truth"] = flag(
-        "reviewed", "reference: human-reviewed sidecars (default) or sim ground truth"
-    )
-    tau: float = flag(1.0, "edge tolerance, s (default 1)", metavar="S")
-    out: Path | None = flag(
-        None,
-        "where the sidecars live, as bpp-label --out wrote them (default: beside the episodes)",
-        metavar="DIR",
-    )
-    json: Path | None = flag(None, "also write the scores as JSON", metavar="FILE")
-    compare: tuple[str, ...] = flag(
-        (),
-        "label and score a variant: TASK.toml, BACKEND[:MODEL] or key=value,... "
-        "(repeatable; one row each)",
-        metavar="SPEC",
-    )
-    vlm: str = flag("stub", "backend of --compare task files (default stub)")
-    model: str = flag("", "model of --compare task files (default: the backend's)")
-    base_url: str | None = flag(
-        None, "server URL of --compare task files (default: the provider's)", metavar="URL"
-    )
-    cache: Path | None = flag(
-        None, "response cache (default: bpp-label's, {cache})", metavar="PATH"
-    )
-    no_cache: bool = flag(False, "do not use the response cache")
-    concurrency: int = flag(8, "--compare requests in flight at once (default 8)", metavar="N")
-    keep: Path | None = flag(None, "keep --compare sidecars under DIR/<variant #>", metavar="DIR")
-    price_in: float | None = flag(
-        None,
-        "--compare cost: USD per million input tokens (default: the built-in table)",
-        metavar="USD",
-    )
-    price_out: float | None = flag(
-        None,
-        "--compare cost: USD per million output (and thinking) tokens (default: the built-in "
-        "table)",
-        metavar="USD",
-    )
+    #: episodes or folders
+    paths: tuple[Path, ...] = flag((), positional=True, nargs="+", metavar="PATH")
+    #: task name (or the name in --task-file); required
+    task: str = flag("")
+    #: custom task as TOML ([task] table); default: none
+    task_file: Path | None = flag(None, metavar="FILE")
+    #: reference: human-reviewed sidecars (default) or sim ground truth
+    against: Literal["reviewed", "ground-truth"] = flag("reviewed")
+    #: edge tolerance, s (default 1)
+    tau: float = flag(1.0, metavar="S", ge=0)
+    #: where the sidecars live, as bpp-label --out wrote them (default: beside the episodes)
+    out: Path | None = flag(None, metavar="DIR")
+    #: also write the scores as JSON
+    json: Path | None = flag(None, metavar="FILE")
+    #: label and score a variant: TASK.toml, BACKEND[:MODEL] or key=value,... (repeatable;
+    #: one row each)
+    compare: tuple[str, ...] = flag((), metavar="SPEC")
+    #: backend of --compare task files (default stub)
+    vlm: str = flag("stub")
+    #: model of --compare task files (default: the backend's)
+    model: str = shared(BackendFlags, "model")
+    #: server URL of --compare task files (default: the provider's)
+    base_url: str | None = shared(BackendFlags, "base_url")
+    #: response cache (default: bpp-label's, {cache})
+    cache: Path | None = flag(None, metavar="PATH")
+    #: do not use the response cache
+    no_cache: bool = flag(False)
+    #: --compare requests in flight at once (default 8)
+    concurrency: int = flag(8, metavar="N")
+    #: keep --compare sidecars under DIR/<variant #>
+    keep: Path | None = flag(None, metavar="DIR")
+    #: --compare cost: USD per million input tokens (default: the built-in table)
+    price_in: float | None = flag(None, metavar="USD")
+    #: --compare cost: USD per million output (and thinking) tokens (default: the built-in
+    #: table)
+    price_out: float | None = flag(None, metavar="USD")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="Score detector keyframes against reviewed labels or sim ground truth "
+    p = command_parser(
+        PROG,
+        "Score detector keyframes against reviewed labels or sim ground truth "
         "(edge precision/recall/F1 within ±tau, mean onset offset, per-query agreement).",
+        version=False,
     )
-    add_flags(p, ScoreFlags, {"cache": str(default_cache_path())})
+    add_flags(p, ScoreFlags, fill={"cache": str(default_cache_path())})
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    f = from_namespace(ScoreFlags, build_parser().parse_args(argv))
+    f, problem = parse_command(build_parser(), ScoreFlags, argv)
     if not f.task and not f.task_file:
         return usage_error(PROG, "--task is required (or --task-file)")
-    if f.tau < 0:
-        return usage_error(PROG, "--tau must not be negative")
+    if problem is not None:
+        return usage_error(PROG, problem)
     try:
         task = get_task(f.task, f.task_file)
         variants = [parse_spec(s, task, f.vlm, f.model, f.base_url) for s in f.compare]

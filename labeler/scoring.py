@@ -1,5 +1,6 @@
-"""Scoring a detector's keyframes against reference keyframes: pure functions, and the sim
-reference read from an episode (`ground_truth_of`).
+"""Scoring a detector's keyframes against reference keyframes: pure functions, the sim
+reference read from an episode (`ground_truth_of`) and the reviewed one read from a sidecar
+(`load_reviewed_reference`).
 
 A reference is either a person's reviewed keyframes (sidecars with review status
 accepted/edited) or, for sim episodes, the rising edges of the `/bpp/ground_truth` signal
@@ -29,9 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
+from data_schemas import sidecar as sc
+from data_schemas.errors import BppError
 from data_schemas.sidecar import Answer
 from data_schemas.tasks import Task
+from data_schemas.text_table import text_table
 from labeler.errors import ScoreError
+from labeler.schedule import effective_answers, rising_edges
 
 NS_PER_S = 1_000_000_000
 
@@ -200,8 +205,6 @@ def ground_truth_reference(
 ) -> Reference:
     """The sim reference: ground truth sampled at the query schedule, rising edges (first
     `cap` kept, as labeling does), and the full ground-truth series as phi."""
-    from labeler.schedule import rising_edges
-
     sampled: list[Answer] = []
     for t in query_times_ns:
         v = phi_at(gt_times_ns, gt_values, t)
@@ -212,6 +215,36 @@ def ground_truth_reference(
         phi_times_ns=tuple(int(t) for t in gt_times_ns),
         phi=tuple(bool(v) for v in gt_values),
     )
+
+
+def reviewed_reference(side: sc.Sidecar, keep_phi: bool) -> Reference:
+    """The keyframes a person reviewed in `side` as a reference.
+
+    phi is the sidecar's answers when it was accepted (the person kept the edges they give)
+    and `keep_phi`; an edited sidecar has none (its keyframes no longer follow the
+    answers). `keep_phi=False` drops it, for when the same answers are the detector being
+    scored.
+    """
+    phi: tuple[bool, ...] = ()
+    times: tuple[int, ...] = ()
+    if keep_phi and side.review.status == "accepted":
+        times = tuple(q.t_ns for q in side.queries)
+        phi = tuple(effective_answers([q.answer for q in side.queries]))
+    return Reference(tuple(k.t_ns for k in side.keyframes), times, phi)
+
+
+def load_reviewed_reference(path: Path, keep_phi: bool) -> tuple[Reference, sc.Sidecar]:
+    """The `reviewed_reference` of the sidecar file at `path`, and the sidecar. Raises
+    ScoreError when it is unreadable or not reviewed yet."""
+    try:
+        side = sc.load(path)
+    except BppError as e:
+        raise ScoreError(str(e)) from None
+    if not side.human_reviewed:
+        raise ScoreError(
+            f"{path}: not reviewed yet; review it in bpp-view or use --against ground-truth"
+        )
+    return reviewed_reference(side, keep_phi), side
 
 
 def ground_truth_series(episode_path: Path, task: Task) -> tuple[list[int], list[bool], list[int]]:
@@ -249,8 +282,6 @@ def detection_from_answers(
     times_ns: Sequence[int], answers: Sequence[Answer], cap: int | None = None
 ) -> Detection:
     """A detector's keyframes as labeling derives them: rising edges of its answers."""
-    from labeler.schedule import rising_edges
-
     edges = rising_edges(answers, cap)
     return Detection(
         keyframes_ns=tuple(int(times_ns[k]) for k in edges),
@@ -275,7 +306,7 @@ def table(
         first, "tp", "fp", "fn", "prec", "recall", "F1", "offset_s", "agree", "queries",
         *extra,
     )  # fmt: skip
-    cells = [list(header)]
+    cells: list[list[str]] = []
     for k, (name, s) in enumerate(rows):
         c = s.counts
         cells.append(
@@ -293,13 +324,4 @@ def table(
                 *(col[k] for col in extra.values()),
             ]
         )
-    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    lines = [
-        "  ".join(
-            c.ljust(w) if i == 0 else c.rjust(w)
-            for i, (c, w) in enumerate(zip(r, widths, strict=True))
-        )
-        for r in cells
-    ]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
+    return text_table(header, cells)

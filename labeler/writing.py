@@ -1,10 +1,12 @@
 """What an episode's answers become: its sidecar (keyframes from the rising edges, complete or
-not) and, on a forced relabel, the review history of the file it replaces."""
+not) and, on a forced relabel, the review history of the file it replaces; and the one rule
+that says whether a sidecar already on disk is current (`up_to_date`), shared by the engine
+and the batch stage so that the batch submits exactly what the engine would otherwise send."""
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -12,8 +14,59 @@ from data_schemas import sidecar as sc
 from data_schemas.errors import SidecarConflict
 from data_schemas.tasks import Task
 from labeler.plan import EpisodePlan
-from labeler.records import EpisodeResult
+from labeler.records import EpisodeResult, LabelConfig
 from labeler.schedule import rising_edges
+from labeler.vlm.base import VlmBackend
+
+
+def labeler_info(
+    backend: VlmBackend, params: dict[str, str], cfg: LabelConfig, cameras: Sequence[str]
+) -> sc.LabelerInfo:
+    """The settings an episode's queries are made with: what its sidecar records and what a
+    sidecar on disk must match to be kept. `params` is `backend.params()`; `cameras` the
+    topics selected in the episode."""
+    return sc.LabelerInfo(
+        backend=backend.name,
+        model=backend.model,
+        rate_hz=cfg.rate_hz,
+        cameras=tuple(cameras),
+        use_previous=cfg.task.use_previous,
+        params=tuple(sorted(params.items())),
+        # Backends that send to a server say which (`scheme://host[:port]`); others have none.
+        server=getattr(backend, "server", None),
+    )
+
+
+def same_labeling(
+    existing: sc.Sidecar,
+    detector: sc.LabelerInfo,
+    prompt_sha256: str,
+    episode_sha256: Callable[[], str],
+) -> bool:
+    """`existing` was labeled with these settings and prompt from these episode bytes, so
+    its answers still hold. `episode_sha256` is called last, only when the rest matches,
+    because hashing reads the whole episode."""
+    return (
+        existing.detector == detector
+        and existing.task.prompt_sha256 == prompt_sha256
+        and existing.episode.sha256 == episode_sha256()
+    )
+
+
+def up_to_date(
+    existing: sc.Sidecar | None,
+    detector: sc.LabelerInfo,
+    prompt_sha256: str,
+    episode_sha256: Callable[[], str],
+    force: bool,
+) -> bool:
+    """The sidecar on disk needs no labeling: not `force`d, complete, and `same_labeling`."""
+    return (
+        existing is not None
+        and not force
+        and existing.complete
+        and same_labeling(existing, detector, prompt_sha256, episode_sha256)
+    )
 
 
 def write_sidecar(
@@ -22,7 +75,7 @@ def write_sidecar(
     existing: sc.Sidecar | None,
     plan: EpisodePlan,
     queries: Sequence[sc.Query],
-    detector: sc.DetectorInfo,
+    detector: sc.LabelerInfo,
     ep_ref: sc.EpisodeRef,
     est_tokens: int,
     task: Task,

@@ -29,8 +29,8 @@ KEYPAD_CAMERA = "keypad"
 KEYPAD_TOPIC = "/cam_keypad/image/compressed"
 #: The tasks each option applies to.
 APPLIES = {
-    "colour_caps": ("fixed_password", "variable_password"),
-    "keypad_camera": ("fixed_password", "variable_password"),
+    "colour_caps": ("fixed_password", "variable_password", "fixed_password_layout"),
+    "keypad_camera": ("fixed_password", "variable_password", "fixed_password_layout"),
 }
 #: Cap colour per digit (RGB), and its glyph's colour. 1-4: red, green, blue, yellow.
 CAP_COLOURS = {

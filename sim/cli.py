@@ -22,71 +22,79 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from data_schemas.cli_flags import add_version
+from data_schemas.cli_flags import (
+    add_flags,
+    checked,
+    command_parser,
+    flag,
+    flag_set,
+    subcommands,
+)
 from data_schemas.errors import BppError
 from data_schemas.progress import Progress
 from data_schemas.tasks import BUILTIN_TASKS
 from sim.appearance import AppearanceError
 from sim.styles import (
-    HELD_OUT,
     STYLES,
     TRAINING_MIX,
     UnknownStyleError,
     known_styles,
     parse_styles,
     style_for_seed,
+    style_role,
 )
 
 #: Give up after this many attempts per requested episode.
 MAX_ATTEMPTS_PER_EPISODE = 3
 
 
+@flag_set
+class RecordFlags:
+    """What `bpp-sim record` was told."""
+
+    #: sim task: {tasks} (`bpp-sim list` says what each is)
+    task: str = flag("", positional=True, metavar="TASK")
+    #: folder for the episodes
+    out_dir: Path = flag(Path(), positional=True, metavar="OUT_DIR")
+    #: number of successful episodes (default 1)
+    n: int = flag(1, name="-", short="-n", ge=1)
+    #: first episode seed (default 0)
+    seed: int = flag(0, metavar="S")
+    #: square camera image side, px, 16-512 (default 128)
+    image_size: int = flag(128, metavar="PX", ge=16, le=512)
+    #: operator styles, round-robin over the episodes (default: the training mix {mix};
+    #: known: {known})
+    styles: str = flag(",".join(TRAINING_MIX), metavar="A,B,...")
+    #: scene appearance options, which change what the cameras show and nothing that
+    #: happens (the password tasks: colour_caps, keypad_camera; default none; recorded in
+    #: the episode metadata and used by bpp-eval)
+    appearance: str = flag("", metavar="A,B")
+
+
 def _parser() -> argparse.ArgumentParser:
     sim_tasks = ", ".join(sorted(n for n, t in BUILTIN_TASKS.items() if t.sim))
-    p = argparse.ArgumentParser(
-        prog="bpp-sim",
-        description="List the sim tasks and record scripted expert demos as MCAP episodes "
+    p = command_parser(
+        "bpp-sim",
+        "List the sim tasks and record scripted expert demos as MCAP episodes "
         f"(tasks: {sim_tasks}).",
     )
-    add_version(p)
-    sub = p.add_subparsers(dest="cmd", required=True, metavar="{list,record}")
-    sub.add_parser("list", help="list the sim tasks and operator styles with a line each")
-    r = sub.add_parser(
+    sub = subcommands(p, "{list,record}")
+    command_parser(
+        "list",
+        sub=sub,
+        help="list the sim tasks and operator styles with a line each",
+        version=False,
+    )
+    r = command_parser(
         "record",
-        help="record scripted expert demos as MCAP episodes",
-        description="Record N successful scripted expert demos of TASK as MCAP episodes, "
+        "Record N successful scripted expert demos of TASK as MCAP episodes, "
         "OUT_DIR/<task>_<seed:04d>.mcap (a failed demo is discarded and the next seed used).",
+        sub=sub,
+        help="record scripted expert demos as MCAP episodes",
+        version=False,
     )
-    r.add_argument(
-        "task", metavar="TASK", help=f"sim task: {sim_tasks} (`bpp-sim list` says what each is)"
-    )
-    r.add_argument("out_dir", metavar="OUT_DIR", type=Path, help="folder for the episodes")
-    r.add_argument("-n", type=int, default=1, help="number of successful episodes (default 1)")
-    r.add_argument(
-        "--seed", type=int, default=0, metavar="S", help="first episode seed (default 0)"
-    )
-    r.add_argument(
-        "--image-size",
-        type=int,
-        default=128,
-        metavar="PX",
-        help="square camera image side, px, 16-512 (default 128)",
-    )
-    r.add_argument(
-        "--styles",
-        default=",".join(TRAINING_MIX),
-        metavar="A,B,...",
-        help="operator styles, round-robin over the episodes (default: the training mix "
-        f"{','.join(TRAINING_MIX)}; known: {known_styles()})",
-    )
-    r.add_argument(
-        "--appearance",
-        default="",
-        metavar="A,B",
-        help="scene appearance options, which change what the cameras show and nothing "
-        "that happens (the password tasks: colour_caps, keypad_camera; default none; "
-        "recorded in the episode metadata and used by bpp-eval)",
-    )
+    fill = {"tasks": sim_tasks, "mix": ",".join(TRAINING_MIX), "known": known_styles()}
+    add_flags(r, RecordFlags, fill=fill)
     return p
 
 
@@ -101,21 +109,19 @@ def _list() -> int:
             f"horizon={spec.horizon_s:g} s  {spec.summary}"
         )
     for name, style in STYLES.items():
-        role = "training mix" if name in TRAINING_MIX else "held out" if name in HELD_OUT else ""
-        print(f"style {name:16s} {role:15s} {style.summary}")
+        print(f"style {name:16s} {style_role(name):15s} {style.summary}")
     return 0
 
 
-def _record(args: argparse.Namespace) -> int:
-    from sim.env import get_spec, make_env
+def _record(args: RecordFlags, problem: str | None) -> int:
+    """`bpp-sim record`: `problem` is the flags' range error, reported once the task is
+    known to exist (an unknown task is the first thing to fix)."""
+    from sim.env import get_spec, make_env, recording_horizon_s
     from sim.record import record_episode
 
     get_spec(args.task)
-    if args.n < 1:
-        print("bpp-sim: -n must be at least 1", file=sys.stderr)
-        return 2
-    if not 16 <= args.image_size <= 512:
-        print("bpp-sim: --image-size must be between 16 and 512", file=sys.stderr)
+    if problem is not None:
+        print(f"bpp-sim: {problem}", file=sys.stderr)
         return 2
     try:
         styles = parse_styles(args.styles)
@@ -124,7 +130,11 @@ def _record(args: argparse.Namespace) -> int:
         return 2
     try:
         env = make_env(
-            args.task, seed=args.seed, image_size=args.image_size, appearance=args.appearance
+            args.task,
+            seed=args.seed,
+            image_size=args.image_size,
+            appearance=args.appearance,
+            horizon_s=recording_horizon_s(args.task, styles),
         )
     except AppearanceError as e:
         print(f"bpp-sim: --appearance: {e}", file=sys.stderr)
@@ -164,7 +174,7 @@ def _record(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return _list() if args.cmd == "list" else _record(args)
+        return _list() if args.cmd == "list" else _record(*checked(RecordFlags, args))
     except BppError as e:
         print(f"bpp-sim: {e}", file=sys.stderr)
         return 1

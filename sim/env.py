@@ -9,7 +9,7 @@ as a recorded episode shows them (`sim.record` writes what this env returns).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -20,7 +20,7 @@ from data_schemas.errors import BppError
 from sim.appearance import KEYPAD_CAMERA, KEYPAD_TOPIC, Appearance
 from sim.render import CameraRenderer
 from sim.scene import build_model
-from sim.styles import get_style
+from sim.styles import get_style, recording_horizon_scale
 from sim.tasks import TASKS
 from sim.tasks.base import TaskEpisode, TaskSpec
 
@@ -80,8 +80,11 @@ class SimEnv:
         image_size: int = 128,
         render: bool = True,
         appearance: Appearance = Appearance(),
+        horizon_s: float | None = None,
     ) -> None:
         self.spec = get_spec(task)
+        #: The episode's time limit, s: the task's unless a recording's pacing needs longer.
+        self.horizon_s = self.spec.horizon_s if horizon_s is None else float(horizon_s)
         appearance.check(task)  # refuses options the task has no use for
         self.appearance = appearance
         #: Camera name in the model -> image topic, as recorded.
@@ -108,7 +111,7 @@ class SimEnv:
 
     @property
     def done(self) -> bool:
-        return bool(self._task.done) or self._k * NS_PER_STEP >= self.spec.horizon_s * 1e9
+        return bool(self._task.done) or self._k * NS_PER_STEP >= self.horizon_s * 1e9
 
     @property
     def task_state(self) -> TaskEpisode:
@@ -200,19 +203,34 @@ class SimEnv:
             self._renderer = None
 
 
+def recording_horizon_s(task: str, styles: Sequence[str]) -> float:
+    """The time limit of a recording of `task` in operator `styles`, s: the task's horizon
+    times the largest of the styles' factors (one horizon for every episode of it)."""
+    return get_spec(task).horizon_s * recording_horizon_scale(styles)
+
+
 def make_env(
     task: str,
     seed: int = 0,
     image_size: int = 128,
     render: bool = True,
     appearance: str | Appearance = "",
+    horizon_s: float | None = None,
 ) -> SimEnv:
     """The env for sim task `task` (a name in `sim.TASKS`); call `reset()` before `step()`.
 
     `render=False` skips the cameras (observations then hold no images), for physics-only
     rollouts. `appearance`: `sim.appearance` options (names, comma-separated, or parsed),
     which change what the cameras show and nothing else; raises `AppearanceError` for an
-    unknown one or one the task has no use for."""
+    unknown one or one the task has no use for. `horizon_s`: the time limit, s (None: the
+    task's; a slower pacing's recording and its evaluation set a longer one)."""
     if isinstance(appearance, str):
         appearance = Appearance.parse(appearance, task)
-    return SimEnv(task, seed=seed, image_size=image_size, render=render, appearance=appearance)
+    return SimEnv(
+        task,
+        seed=seed,
+        image_size=image_size,
+        render=render,
+        appearance=appearance,
+        horizon_s=horizon_s,
+    )

@@ -8,7 +8,8 @@ Recording is running the env with its expert and writing every observation and a
 - `/bpp/ground_truth`: `{"signals": {...}, "oracle": [...]}` JSON, 50 Hz
 - `/cam_keypad/image/compressed` as well with the `keypad_camera` appearance option
 - metadata `bpp.episode`: task, seed, style (the expert's operator style), success, score,
-  task_vector, image_size, appearance (`sim.appearance` options, "" for none), sim,
+  task_vector, image_size, appearance (`sim.appearance` options, "" for none), horizon_s
+  (the episode's time limit, s), sim,
   control_hz, camera_hz
 
 Log time = sim time, on an episode clock starting at 0 ns.
@@ -142,6 +143,7 @@ def record_episode(
                     "task_vector": json.dumps([float(v) for v in env.task_vector]),
                     "image_size": str(env.image_size),
                     "appearance": env.appearance.text(),
+                    "horizon_s": f"{env.horizon_s:g}",
                     "sim": "true",
                     "control_hz": str(env.control_hz),
                     "camera_hz": str(env.camera_hz),

@@ -16,22 +16,24 @@ import cv2
 import sim
 from sim.env import CAMERA_TOPICS, Observation, SimEnv
 
-#: When to take the picture: the first camera tick where this holds (after a short delay).
+#: When to take the picture: the first camera tick where this holds (after a short delay);
+#: a task not named here is pictured once its keyframe signal is on.
 MOMENTS: dict[str, Callable[[SimEnv, Observation], bool]] = {
-    "drawer_search": lambda env, obs: obs.signals["drawer_open"],
-    "fixed_password": lambda env, obs: obs.signals["button_pressed"],
-    "variable_password": lambda env, obs: obs.signals["button_pressed"],
     "ingredient_insertion": lambda env, obs: (
         env.task_state.grasper.held is not None  # type: ignore[attr-defined]
         and env.task_state.over_bowl(env.data)  # type: ignore[attr-defined]
     ),
 }
+#: Seconds after that moment (0 for a task not named).
 DELAY_S = {
     "drawer_search": 1.0,
     "fixed_password": 0.2,
     "variable_password": 0.2,
-    "ingredient_insertion": 0.0,
 }
+
+
+def _signal_on(env: SimEnv, obs: Observation) -> bool:
+    return obs.signals[env.spec.signal]
 
 
 def save_snapshots(out_dir: Path, size: int = 256, seed: int = 0) -> list[Path]:
@@ -42,11 +44,12 @@ def save_snapshots(out_dir: Path, size: int = 256, seed: int = 0) -> list[Path]:
         obs = env.reset()
         policy = env.expert()
         since = None
+        moment, delay_s = MOMENTS.get(task, _signal_on), DELAY_S.get(task, 0.0)
         while not env.done:
             obs = env.step(policy(obs))
-            if since is None and MOMENTS[task](env, obs):
+            if since is None and moment(env, obs):
                 since = obs.t_ns
-            if since is not None and obs.new_frames and obs.t_ns - since >= DELAY_S[task] * 1e9:
+            if since is not None and obs.new_frames and obs.t_ns - since >= delay_s * 1e9:
                 break
         for cam, topic in CAMERA_TOPICS.items():
             p = out_dir / f"sim_{task}_{cam}.png"

@@ -12,6 +12,9 @@ by every task's expert (`TaskEpisode.expert(data, rng, style)`):
 - `quick`, `deliberate`: the other operators of the training mix (`TRAINING_MIX`, what
   `bpp-sim record` uses by default).
 - `searcher` (`HELD_OUT`): for shifted evaluation only, never in the default mix.
+- `dwell` (`ABLATION`): `steady` that waits 2.5-3.5 s above each button after releasing it,
+  in a horizon 1.75 times the task's, so a keyframe's decision comes seconds after it: the
+  pacing of the detection-latency ablation, never a default.
 
 A feature a style does not use costs no random numbers: `chance(rng, 0)` and `chance(rng, 1)`
 draw nothing, nor does `draw(rng, (a, a))`; that is what keeps `steady`'s draws, in order,
@@ -88,6 +91,9 @@ class StyleSpec:
     #: Chance of an aborted reach: start toward the other cabinet or another lemon, stop
     #: there for `abort_s`, then go on.
     reach_abort_p: float = 0.0
+    #: Factor on the task's horizon in a recording with this style and in evaluating a
+    #: policy trained on it: a pacing that waits longer needs more time to finish.
+    horizon_scale: float = 1.0
 
 
 ORIGINAL = StyleSpec(
@@ -176,19 +182,54 @@ SEARCHER = replace(
     reach_abort_p=0.4,
 )
 
-STYLES: dict[str, StyleSpec] = {s.name: s for s in (STEADY, QUICK, DELIBERATE, SEARCHER, ORIGINAL)}
+#: Steady with a long wait after every press: the decision a keyframe informs (moving on to
+#: the next button) comes 2.5-3.5 s later than in `steady`, so a detector latency of up to
+#: ~3 s leaves the keyframe in time for it.
+DWELL = replace(
+    STEADY,
+    name="dwell",
+    summary="steady, then waits 2.5-3.5 s above each button after releasing it (latency ablation)",
+    dwell_s=(2.5, 3.5),
+    horizon_scale=1.75,
+)
+
+STYLES: dict[str, StyleSpec] = {
+    s.name: s for s in (STEADY, QUICK, DELIBERATE, SEARCHER, ORIGINAL, DWELL)
+}
 #: The operators of a default recording (`bpp-sim record` without `--styles`).
 TRAINING_MIX: tuple[str, ...] = ("steady", "quick", "deliberate")
 #: Styles kept for shifted evaluation; never in `TRAINING_MIX`.
 HELD_OUT: tuple[str, ...] = ("searcher",)
 #: Styles that only reproduce old recordings (not a training operator, not a shift).
 LEGACY: tuple[str, ...] = ("original",)
+#: Pacings of an ablation (named with --styles, never a default).
+ABLATION: tuple[str, ...] = ("dwell",)
+
+
+def style_role(name: str) -> str:
+    """What a style is for: "training mix", "held out", "legacy", "ablation" (or "")."""
+    for role, names in (
+        ("training mix", TRAINING_MIX),
+        ("held out", HELD_OUT),
+        ("legacy", LEGACY),
+        ("ablation", ABLATION),
+    ):
+        if name in names:
+            return role
+    return ""
 
 
 def known_styles() -> str:
-    """`"steady, quick, deliberate, searcher (held out), original (legacy)"`, for messages."""
-    tags = {**{n: " (held out)" for n in HELD_OUT}, **{n: " (legacy)" for n in LEGACY}}
+    """`"steady, quick, deliberate, searcher (held out), original (legacy), ..."`, for
+    messages (the training mix untagged)."""
+    tags = {n: f" ({style_role(n)})" for n in STYLES if n not in TRAINING_MIX and style_role(n)}
     return ", ".join(n + tags.get(n, "") for n in STYLES)
+
+
+def recording_horizon_scale(styles: Sequence[str]) -> float:
+    """The factor on the task's horizon for a recording in `styles`: the largest of theirs,
+    so every episode of one recording (and the evaluation of its policy) has one horizon."""
+    return max(get_style(s).horizon_scale for s in styles)
 
 
 def get_style(name: str) -> StyleSpec:

@@ -346,9 +346,9 @@ def write_keyframes(
     from data_schemas.hashing import episode_sha256
     from data_schemas.readers import open_episode
     from data_schemas.sidecar import (
-        DetectorInfo,
         EpisodeRef,
         Keyframe,
+        LabelerInfo,
         Query,
         Sidecar,
         TaskRef,
@@ -364,7 +364,7 @@ def write_keyframes(
     side = Sidecar(
         episode=EpisodeRef(episode.name, episode_sha256(episode), start, end),
         task=TaskRef(task.name, task.prompt_sha256),
-        detector=DetectorInfo("openai", "fake-vl", 1.0, ("/cam_left_wrist",)),
+        detector=LabelerInfo("openai", "fake-vl", 1.0, ("/cam_left_wrist",)),
         queries=tuple(Query(t, "yes", "YES", 1.0) for t in keyframes_ns),
         keyframes=tuple(Keyframe(t, s, "vlm") for t, s in zip(keyframes_ns, steps, strict=True)),
         complete=True,

@@ -14,6 +14,18 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = {"data_schemas": 0, "labeler": 1, "sim": 1, "viewer": 1, "trainer": 2, "benchmarks": 3}
+#: The same rule inside trainer/, between its wings: core <- data <- policy <- train |
+#: evaluation | distill <- offline <- the commands (the modules directly in trainer/).
+WINGS = {
+    "trainer.core": 0,
+    "trainer.data": 1,
+    "trainer.policy": 2,
+    "trainer.train": 3,
+    "trainer.evaluation": 3,
+    "trainer.distill": 3,
+    "trainer.offline": 4,
+    "trainer": 5,
+}
 
 
 def module_files(root: Path = ROOT) -> dict[str, Path]:
@@ -110,11 +122,46 @@ def layer_violations(graph: dict[str, set[str]]) -> list[str]:
     return bad
 
 
+def wing(module: str) -> str:
+    """The trainer wing `module` belongs to ("trainer" for the modules directly in it)."""
+    head = ".".join(module.split(".")[:2])
+    return head if head in WINGS else "trainer"
+
+
+def wing_violations(graph: dict[str, set[str]]) -> list[str]:
+    """'a -> b' for each trainer module importing a higher or sibling wing."""
+    bad = []
+    for a, targets in graph.items():
+        if a.split(".")[0] != "trainer":
+            continue
+        for b in sorted(t for t in targets if t.split(".")[0] == "trainer"):
+            wa, wb = wing(a), wing(b)
+            if wa != wb and WINGS[wb] >= WINGS[wa]:
+                bad.append(f"{a} -> {b}")
+    return bad
+
+
 GRAPH = import_graph(module_files())
 
 
 def test_every_package_imports_only_lower_layers():
     assert layer_violations(GRAPH) == []
+
+
+def test_trainer_wings_import_only_lower_wings():
+    assert wing_violations(GRAPH) == []
+
+
+def test_every_trainer_module_is_in_a_wing_or_a_command():
+    """Only the commands (and the package's lazy API) sit directly in trainer/."""
+    top = sorted(m for m in module_files() if m.startswith("trainer") and wing(m) == "trainer")
+    assert top == [
+        "trainer",
+        "trainer.cli",
+        "trainer.distill_cli",
+        "trainer.eval_cli",
+        "trainer.flags",
+    ]
 
 
 def test_no_import_cycles_even_through_function_local_imports():
@@ -131,6 +178,10 @@ def test_the_checker_sees_cycles_and_violations(tmp_path):
         "data_schemas/c.py": "import trainer.x\n",
         "trainer/__init__.py": "",
         "trainer/x.py": "from data_schemas.a import f\n",
+        "trainer/core/__init__.py": "",
+        "trainer/core/y.py": "import trainer.policy.z\n",
+        "trainer/policy/__init__.py": "",
+        "trainer/policy/z.py": "",
     }.items():
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text(text)
@@ -139,3 +190,4 @@ def test_the_checker_sees_cycles_and_violations(tmp_path):
     graph = import_graph(module_files(tmp_path))
     assert cycles(graph) == [["data_schemas.a", "data_schemas.b"]]
     assert layer_violations(graph) == ["data_schemas.c -> trainer.x"]
+    assert wing_violations(graph) == ["trainer.core.y -> trainer.policy.z"]

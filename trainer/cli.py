@@ -13,19 +13,30 @@ import argparse
 import dataclasses
 import os
 import sys
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from data_schemas.cli_flags import add_version
+from data_schemas.cli_flags import (
+    Flag,
+    add_flags,
+    command_parser,
+    flag,
+    flag_set,
+    flags_of,
+    from_namespace,
+    range_problem,
+    typed_values,
+)
 from data_schemas.errors import BppError
 from data_schemas.tasks import BUILTIN_TASKS, get_task
-from trainer.config import PRESETS, TrainConfig, make_config
-from trainer.experiment_log import LOG_NAMES, missing_extra
-from trainer.flags import Flag, add_config_flags, config_overrides, preset_summary
-from trainer.saved_config import SavedConfigError, load_saved, rerun_config
+from trainer.core.config import PRESETS, TrainConfig, make_config
+from trainer.core.experiment_log import LOG_NAMES, missing_extra
+from trainer.flags import add_config_flags, preset_summary
+from trainer.train.saved_config import SavedConfigError, load_saved, rerun_config
 
 if TYPE_CHECKING:
-    from trainer.preempt import StopRequest
+    from trainer.train.preempt import StopRequest
 
 EXIT_ERROR = 1
 EXIT_NONFINITE = 3
@@ -34,7 +45,7 @@ DEFAULT_PRESET = "small"
 
 
 #: The TrainConfig fields that are flags (help, type and choices come from the field).
-FLAGS = (
+FLAGS: tuple[Flag, ...] = (
     Flag("method", required=True),
     Flag("steps"),
     Flag("batch_size"),
@@ -70,112 +81,94 @@ FLAGS = (
     # Model size overrides (tests and experiments).
     Flag("backbone"),
     Flag("encoder_width"),
+    Flag("feature_stride"),
     Flag("d_model"),
     Flag("n_layers", "--layers"),
     Flag("n_heads", "--heads"),
 )
 
 
+@flag_set
+class TrainFlags:
+    """What bpp-train was told besides the config (`FLAGS` holds the config's flags)."""
+
+    #: episodes or folders of episodes (MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot); with
+    #: --config, default: the saved run's
+    paths: tuple[Path, ...] = flag((), positional=True, nargs="+", metavar="PATH")
+    #: train again with a saved run's configuration and episodes (its config.json or run
+    #: folder); the flags given override it, and PATH, --task and --method may be left out
+    #: (default: none, start from --preset)
+    config: Path | None = flag(None, metavar="RUN/config.json")
+    #: task name: {tasks}, or the name in --task-file
+    task: str | None = flag(None, required=True)
+    #: custom task as TOML (default: none)
+    task_file: Path | None = flag(None, metavar="FILE")
+    #: run folder: config.json, metrics.jsonl, loss.png and the checkpoints
+    out: Path = flag(Path(), required=True, metavar="RUN_DIR")
+    #: starting values of the flags below, each overridden when given: {presets}
+    preset: str | None = flag(None, choices=sorted(PRESETS))
+    #: continue RUN_DIR's last checkpoint (without it, a RUN_DIR that holds a trained run is
+    #: refused)
+    resume: bool = flag(False)
+    #: stop and checkpoint after STEP steps; the LR schedule still follows --steps (continue
+    #: with --resume)
+    stop_at: int | None = flag(None, metavar="STEP", ge=1)
+    #: CPU threads for torch (default: torch's choice; 1 is faster on a machine shared with
+    #: other jobs)
+    threads: int | None = flag(None, metavar="N")
+    #: also send the metrics rows to TensorBoard (RUN_DIR/tensorboard/; pip install
+    #: 'bpp[tensorboard]') or Weights & Biases (project bpp; pip install 'bpp[wandb]');
+    #: metrics.jsonl and loss.png are written either way (default none)
+    log: str = flag("none", choices=LOG_NAMES)
+    #: stop (exit 1) if any episode cannot be used, instead of skipping it
+    strict: bool = flag(False)
+
+
 def parser(rerun: bool = False) -> argparse.ArgumentParser:
     """The bpp-train parser; `rerun` (a `--config` is on the command line): PATH, --task
     and --method may come from the saved config instead."""
-    p = argparse.ArgumentParser(
-        prog="bpp-train",
-        description="Train BPP or a baseline on recorded (and, for bpp, labeled) episodes.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = command_parser(
+        "bpp-train",
+        "Train BPP or a baseline on recorded (and, for bpp, labeled) episodes.",
+        raw=True,
         epilog="exit status: 0 ok, 1 error, 2 usage, 3 non-finite loss/gradient/batch/weights, "
         "130/143 stopped by SIGINT/SIGTERM (a checkpoint of the step is saved)",
     )
-    add_version(p)
-    p.add_argument(
-        "paths",
-        nargs="*" if rerun else "+",
-        type=Path,
-        metavar="PATH",
-        help="episodes or folders of episodes (MCAP, ROS 1/2 bags, ALOHA HDF5, LeRobot); "
-        "with --config, default: the saved run's",
-    )
-    p.add_argument(
-        "--config",
-        type=Path,
-        metavar="RUN/config.json",
-        help="train again with a saved run's configuration and episodes (its config.json or "
-        "run folder); the flags given override it, and PATH, --task and --method may be "
-        "left out (default: none, start from --preset)",
-    )
-    p.add_argument(
-        "--task",
-        required=not rerun,
-        help=f"task name: {', '.join(sorted(BUILTIN_TASKS))}, or the name in --task-file",
-    )
-    p.add_argument(
-        "--task-file", type=Path, metavar="FILE", help="custom task as TOML (default: none)"
-    )
-    p.add_argument(
-        "--out",
-        required=True,
-        type=Path,
-        metavar="RUN_DIR",
-        help="run folder: config.json, metrics.jsonl, loss.png and the checkpoints",
-    )
-    p.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        help="starting values of the flags below, each overridden when given: "
-        + preset_summary(PRESETS, FLAGS, DEFAULT_PRESET).replace("%", "%%"),
-    )
-    p.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue RUN_DIR's last checkpoint (without it, a RUN_DIR that holds a "
-        "trained run is refused)",
-    )
-    p.add_argument(
-        "--stop-at",
-        type=int,
-        metavar="STEP",
-        help="stop and checkpoint after STEP steps; the LR schedule still follows "
-        "--steps (continue with --resume)",
-    )
-    p.add_argument(
-        "--threads",
-        type=int,
-        metavar="N",
-        help="CPU threads for torch (default: torch's choice; 1 is faster on a "
-        "machine shared with other jobs)",
-    )
-    p.add_argument(
-        "--log",
-        choices=LOG_NAMES,
-        default="none",
-        help="also send the metrics rows to TensorBoard (RUN_DIR/tensorboard/; pip install "
-        "'bpp[tensorboard]') or Weights & Biases (project bpp; pip install 'bpp[wandb]'); "
-        "metrics.jsonl and loss.png are written either way (default none)",
-    )
-    p.add_argument(
-        "--strict",
-        action="store_true",
-        help="stop (exit 1) if any episode cannot be used, instead of skipping it",
-    )
-    flags = [dataclasses.replace(f, required=False) for f in FLAGS] if rerun else FLAGS
+    own, flags = flags_of(TrainFlags), FLAGS
+    if rerun:
+        own, flags = tuple(map(_rerun, own)), tuple(map(_rerun, flags))
+    fill = {
+        "tasks": ", ".join(sorted(BUILTIN_TASKS)),
+        "presets": preset_summary(PRESETS, FLAGS, DEFAULT_PRESET),
+    }
+    add_flags(p, TrainFlags, own, fill=fill)
     add_config_flags(p, TrainConfig, flags, PRESETS, DEFAULT_PRESET)
     return p
+
+
+def _rerun(f: Flag) -> Flag:
+    """`f` as a rerun (`--config`) takes it: PATH, --task and --method may come from the
+    saved run, so only --out stays required."""
+    if f.positional:
+        return dataclasses.replace(f, nargs="*")
+    return dataclasses.replace(f, required=f.required and f.field == "out")
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     rerun = any(a == "--config" or a.startswith("--config=") for a in argv)
-    args = parser(rerun).parse_args(argv)
+    ns = parser(rerun).parse_args(argv)
+    args, overrides = from_namespace(TrainFlags, ns), typed_values(ns, FLAGS)
     problem = missing_extra(args.log)  # before any episode is read or torch imported
     if problem is not None:
         print(f"bpp-train: {problem}", file=sys.stderr)
         return 2
-    from trainer.preempt import Interrupted, stop_signals
+    from trainer.train.preempt import Interrupted, stop_signals
 
     try:
         # From the start: a SIGTERM while torch imports is one line too, not a bare 143.
         with stop_signals() as signals:
-            return _main(args, signals)
+            return _main(args, overrides, signals)
     except Interrupted as e:
         print(f"bpp-train: {args.out}: {e.line()}", file=sys.stderr)
         return e.exit_code
@@ -184,14 +177,26 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def _main(args: argparse.Namespace, signals: StopRequest) -> int:
-    from trainer.checkpoint import NonFiniteError
-    from trainer.loop import train
-    from trainer.run_folder import ResumeFlagError
+def _usage(cfg: TrainConfig, args: TrainFlags, overrides: Mapping[str, Any]) -> str | None:
+    """Why the config or the flags cannot make a run (a range, an empty topic), else None."""
+    problem = range_problem(TrainConfig, cfg, FLAGS)
+    if problem is not None:
+        return problem
+    for name in ("action_topic", "proprio_topic"):
+        if overrides.get(name) == "":
+            return f"--{name.replace('_', '-')} needs a name"
+    return range_problem(TrainFlags, args)
 
-    overrides = config_overrides(args, FLAGS)
-    if args.encoder_init:  # the run is found again from any working directory
-        overrides["encoder_init"] = str(Path(args.encoder_init).resolve())
+
+def _main(args: TrainFlags, overrides: dict[str, Any], signals: StopRequest) -> int:
+    """Train as `args` say; `overrides`: the config flags the user typed, by field (the
+    others are unset, so the preset, the saved run or the resumed run decides them)."""
+    from trainer.core.checkpoint import NonFiniteError
+    from trainer.train.loop import train
+    from trainer.train.run_folder import ResumeFlagError
+
+    if overrides.get("encoder_init"):  # the run is found again from any working directory
+        overrides["encoder_init"] = str(Path(overrides["encoder_init"]).resolve())
     if args.threads is not None:
         import torch
 
@@ -210,25 +215,14 @@ def _main(args: argparse.Namespace, signals: StopRequest) -> int:
             cfg = rerun_config(saved, {**overrides, "task": task.name})
         else:
             cfg = make_config(args.preset or DEFAULT_PRESET, task=task.name, **overrides)
-        paths = args.paths or (list(saved.paths) if saved else [])
+        paths = list(args.paths) or (list(saved.paths) if saved else [])
         if not paths:  # only a saved run can leave PATH out
             print(f"bpp-train: {args.config}: lists no episodes; pass PATH", file=sys.stderr)
             return 2
-        for name in ("steps", "batch_size", "image_size", "chunk", "log_every", "ckpt_every"):
-            if getattr(cfg, name) < 1:
-                print(f"bpp-train: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
-                return 2
-        if cfg.val_episodes is not None and cfg.val_episodes < 0:
-            print("bpp-train: --val-episodes must not be negative", file=sys.stderr)
+        problem = _usage(cfg, args, overrides)
+        if problem is not None:
+            print(f"bpp-train: {problem}", file=sys.stderr)
             return 2
-        for name in ("action_topic", "proprio_topic"):
-            if getattr(args, name) == "":
-                print(f"bpp-train: --{name.replace('_', '-')} needs a name", file=sys.stderr)
-                return 2
-        if args.stop_at is not None and args.stop_at < 1:
-            print("bpp-train: --stop-at must be at least 1", file=sys.stderr)
-            return 2
-        given = frozenset(k for k, v in overrides.items() if v is not None)
         result = train(
             paths,
             cfg,
@@ -236,7 +230,7 @@ def _main(args: argparse.Namespace, signals: StopRequest) -> int:
             args.out,
             args.resume,
             args.stop_at,
-            given=given,
+            overrides=overrides,
             strict=args.strict,
             signals=signals,
             log=args.log,

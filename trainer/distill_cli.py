@@ -7,7 +7,7 @@ bpp-distill PATH... --task T --out detectors/T [--steps N] [--image-size PX]
 The labels are the task's sidecars (`bpp-label` output, reviewed or not; `--labels DIR` when
 they were written with `bpp-label --out DIR`). At the end the held-out episodes are scored
 like `bpp-label score` (against reviewed keyframes, else sim ground truth, else the teacher's
-own answers). Use the result with `bpp-label ... --vlm detector --model detectors/T`.
+own answers). Use the result with `bpp-label ... --vlm distilled --model detectors/T`.
 
 Exit status: 0 trained and saved; 1 error (no labels, unreadable episodes); 2 usage error.
 """
@@ -20,100 +20,62 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from data_schemas.cli_flags import add_version
+from data_schemas.cli_flags import (
+    add_flags,
+    command_parser,
+    default_note,
+    flag,
+    flag_set,
+    parse_command,
+    shared,
+    values_for,
+)
 from data_schemas.errors import BppError
 from data_schemas.tasks import get_task
+from trainer.core.config import Backbone
+from trainer.core.distill_config import DistillConfig
 
 log = logging.getLogger(__name__)
 
 
+@flag_set
+class DistillFlags:
+    """What `bpp-distill` was told: the training settings are `DistillConfig`'s fields."""
+
+    #: labeled episodes or folders of them
+    paths: tuple[Path, ...] = flag((), positional=True, nargs="+", metavar="PATH")
+    #: task name (or the name in --task-file); required
+    task: str = flag("")
+    #: custom task as TOML ([task] table); default: none
+    task_file: Path | None = flag(None, metavar="FILE")
+    #: detector folder to write (detector.json and its weights)
+    out: Path = flag(Path(), required=True, metavar="DIR")
+    #: sidecar folder, as bpp-label --out wrote it (default: beside the episodes)
+    labels: Path | None = flag(None, metavar="DIR")
+    steps: int = shared(DistillConfig, "steps")
+    image_size: int = shared(DistillConfig, "image_size")
+    batch_size: int = shared(DistillConfig, "batch_size")
+    lr: float = shared(DistillConfig, "lr")
+    backbone: Backbone = shared(DistillConfig, "backbone")
+    width: int = shared(DistillConfig, "width")
+    reviewed_weight: float = shared(DistillConfig, "reviewed_weight")
+    val_fraction: float = shared(DistillConfig, "val_fraction")
+    #: scoring tolerance of a keyframe's time, s
+    tau: float = flag(1.0, metavar="S")
+    seed: int = shared(DistillConfig, "seed")
+    #: torch CPU threads (default: torch's choice, all cores)
+    threads: int | None = flag(None, metavar="N")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="bpp-distill",
-        description="Train a fast local keyframe detector on labeled episodes; use it with "
-        "bpp-label ... --vlm detector --model DIR.",
+    p = command_parser(
+        "bpp-distill",
+        "Train a fast local keyframe detector on labeled episodes; use it with "
+        "bpp-label ... --vlm distilled --model DIR.",
         epilog="exit status: 0 trained and saved, 1 error (no labels, unreadable episodes), "
         "2 usage",
     )
-    add_version(p)
-    p.add_argument(
-        "paths", nargs="+", type=Path, metavar="PATH", help="labeled episodes or folders of them"
-    )
-    p.add_argument("--task", default="", help="task name (or the name in --task-file); required")
-    p.add_argument(
-        "--task-file",
-        type=Path,
-        metavar="FILE",
-        help="custom task as TOML ([task] table); default: none",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        required=True,
-        metavar="DIR",
-        help="detector folder to write (detector.json and its weights)",
-    )
-    p.add_argument(
-        "--labels",
-        type=Path,
-        metavar="DIR",
-        help="sidecar folder, as bpp-label --out wrote it (default: beside the episodes)",
-    )
-    p.add_argument(
-        "--steps", type=int, default=400, metavar="N", help="training steps (default 400)"
-    )
-    p.add_argument(
-        "--image-size",
-        type=int,
-        default=64,
-        metavar="PX",
-        help="square input side, px, 16-512 (default 64)",
-    )
-    p.add_argument(
-        "--batch-size", type=int, default=32, metavar="N", help="samples per step (default 32)"
-    )
-    p.add_argument(
-        "--lr", type=float, default=2e-3, help="peak learning rate of AdamW (default 0.002)"
-    )
-    p.add_argument(
-        "--backbone",
-        choices=("resnet10", "resnet18", "resnet34"),
-        default="resnet10",
-        help="image encoder (default resnet10)",
-    )
-    p.add_argument(
-        "--width", type=int, default=16, metavar="N", help="ResNet base width (default 16)"
-    )
-    p.add_argument(
-        "--reviewed-weight",
-        type=float,
-        default=3.0,
-        metavar="W",
-        help="how much more often human-reviewed episodes are drawn (default 3)",
-    )
-    p.add_argument(
-        "--val-fraction",
-        type=float,
-        default=0.25,
-        metavar="F",
-        help="fraction of the episodes held out and scored at the end (default 0.25)",
-    )
-    p.add_argument(
-        "--tau",
-        type=float,
-        default=1.0,
-        metavar="S",
-        help="scoring tolerance of a keyframe's time, s (default 1)",
-    )
-    p.add_argument(
-        "--seed", type=int, default=0, metavar="N", help="seed of init and sampling (default 0)"
-    )
-    p.add_argument(
-        "--threads",
-        type=int,
-        metavar="N",
-        help="torch CPU threads (default: torch's choice, all cores)",
-    )
+    add_flags(p, DistillFlags, note=default_note(DistillFlags))
     return p
 
 
@@ -122,7 +84,7 @@ def _flushed(line: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args, problem = parse_command(build_parser(), DistillFlags, argv)
 
     def usage(msg: str) -> int:
         print(f"bpp-distill: error: {msg}", file=sys.stderr)
@@ -130,12 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if not args.task and not args.task_file:
         return usage("--task is required (or --task-file)")
-    if args.steps < 1 or args.batch_size < 1 or args.width < 1:
-        return usage("--steps, --batch-size and --width must be positive")
-    if not 16 <= args.image_size <= 512:
-        return usage("--image-size must be between 16 and 512")
-    if not 0 <= args.val_fraction < 1 or args.reviewed_weight <= 0:
-        return usage("--val-fraction must be in [0, 1) and --reviewed-weight positive")
+    if problem is not None:
+        return usage(problem)
     try:
         task = get_task(args.task, args.task_file)
     except BppError as e:
@@ -144,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from data_schemas.readers import discover_items
     from labeler import scoring
-    from trainer.distill.train import DistillConfig, distill
+    from trainer.distill.train import distill
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -155,17 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not items:
         print("bpp-distill: no episodes found", file=sys.stderr)
         return 1
-    cfg = DistillConfig(
-        steps=args.steps,
-        image_size=args.image_size,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        backbone=args.backbone,
-        width=args.width,
-        reviewed_weight=args.reviewed_weight,
-        val_fraction=args.val_fraction,
-        seed=args.seed,
-    )
+    cfg = values_for(DistillConfig, args)
     try:
         # flushed: the step lines reach a log file (nohup, SLURM) as they happen
         res = distill(items, task, args.out, cfg, args.labels, args.tau, log=_flushed)
@@ -186,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"saved {res.folder} ({res.train_episodes} train episodes, {res.train_queries} queries; "
         f"{res.ms_per_query:.1f} ms/query on this CPU); use it with "
-        f"bpp-label ... --vlm detector --model {res.folder}"
+        f"bpp-label ... --vlm distilled --model {res.folder}"
     )
     return 0
 

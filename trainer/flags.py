@@ -1,55 +1,23 @@
-"""Command-line flags generated from a config dataclass, so a config field is one line.
+"""bpp-train's config flags: `TrainConfig` fields through the one flag generator
+(`data_schemas.cli_flags`), with the preset notes on top.
 
 Each flag's help is the field's `#:` comment, its type, choices and action the field's
-annotation as `data_schemas.cli_flags` maps them (`Literal` choices, `X | None` as `X`,
-`tuple[str, ...]` repeatable, a `bool` that defaults to False a switch and one that defaults
-to True `--no-...` too). Every generated flag defaults to None ("not given"), so the preset's
-value stands unless the flag is passed (`make_config` ignores None overrides). The help says
-that value in words (`preset_note`: the default preset's, and the others' where they
-differ), names other fields by their flags, and reads a doc's "None: ..." sentence (what an
-unset field means) as "Default: ..." (`user_help`).
+annotation, its range the field's metadata (`data_schemas.cli_flags`). Every config flag
+defaults to unset (`partial`): the parse holds only the flags the user typed
+(`typed_values`), so the preset's value, a saved run's or a resumed run's stands unless the
+flag is passed. The help says that value in words (`preset_note`: the default preset's, and
+the others' where they differ), names other fields by their flags, and reads a doc's
+"None: ..." sentence (what an unset field means) as "Default: ...".
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, get_type_hints
+from typing import Any
 
-from data_schemas.cli_flags import field_docs, flag_kwargs, namespace_values
-
-
-@dataclass(frozen=True)
-class Flag:
-    """How config field `field` appears on the command line."""
-
-    field: str
-    #: The option string; "" is `--field-name`.
-    name: str = ""
-    metavar: str | None = None
-    required: bool = False
-    #: More option strings for the same flag (`--camera` beside `--cameras`).
-    aliases: tuple[str, ...] = ()
-
-
-def option(f: Flag) -> str:
-    """The flag's option string (`--field-name` unless it has its own)."""
-    return f.name or "--" + f.field.replace("_", "-")
-
-
-def default_words(value: Any) -> str | None:
-    """A default as a user reads it; None where there is nothing to show (an unset field,
-    whose doc says what that means, or an empty list)."""
-    if value is None or value == ():
-        return None
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
+from data_schemas.cli_flags import Flag, add_flags, default_words
 
 
 def listed_presets(presets: Mapping[str, Any]) -> dict[str, Any]:
@@ -83,7 +51,7 @@ def preset_summary(presets: Mapping[str, Any], flags: Sequence[Flag], default: s
     base = listed[default]
     fields = [f.name for f in dataclasses.fields(base) if f.name != "preset"]
     varies = [n for n in fields if len({repr(getattr(c, n)) for c in listed.values()}) > 1]
-    options = {f.field: option(f) for f in flags}
+    options = {f.field: f.option for f in flags}
 
     def values(cfg: Any, names: Sequence[str]) -> str:
         return ", ".join(
@@ -102,14 +70,6 @@ def preset_summary(presets: Mapping[str, Any], flags: Sequence[Flag], default: s
     return "; ".join(parts)
 
 
-def user_help(doc: str, options: Mapping[str, str]) -> str:
-    """A field doc as flag help: `field` names become their flags (`options`: field ->
-    option string), and a "None: ..." sentence (what an unset field means) reads
-    "Default: ..."; Python's words stay out of user text."""
-    text = re.sub(r"`(\w+)`", lambda m: options.get(m[1], m[0]), doc)
-    return re.sub(r"\bNone: ", "Default: ", text)
-
-
 def add_config_flags(
     p: argparse.ArgumentParser,
     cls: type,
@@ -118,27 +78,10 @@ def add_config_flags(
     default_preset: str = "",
 ) -> None:
     """Add one flag per entry of `flags` for the fields of dataclass `cls` (dest: the field
-    name). With `presets` (name -> instance of `cls`), each help ends with the value the
-    `default_preset` gives the field and the other presets' where they differ. Raises
-    TypeError for a field type it cannot map (say what it should be)."""
-    hints = get_type_hints(cls)
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-    docs = field_docs(cls)
-    options = {f.field: option(f) for f in flags}
-    for f in flags:
-        kw = flag_kwargs(hints[f.field], defaults[f.field], f"{cls.__name__}.{f.field}")
-        text = user_help(docs[f.field], options)
-        if presets is not None and not f.required and "default" not in text.lower():
-            text += preset_note(f.field, presets, default_preset)
-        kw |= {"dest": f.field, "default": None, "help": text.replace("%", "%%") or None}
-        if f.metavar is not None:
-            kw["metavar"] = f.metavar
-        if f.required:
-            kw["required"] = True
-        p.add_argument(option(f), *f.aliases, **kw)
-
-
-def config_overrides(args: argparse.Namespace, flags: Sequence[Flag]) -> dict[str, Any]:
-    """The values of `flags` in `args` by field name (None: not given); repeated flags of
-    tuple fields as tuples."""
-    return namespace_values(args, (f.field for f in flags))
+    name), each unset unless typed. With `presets` (name -> instance of `cls`), each help
+    ends with the value the `default_preset` gives the field and the other presets' where
+    they differ. Raises TypeError for a field type it cannot map."""
+    note = None
+    if presets is not None:
+        note = lambda field: preset_note(field, presets, default_preset)  # noqa: E731
+    add_flags(p, cls, flags, partial=True, note=note)

@@ -15,82 +15,57 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-from data_schemas.cli_flags import add_version
+from data_schemas.cli_flags import (
+    add_flags,
+    command_parser,
+    flag,
+    flag_set,
+    parse_command,
+)
 from data_schemas.errors import BppError
 from data_schemas.tasks import BUILTIN_TASKS, get_task
 
 
+@flag_set
+class ViewFlags:
+    """What `bpp-view` was told."""
+
+    #: episodes, or folders searched for them: MCAP (*.mcap), ROS 1 bags (*.bag), ROS 2 bag
+    #: folders (with metadata.yaml), ALOHA HDF5 (*.hdf5) and LeRobot dataset folders (HDF5
+    #: and LeRobot need pip install 'bpp[formats]')
+    paths: tuple[Path, ...] = flag((), positional=True, nargs="+", metavar="PATH")
+    #: task whose keyframes to review: {tasks}, or the name in --task-file
+    task: str = flag("", required=True)
+    #: TOML file of a custom task (default: none; --task is a built-in task)
+    task_file: Path | None = flag(None, metavar="FILE")
+    #: address to listen on (default 127.0.0.1; others are reachable from other machines)
+    host: str = flag("127.0.0.1")
+    #: with --host other than loopback: a further name browsers may use to reach this
+    #: server (a DNS name, a proxy in front); this machine's host name and addresses are
+    #: always allowed (repeatable)
+    allow_host: tuple[str, ...] = flag((), metavar="NAME")
+    #: port (default 8080; the next free one is used when taken)
+    port: int = flag(8080, metavar="N", ge=0, le=65535, error="{flag} {value}: must be 0..65535")
+    #: URDF of the robot: shown in the 3D view, posed from the episode's joint states (box,
+    #: cylinder and sphere visuals; meshes show as frames; default: no robot shown)
+    urdf: Path | None = flag(None, metavar="FILE")
+    #: folder the sidecars were written to by `bpp-label --out` (default: beside the
+    #: episodes)
+    out: Path | None = flag(None, metavar="DIR")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="bpp-view",
-        description="Review and correct keyframes in the browser: prints the URL and serves "
+    p = command_parser(
+        "bpp-view",
+        "Review and correct keyframes in the browser: prints the URL and serves "
         "until interrupted (Ctrl+C).",
     )
-    add_version(p)
-    p.add_argument(
-        "paths",
-        nargs="+",
-        type=Path,
-        metavar="PATH",
-        help="episodes, or folders searched for them: MCAP (*.mcap), ROS 1 bags (*.bag), ROS 2 "
-        "bag folders (with metadata.yaml), ALOHA HDF5 (*.hdf5) and LeRobot dataset folders "
-        "(HDF5 and LeRobot need pip install 'bpp[formats]')",
-    )
-    p.add_argument(
-        "--task",
-        required=True,
-        help=f"task whose keyframes to review: {', '.join(sorted(BUILTIN_TASKS))}, or the name "
-        "in --task-file",
-    )
-    p.add_argument(
-        "--task-file",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="TOML file of a custom task (default: none; --task is a built-in task)",
-    )
-    p.add_argument(
-        "--host",
-        default="127.0.0.1",
-        help="address to listen on (default 127.0.0.1; others are reachable from other machines)",
-    )
-    p.add_argument(
-        "--allow-host",
-        action="append",
-        default=[],
-        metavar="NAME",
-        help="with --host other than loopback: a further name browsers may use to reach this "
-        "server (a DNS name, a proxy in front); this machine's host name and addresses are "
-        "always allowed (repeatable)",
-    )
-    p.add_argument(
-        "--port",
-        type=int,
-        metavar="N",
-        default=8080,
-        help="port (default 8080; the next free one is used when taken)",
-    )
-    p.add_argument(
-        "--urdf",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="URDF of the robot: shown in the 3D view, posed from the episode's joint states "
-        "(box, cylinder and sphere visuals; meshes show as frames; default: no robot shown)",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="folder the sidecars were written to by `bpp-label --out` (default: beside "
-        "the episodes)",
-    )
+    add_flags(p, ViewFlags, fill={"tasks": ", ".join(sorted(BUILTIN_TASKS))})
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args, problem = parse_command(build_parser(), ViewFlags, argv)
     from viewer.security import bind_warning
 
     try:
@@ -102,8 +77,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not args.urdf.is_file():
                 raise BppError(f"{args.urdf}: no such URDF file; fix --urdf")
             robot = parse_urdf(args.urdf)
-        if not 0 <= args.port <= 65535:
-            raise BppError(f"--port {args.port}: must be 0..65535")
+        if problem is not None:
+            raise BppError(problem)
         # Imported late: viser is heavy and only needed once the arguments are valid.
         from viewer.app import ReviewApp
         from viewer.catalog import Catalog

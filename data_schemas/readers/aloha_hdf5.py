@@ -32,7 +32,7 @@ import numpy as np
 from data_schemas import messages as M
 from data_schemas.episode import EpisodeIndex, StreamNames, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import placeholder, translated_errors
+from data_schemas.readers.common import LazyHandle, placeholder, translated_errors
 
 DEFAULT_RATE_HZ = 50.0
 #: File attributes that may carry the control rate, Hz (first one present wins).
@@ -76,29 +76,24 @@ class AlohaHdf5Reader:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._f: Any = None
+        self._file: LazyHandle[Any] = LazyHandle(self._open)
         self._times: np.ndarray = np.zeros(0, np.int64)
         self._cams: dict[str, str] = {}  # topic -> camera dataset name
         self._compressed = False
         self._lengths: dict[str, np.ndarray] = {}  # topic -> (T,) JPEG row lengths
 
-    def _file(self) -> Any:
-        if self._f is None:
-            h5py = _h5py()
-            try:
-                self._f = h5py.File(self.path, "r")
-            except OSError as e:
-                if (hint := placeholder(self.path)) is not None:
-                    raise hint from None
-                raise EpisodeError(
-                    f"{self.path}: not a readable HDF5 file ({str(e)[:120]}); copy it again"
-                ) from None
-        return self._f
+    def _open(self) -> Any:
+        try:
+            return _h5py().File(self.path, "r")
+        except OSError as e:
+            if (hint := placeholder(self.path)) is not None:
+                raise hint from None
+            raise EpisodeError(
+                f"{self.path}: not a readable HDF5 file ({str(e)[:120]}); copy it again"
+            ) from None
 
     def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
+        self._file.close()
 
     # -- index
     def index(self) -> EpisodeIndex:
@@ -106,7 +101,7 @@ class AlohaHdf5Reader:
             return self._index()
 
     def _index(self) -> EpisodeIndex:
-        f = self._file()
+        f = self._file.get()
         if "observations" not in f or "qpos" not in f["observations"]:
             raise EpisodeError(
                 f"{self.path}: no /observations/qpos; not an ALOHA episode "
@@ -193,7 +188,7 @@ class AlohaHdf5Reader:
             return {}
         index = [i for _, i in rows]
         if topic in self._cams:
-            data = self._file()["observations/images"][self._cams[topic]][index]
+            data = self._file.get()["observations/images"][self._cams[topic]][index]
             return {t: self._image(topic, t, i, data[k]) for k, (t, i) in enumerate(rows)}
         vectors = self._vectors(topic, index)
         if vectors is None:
@@ -218,7 +213,7 @@ class AlohaHdf5Reader:
         return M.compressed_image(t_ns, raw[:n])
 
     def _vectors(self, topic: str, index: list[int]) -> Any:
-        f = self._file()
+        f = self._file.get()
         if topic == ACTION_TOPIC and "action" in f:
             act = np.asarray(f["action"][index], dtype=np.float64)
             return lambda t, k: M.joint_state(t, [], act[k].tolist())

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Generic, Protocol, TypeVar
 
 from data_schemas.errors import EpisodeError
 
@@ -15,6 +16,32 @@ def normalize_msgtype(name: str) -> str:
     if len(parts) == 2:
         return f"{parts[0]}/msg/{parts[1]}"
     return name
+
+
+class _Closable(Protocol):
+    def close(self) -> None: ...
+
+
+H = TypeVar("H", bound=_Closable)
+
+
+class LazyHandle(Generic[H]):
+    """The open file or database of a reader: opened by `open_` on first use, so a reader
+    costs nothing until it is read, and closed by `close` (again on the next use)."""
+
+    def __init__(self, open_: Callable[[], H]) -> None:
+        self._open = open_
+        self._handle: H | None = None
+
+    def get(self) -> H:
+        if self._handle is None:
+            self._handle = self._open()
+        return self._handle
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
 
 
 LFS_POINTER = b"version https://git-lfs.github.com/spec/v1"
@@ -39,6 +66,34 @@ def placeholder(path: Path) -> EpisodeError | None:
             f"{path}: a git-annex placeholder, not the recording; run `git annex get` on it"
         )
     return None
+
+
+#: The first 16 bytes of every SQLite 3 database file.
+SQLITE_MAGIC = b"SQLite format 3\0"
+
+
+def check_sqlite_file(db: Path) -> None:
+    """Raise `EpisodeError` unless `db` is a whole SQLite database (a ROS 2 bag's `.db3`).
+
+    A cut SQLite file can still answer queries over the pages it kept, so the size its
+    100-byte header declares (page size x page count) is compared with the size on disk; a
+    git-LFS or git-annex placeholder is named as such.
+    """
+    with open(db, "rb") as f:
+        head = f.read(100)
+    if len(head) < 100 or not head.startswith(SQLITE_MAGIC):
+        if (hint := placeholder(db)) is not None:
+            raise hint
+        raise EpisodeError(f"{db}: not an SQLite database; the bag is corrupt")
+    page = int.from_bytes(head[16:18], "big")
+    page = 65536 if page == 1 else page  # 1 encodes the largest page size
+    pages = int.from_bytes(head[28:32], "big")
+    valid = head[24:28] == head[92:96]  # the page count is trustworthy only then
+    if valid and db.stat().st_size < page * pages:
+        raise EpisodeError(
+            f"{db}: truncated ({db.stat().st_size} of {page * pages} bytes); copy or record "
+            "the bag again"
+        )
 
 
 def unreadable(path: Path, err: BaseException) -> EpisodeError:

@@ -34,7 +34,7 @@ from mcap.stream_reader import get_chunk_data_stream
 
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import placeholder, translated_errors
+from data_schemas.readers.common import LazyHandle, placeholder, translated_errors
 from data_schemas.readers.mcap_decode import Decoders, type_name
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -53,7 +53,7 @@ class McapFileReader:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._f: IO[bytes] | None = None
+        self._file: LazyHandle[IO[bytes]] = LazyHandle(self._open)
         self._decoders = Decoders()
         self._channels: dict[int, Channel] = {}
         self._schemas: dict[int, Schema] = {}
@@ -65,18 +65,14 @@ class McapFileReader:
         self._size = 0
 
     # -- lifecycle
-    def _file(self) -> IO[bytes]:
-        if self._f is None:
-            try:
-                self._f = open(self.path, "rb")  # noqa: SIM115 - kept open across fetches
-            except OSError as e:
-                raise EpisodeError(f"{self.path}: cannot open ({e.strerror})") from None
-        return self._f
+    def _open(self) -> IO[bytes]:
+        try:
+            return open(self.path, "rb")  # kept open across fetches; `close` closes it
+        except OSError as e:
+            raise EpisodeError(f"{self.path}: cannot open ({e.strerror})") from None
 
     def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
+        self._file.close()
 
     # -- index
     def index(self) -> EpisodeIndex:
@@ -84,7 +80,7 @@ class McapFileReader:
             return self._index()
 
     def _index(self) -> EpisodeIndex:
-        f = self._file()
+        f = self._file.get()
         f.seek(0, io.SEEK_END)
         self._size = f.tell()
         f.seek(0)
@@ -164,7 +160,7 @@ class McapFileReader:
     ) -> None:
         """One pass over the file's records: schemas, channels, metadata, chunks (walked
         inside) and unchunked messages (headers only). Raises on a cut or damaged file."""
-        f = self._file()
+        f = self._file.get()
         pos = len(MAGIC)
         while True:
             f.seek(pos)
@@ -286,7 +282,7 @@ class McapFileReader:
     def _chunk_data(self, n: int) -> bytes:
         if self._cached_chunk is not None and self._cached_chunk[0] == n:
             return self._cached_chunk[1]
-        f = self._file()
+        f = self._file.get()
         f.seek(self._chunks[n] + _RECORD.size)
         chunk = Chunk.read(ReadDataStream(f))
         stream, length = get_chunk_data_stream(chunk, validate_crc=True)
@@ -298,7 +294,7 @@ class McapFileReader:
         """Payload of the message record at `offset` of chunk `n` (of the file when
         `n` is IN_FILE), checked against the index entry that pointed there (`t_ns`)."""
         if n == IN_FILE:
-            f = self._file()
+            f = self._file.get()
             f.seek(offset)
             head = f.read(_RECORD.size + _MSG_HEADER.size)
             data, offset = head, 0
@@ -316,7 +312,7 @@ class McapFileReader:
                 "time; the file is corrupt"
             )
         if n == IN_FILE:
-            payload = self._file().read(length - _MSG_HEADER.size)
+            payload = self._file.get().read(length - _MSG_HEADER.size)
             if len(payload) != length - _MSG_HEADER.size:
                 raise EpisodeError(f"{self.path}: message runs past the end of the file")
             return payload

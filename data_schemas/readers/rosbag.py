@@ -25,7 +25,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from data_schemas.episode import EpisodeIndex, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import normalize_msgtype, unreadable
+from data_schemas.readers.common import check_sqlite_file, normalize_msgtype, unreadable
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,8 @@ class RosbagReader:
                         times[topic].extend(e.time for e in ros1_indexes.get(c.id, []))
                 self._check_ros1_chunks(reader)
             else:
-                self._check_sqlite_files()
+                for db in sorted(self.path.glob("*.db3")):
+                    check_sqlite_file(db)
                 for c, t, _raw in reader.messages():
                     times[c.topic].append(t)
                 self._check_counts(times)
@@ -102,24 +103,6 @@ class RosbagReader:
         start = int(min(t[0] for t in nonempty)) if nonempty else 0
         end = int(max(t[-1] for t in nonempty)) if nonempty else 0
         return EpisodeIndex(self.path, self.format, infos, start, end, {})
-
-    def _check_sqlite_files(self) -> None:
-        """A cut SQLite file can still answer queries over the pages it kept, so compare the
-        size its header declares (page size x page count) with the size on disk."""
-        for db in sorted(self.path.glob("*.db3")):
-            with open(db, "rb") as f:
-                head = f.read(100)
-            if len(head) < 100 or not head.startswith(b"SQLite format 3\0"):
-                raise EpisodeError(f"{db}: not an SQLite database; the bag is corrupt")
-            page = int.from_bytes(head[16:18], "big")
-            page = 65536 if page == 1 else page
-            pages = int.from_bytes(head[28:32], "big")
-            valid = head[24:28] == head[92:96]  # the page count is trustworthy only then
-            if valid and db.stat().st_size < page * pages:
-                raise EpisodeError(
-                    f"{db}: truncated ({db.stat().st_size} of {page * pages} "
-                    "bytes); copy or record the bag again"
-                )
 
     def _check_counts(self, times: dict[str, list[int]]) -> None:
         """metadata.yaml records each topic's message count: fewer messages read means the

@@ -29,7 +29,12 @@ from ruamel.yaml import YAML
 
 from data_schemas.episode import EpisodeIndex, EpisodeReader, TopicInfo
 from data_schemas.errors import EpisodeError
-from data_schemas.readers.common import normalize_msgtype, placeholder, translated_errors
+from data_schemas.readers.common import (
+    LazyHandle,
+    check_sqlite_file,
+    normalize_msgtype,
+    translated_errors,
+)
 from data_schemas.readers.mcap_decode import idl_body
 from data_schemas.readers.mcap_file import McapFileReader
 
@@ -95,34 +100,30 @@ class Sqlite3FileReader:
         self.path = path
         self.distro = distro
         self.assumed: str | None = None  # the distribution whose definitions were assumed
-        self._db: sqlite3.Connection | None = None
+        self._db: LazyHandle[sqlite3.Connection] = LazyHandle(self._open)
         self._topic_ids: dict[str, int] = {}
         self._types: dict[str, str] = {}
         self._defs: dict[str, tuple[str, str]] = {}  # type -> (encoding, text)
         self._store: Any = None
         self._registered: set[str] = set()
 
-    def _conn(self) -> sqlite3.Connection:
-        if self._db is None:
-            try:
-                uri = f"file:{quote(os.fsencode(self.path))}?mode=ro"  # any file name
-                self._db = sqlite3.connect(uri, uri=True)
-            except sqlite3.Error as e:
-                raise EpisodeError(f"{self.path}: cannot open ({e}); copy the bag again") from None
-        return self._db
+    def _open(self) -> sqlite3.Connection:
+        try:
+            uri = f"file:{quote(os.fsencode(self.path))}?mode=ro"  # any file name
+            return sqlite3.connect(uri, uri=True)
+        except sqlite3.Error as e:
+            raise EpisodeError(f"{self.path}: cannot open ({e}); copy the bag again") from None
 
     def close(self) -> None:
-        if self._db is not None:
-            self._db.close()
-            self._db = None
+        self._db.close()
 
     def index(self) -> EpisodeIndex:
         with translated_errors(self.path):
             return self._index()
 
     def _index(self) -> EpisodeIndex:
-        _check_sqlite_header(self.path)
-        db = self._conn()
+        check_sqlite_file(self.path)
+        db = self._db.get()
         tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         for tid, name, msgtype in db.execute("SELECT id, name, type FROM topics"):
             self._topic_ids[name] = int(tid)
@@ -186,7 +187,7 @@ class Sqlite3FileReader:
                 return {}
             wanted = sorted({int(t) for t in times_ns})
             out: dict[int, Any] = {}
-            db = self._conn()
+            db = self._db.get()
             for s in range(0, len(wanted), 500):
                 part = wanted[s : s + 500]
                 marks = ",".join("?" * len(part))
@@ -205,32 +206,12 @@ class Sqlite3FileReader:
         if tid is None:
             return
         with translated_errors(self.path):
-            rows = self._conn().execute(
+            rows = self._db.get().execute(
                 "SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY timestamp, id",
                 [tid],
             )
             out = [(int(t), self._deserialize(topic, bytes(d))) for t, d in rows]
         yield from out
-
-
-def _check_sqlite_header(db: Path) -> None:
-    """A cut SQLite file can still answer queries over the pages it kept, so compare the
-    size its header declares (page size x page count) with the size on disk."""
-    with open(db, "rb") as f:
-        head = f.read(100)
-    if len(head) < 100 or not head.startswith(b"SQLite format 3\0"):
-        if (hint := placeholder(db)) is not None:
-            raise hint
-        raise EpisodeError(f"{db}: not an SQLite database; the bag is corrupt")
-    page = int.from_bytes(head[16:18], "big")
-    page = 65536 if page == 1 else page
-    pages = int.from_bytes(head[28:32], "big")
-    valid = head[24:28] == head[92:96]  # the page count is trustworthy only then
-    if valid and db.stat().st_size < page * pages:
-        raise EpisodeError(
-            f"{db}: truncated ({db.stat().st_size} of {page * pages} bytes); copy or record "
-            "the bag again"
-        )
 
 
 class Bag2FolderReader:

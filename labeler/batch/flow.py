@@ -1,6 +1,8 @@
 """The `--batch` run: find the uncached queries, submit or resume jobs, fill the cache.
 
-Episodes are planned one by one (frames decoded, requests built exactly as the live run
+Episodes the engine would not label are passed over (a sidecar current by its rule,
+`labeler.writing.up_to_date`; without --force, one reviewed by a person or unreadable); the
+others are planned one by one (frames decoded, requests built exactly as the live run
 builds them, so cache keys match); requests the cache cannot answer are cut into jobs of
 at most `MAX_JOB_REQUESTS` requests and `MAX_JOB_BYTES` of images, each submitted as soon as
 it is full (memory stays bounded) unless the state file already holds a job for exactly
@@ -19,7 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from data_schemas import sidecar as sc
+from data_schemas.episode import Episode
 from data_schemas.errors import BppError, SidecarError
+from data_schemas.hashing import episode_sha256
 from data_schemas.readers import open_episode
 from labeler.batch.base import BatchProvider
 from labeler.batch.providers import make_provider
@@ -30,6 +34,7 @@ from labeler.parse import parse_answer
 from labeler.plan import plan_episode
 from labeler.records import LabelConfig
 from labeler.vlm.base import BackendConfig, VlmBackend, VlmReply, VlmRequest
+from labeler.writing import labeler_info, up_to_date
 
 log = logging.getLogger("bpp.labeler")
 
@@ -70,21 +75,50 @@ class _Job:
     keys: list[str]
 
 
-def _up_to_date(path: Path, out: Path, cfg: LabelConfig, backend: VlmBackend) -> bool:
-    """A complete sidecar from this backend and prompt exists (the engine checks fully)."""
-    if cfg.force:
-        return False
+def _on_disk(out: Path, cfg: LabelConfig) -> tuple[bool, sc.Sidecar | None]:
+    """(whether the engine leaves the episode alone whatever its settings, the sidecar at
+    `out` or None). Without `--force` it labels nothing over an unreadable sidecar (it
+    reports the file) or one reviewed by a person."""
     try:
         existing = sc.load_optional(out)
     except SidecarError:
-        return False
-    return (
-        existing is not None
-        and existing.complete
-        and existing.detector.backend == backend.name
-        and existing.detector.model == backend.model
-        and existing.task.prompt_sha256 == cfg.task.prompt_sha256
+        return not cfg.force, None
+    return existing is not None and existing.human_reviewed and not cfg.force, existing
+
+
+def _up_to_date(
+    existing: sc.Sidecar | None, episode: Episode, path: Path, cfg: LabelConfig, backend: VlmBackend
+) -> bool:
+    """`existing` is current by the engine's rule (`labeler.writing.up_to_date`) for the
+    open `episode` at `path`, which is hashed only when everything else matches."""
+    cameras = episode.select_cameras(cfg.task.cameras, cfg.cameras)
+    detector = labeler_info(backend, backend.params(), cfg, cameras)
+    return up_to_date(
+        existing, detector, cfg.task.prompt_sha256, lambda: episode_sha256(path), cfg.force
     )
+
+
+def _to_ask(
+    path: Path, root: Path, cfg: LabelConfig, backend: VlmBackend
+) -> tuple[VlmRequest, ...]:
+    """The requests the engine would send for the episode at `path` (found under `root`),
+    built exactly as it builds them; none when its sidecar is current or left alone, or when
+    the episode cannot be read (the engine reports that for the episode)."""
+    out = sc.sidecar_path(path, cfg.task.name, cfg.out_dir, root)
+    left_alone, existing = _on_disk(out, cfg)
+    if left_alone:
+        return ()
+    try:
+        with open_episode(path) as episode:
+            if _up_to_date(existing, episode, path, cfg, backend):
+                return ()
+            plan = plan_episode(
+                episode, cfg.task, str(path), cfg.rate_hz, cfg.cameras, cfg.max_image_side
+            )
+    except (BppError, OSError) as e:
+        log.debug("batch: skipping %s: %s", path, e)
+        return ()
+    return plan.requests
 
 
 def run_batch(
@@ -140,18 +174,7 @@ def run_batch(
 
     try:
         for path, root in items:
-            out = sc.sidecar_path(path, cfg.task.name, cfg.out_dir, root)
-            if _up_to_date(path, out, cfg, backend):
-                continue
-            try:
-                with open_episode(path) as episode:
-                    plan = plan_episode(
-                        episode, cfg.task, str(path), cfg.rate_hz, cfg.cameras, cfg.max_image_side
-                    )
-            except BppError as e:  # the engine reports it for the episode
-                log.debug("batch: skipping %s: %s", path, e)
-                continue
-            for request in plan.requests:
+            for request in _to_ask(path, root, cfg, backend):
                 key = request_key(backend.name, backend.model, params, request)
                 if key in seen or cache.get(key) is not None:
                     continue

@@ -15,11 +15,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from labeler.batch.base import BuildsContents, JobStatus
+from labeler.batch.base import BuildsContents, JobStatus, last_polled, provider_http_client
 from labeler.errors import BatchApiError, RunStopped
 from labeler.vlm.base import VlmReply, VlmRequest
 from labeler.vlm.gemini import KEY_HINT, MAX_OUTPUT_TOKENS, TEMPERATURE
-from labeler.vlm.http_errors import LOOPBACK_HOSTS, one_line, origin
+from labeler.vlm.http_errors import one_line, origin
 
 if TYPE_CHECKING:
     from labeler.vlm.base import BackendConfig, VlmBackend
@@ -32,7 +32,6 @@ class GeminiBatch:
     name = "gemini"
 
     def __init__(self, backend: VlmBackend, cfg: BackendConfig) -> None:
-        import httpx2
         from google import genai
         from google.genai import types
 
@@ -44,10 +43,7 @@ class GeminiBatch:
         self._types = types
         self._key = cfg.api_key
         self._where = origin(cfg.base_url) if cfg.base_url else "the Gemini API"
-        self._http = httpx2.Client(
-            timeout=httpx2.Timeout(300.0, connect=30.0),
-            mounts={f"all://{host}": None for host in LOOPBACK_HOSTS},
-        )
+        self._http = provider_http_client()
         self._client = genai.Client(
             vertexai=False,
             api_key=cfg.api_key,
@@ -116,10 +112,7 @@ class GeminiBatch:
         return JobStatus("running", state)
 
     def results(self, job_id: str, keys: Sequence[str]) -> dict[str, VlmReply | str]:
-        job = self._jobs.get(job_id)
-        if job is None:
-            self.poll(job_id)
-            job = self._jobs[job_id]
+        job = last_polled(self._jobs, job_id, self.poll)
         out: dict[str, VlmReply | str] = {}
         responses = (job.dest.inlined_responses if job.dest is not None else None) or []
         # Responses come in request order; the key in each one's metadata is preferred, and

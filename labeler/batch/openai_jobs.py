@@ -14,10 +14,10 @@ import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from labeler.batch.base import JobStatus
+from labeler.batch.base import JobStatus, last_polled, provider_http_client
 from labeler.errors import BatchApiError, RunStopped
 from labeler.vlm.base import VlmReply, VlmRequest
-from labeler.vlm.http_errors import LOOPBACK_HOSTS, one_line, origin
+from labeler.vlm.http_errors import one_line, origin
 from labeler.vlm.openai_compat import KEY_HINT, MAX_TOKENS, NO_KEY, TEMPERATURE, OpenAIBackend
 
 if TYPE_CHECKING:
@@ -31,15 +31,11 @@ class OpenAIBatch:
     name = "openai"
 
     def __init__(self, backend: VlmBackend, cfg: BackendConfig) -> None:
-        import httpx2
         from openai import OpenAI
 
         self._model = backend.model
         self._key = cfg.api_key or None
-        self._http = httpx2.Client(
-            timeout=httpx2.Timeout(300.0, connect=30.0),
-            mounts={f"all://{host}": None for host in LOOPBACK_HOSTS},
-        )
+        self._http = provider_http_client()
         self._client = OpenAI(
             base_url=cfg.base_url,
             api_key=self._key or NO_KEY,
@@ -120,10 +116,7 @@ class OpenAIBatch:
         return out
 
     def results(self, job_id: str, keys: Sequence[str]) -> dict[str, VlmReply | str]:
-        job = self._jobs.get(job_id)
-        if job is None:
-            self.poll(job_id)
-            job = self._jobs[job_id]
+        job = last_polled(self._jobs, job_id, self.poll)
         out: dict[str, VlmReply | str] = {}
         for line in self._lines(job.error_file_id) + self._lines(job.output_file_id):
             key = line.get("custom_id")

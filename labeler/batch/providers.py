@@ -1,5 +1,6 @@
-"""The batch provider registry: backend name -> provider factory (the contract is
-`labeler.batch.base`). Provider SDKs are imported inside the factories."""
+"""The batch provider registry: provider name -> provider factory (the contract is
+`labeler.batch.base`). A backend names its provider in its capabilities
+(`Capabilities.batch`). Provider SDKs are imported inside the factories."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import TYPE_CHECKING
 
 from labeler.batch.base import BatchProvider
 from labeler.errors import BatchApiError
+from labeler.vlm import batch_backends, capabilities
 
 if TYPE_CHECKING:
     from labeler.vlm.base import BackendConfig, VlmBackend
@@ -32,11 +34,11 @@ PROVIDERS: dict[str, Callable[[VlmBackend, BackendConfig], BatchProvider]] = {
 
 
 def make_provider(backend: VlmBackend, cfg: BackendConfig) -> BatchProvider:
-    """The batch provider for `backend` (same model and generation settings)."""
-    try:
-        factory = PROVIDERS[backend.name]
-    except KeyError:
+    """The batch provider `backend` declares (same model and generation settings)."""
+    provider = capabilities(backend.name).batch
+    if provider is None or provider not in PROVIDERS:
         raise BatchApiError(
-            f"--batch: backend {backend.name!r} has no batch API; use --vlm gemini or openai"
-        ) from None
-    return factory(backend, cfg)
+            f"--batch: backend {backend.name!r} has no batch API; use --vlm "
+            + " or ".join(batch_backends())
+        )
+    return PROVIDERS[provider](backend, cfg)

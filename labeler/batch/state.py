@@ -11,11 +11,11 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from data_schemas.files import atomic_write
-from data_schemas.records import decode
+from data_schemas.records import decode, encode
 from labeler.errors import BatchStateError
 
 
@@ -88,5 +88,5 @@ class BatchState:
 
     def _save(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        body = json.dumps({"jobs": {d: asdict(r) for d, r in self._jobs.items()}}, indent=1)
+        body = json.dumps({"jobs": {d: encode(r) for d, r in self._jobs.items()}}, indent=1)
         atomic_write(self.path, body.encode())

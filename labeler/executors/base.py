@@ -1,5 +1,6 @@
-"""The executor contract: the `Gate` every request passes, what an executor is given
-(`ExecutorJob`) and what it hands back (`Executed`).
+"""The executor contract: the `Gate` every request passes, the run's plan (`RunPlan`, built
+by the commands), what an executor is given (`ExecutorJob`: the plan and what the run
+opened) and what it hands back (`Executed`).
 
 An executor labels the episodes of one run (in this process, or as Ray tasks) with the
 backend and cache the run prepared; the run (`labeler.run`) does the quota preflight and
@@ -18,6 +19,7 @@ if TYPE_CHECKING:
     from labeler.quota import DailyQuota
     from labeler.records import EpisodeResult, LabelConfig
     from labeler.vlm.base import BackendConfig, VlmBackend
+    from labeler.vlm.pricing import RunCost
 
 #: Where the episodes are labeled: this process, or Ray tasks over a cluster.
 ExecutorName = Literal["local", "ray"]
@@ -32,25 +34,50 @@ class Gate(Protocol):
 
 
 @dataclass(frozen=True)
-class ExecutorJob:
-    """What an executor needs to label the run's episodes."""
+class RunPlan:
+    """One labeling run, resolved: what labels, with which budget, where it runs."""
 
     cfg: LabelConfig
-    #: The backend to ask (after a batch stage: one that only serves cached answers).
-    backend: VlmBackend = field(repr=False)
-    #: The open response cache (None: not used) and its file (Ray workers open their own).
-    cache: ResponseCache | None
-    cache_path: Path | None
-    #: The daily quota every request counts against, if any.
-    quota: DailyQuota | None
-    #: How workers rebuild the backend (Ray): registry name and settings (with the key).
+    #: Registry name of the backend and its settings (with the key; Ray workers and batch
+    #: providers rebuild from them).
     vlm: str
     backend_cfg: BackendConfig = field(repr=False)
+    #: The backend, built once when planning (a bad name or setting is a usage error before
+    #: any episode is read). `run` closes it.
+    backend: VlmBackend = field(repr=False, compare=False)
+    executor: ExecutorName = "local"
+    #: The response cache file; None: no cache (--no-cache, or a backend not cacheable).
+    cache_path: Path | None = None
+    #: At most `rpd` requests per UTC day, counted in `quota_path`; `spread_days` waits for
+    #: the next day at the quota instead of stopping.
+    rpd: int | None = None
+    quota_path: Path | None = None
+    spread_days: bool = False
+    #: Send the uncached queries as batch jobs first (they fill the cache), polled every
+    #: `poll_s` seconds.
+    batch: bool = False
+    poll_s: float = 30.0
+    ray_address: str | None = None
+    quiet: bool = False
+    #: The cost line printed after the summary; None prints none.
+    cost: RunCost | None = None
+
+
+@dataclass(frozen=True)
+class ExecutorJob:
+    """What an executor needs to label the run's episodes: the plan (every setting, read as
+    `job.plan.<field>`) and what the run opened for it."""
+
+    plan: RunPlan = field(repr=False)
+    #: The backend to ask: the plan's, metered (after a batch stage: one that only serves
+    #: cached answers). Executors ask and close this one, never `plan.backend`.
+    backend: VlmBackend = field(repr=False)
+    #: The open response cache (None: not used); Ray workers open `plan.cache_path` instead.
+    cache: ResponseCache | None
+    #: The daily quota every request counts against, if any.
+    quota: DailyQuota | None
     #: The answers came from a batch job: workers serve only cached answers too.
     cache_only: bool = False
-    ray_address: str | None = None
-    spread_days: bool = False
-    quiet: bool = False
 
 
 @dataclass(frozen=True)

@@ -23,10 +23,10 @@ def execute(job: ExecutorJob, items: Items) -> Executed:
 
 
 async def _execute(job: ExecutorJob, items: Items) -> Executed:
-    cfg = job.cfg
+    cfg = job.plan.cfg
     # A bar on a terminal; in a log file a line per ~5% of the queries planned so far (the
     # total grows as episodes are planned, a few at a time), before the summary table.
-    bar = Progress("bpp-label", 0, "query", every=1, quiet=job.quiet)
+    bar = Progress("bpp-label", 0, "query", every=1, quiet=job.plan.quiet)
 
     def planned(n: int) -> None:
         bar.grow(n)

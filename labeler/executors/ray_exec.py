@@ -180,17 +180,17 @@ def run_ray(
 def execute(job: ExecutorJob, items: Items) -> Executed:
     """The `labeler.executors.base.Executor` over Ray: `run_ray` with the job's settings and
     quota; the driver's backend is closed at the end."""
-    quota = job.quota
-    spec = RayRunSpec(job.cfg, job.vlm, job.backend_cfg, job.cache_path, job.cache_only)
+    quota, plan = job.quota, job.plan
+    spec = RayRunSpec(plan.cfg, plan.vlm, plan.backend_cfg, plan.cache_path, job.cache_only)
     try:
         out = run_ray(
             spec,
             items,
-            address=job.ray_address,
+            address=plan.ray_address,
             rpd=quota.limit if quota is not None else None,
             quota_path=quota.path if quota is not None else None,
             quota_scope=quota.scope if quota is not None else "",
-            spread_days=job.spread_days,
+            spread_days=plan.spread_days,
         )
     except RunStopped as e:
         return Executed(fatal=str(e))

@@ -1,5 +1,6 @@
 """The VLM backend contract: the Protocol, the settings a factory receives, the request/reply
-records, an optional capability and the errors backends raise.
+records, what a backend can do (`Capabilities`), an optional per-episode hook and the errors
+backends raise.
 
 A backend turns one `VlmRequest` (prompt text plus captioned images) into one `VlmReply`
 (raw text, token usage). Retries, rate limits, caching and parsing live in the engine, not
@@ -9,8 +10,11 @@ the error types below so the engine knows whether to retry, give up on the query
 
 from __future__ import annotations
 
+import ipaddress
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
+from urllib.parse import urlsplit
 
 if TYPE_CHECKING:
     from data_schemas.episode import Episode
@@ -101,6 +105,60 @@ class BackendConfig:
     #: model's default (Gemini 3 `thinking_level`, Gemini 2.5 `thinking_budget`, OpenAI
     #: `reasoning_effort`).
     reasoning_effort: str | None = None
+
+
+#: Where a backend's model answers: "local" in this process, in milliseconds (the stub, the
+#: distilled detector); "server" at its `base_url`, which may be this machine
+#: (OpenAI-compatible servers such as vLLM or Ollama); "remote" at the provider whatever
+#: `base_url` says (a Gemini base URL is a proxy in front of Google's API).
+Location = Literal["local", "server", "remote"]
+#: Input tokens one image costs: (model, media_resolution or None, (W, H) px) -> tokens.
+ImageTokens = Callable[[str, str | None, tuple[int, int]], int]
+
+
+def is_loopback(url: str | None) -> bool:
+    """Whether `url` names this machine: localhost, 127.0.0.0/8 or ::1 (False for None or
+    an unreadable URL)."""
+    if not url:
+        return False
+    try:
+        host = urlsplit(url if "//" in url else f"//{url}").hostname
+    except ValueError:
+        return False
+    if host is None:
+        return False
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a backend can do, declared once per backend: beside `BACKENDS` for built-ins,
+    as a `capabilities` class attribute for entry-point backends. Everything that differs
+    by backend asks this record, never the backend's name. The defaults are what an
+    unknown backend gets: remote, no batch API, not billed, no key."""
+
+    #: Where its model answers (`Location`); sets the training latency default.
+    location: Location = "remote"
+    #: Its batch provider's name in `labeler.batch.providers.PROVIDERS`; None: no --batch.
+    batch: str | None = None
+    #: Input tokens an image costs on it (`labeler.vlm.tokens`); None: it bills nothing,
+    #: so a run costs nothing and a dry run estimates no tokens.
+    image_tokens: ImageTokens | None = None
+    #: Environment variables holding its API key, in order of preference.
+    key_env: tuple[str, ...] = ()
+    #: Answers from the images it is sent, so it can run on live frames; False for the
+    #: stub, which answers from an episode's recorded ground truth.
+    reads_images: bool = True
+
+    def answers_locally(self, base_url: str | None = None) -> bool:
+        """Whether answers come from this machine: a local backend, or a server backend
+        whose `base_url` is loopback."""
+        return self.location == "local" or (self.location == "server" and is_loopback(base_url))
 
 
 class VlmError(Exception):

@@ -86,6 +86,8 @@ class GeminiBackend:
         self._effort = cfg.reasoning_effort
         self._key = cfg.api_key
         self._base_url = cfg.base_url
+        #: Where the queries go when not Google's own endpoint (recorded in the sidecar).
+        self.server = origin(cfg.base_url) if cfg.base_url else None
         self._types = types
         self._where = origin(cfg.base_url) if cfg.base_url else "the Gemini API"
         try:

@@ -73,6 +73,8 @@ class OpenAIBackend:
         self._effort = cfg.reasoning_effort
         self._key = cfg.api_key or None
         self._base_url = cfg.base_url
+        #: Where the queries go when not OpenAI's own endpoint (recorded in the sidecar).
+        self.server = origin(cfg.base_url) if cfg.base_url else None
         try:
             self._session = new_session(self._make_client)
         except ValueError as e:

@@ -1,15 +1,8 @@
 """What a labeling run costs: tokens per image by backend and setting, a price table, and a
 backend wrapper that counts the tokens providers report.
 
-Image tokens (as the providers document them):
-
-- Gemini 3 (`gemini-3*`): a fixed count per image by `media_resolution`: low 280, medium
-  560, high 1120; unset is high.
-- Gemini 2.x: 258 per 768 x 768 tile (one tile for images up to 384 px on both sides);
-  `media_resolution` low 64, medium or high 256 per image.
-- OpenAI-compatible (`detail`): low 85; otherwise 85 + 170 per 512 px tile after scaling
-  into 2048 x 2048 and the short side to 768 px. Local servers count their own way: treat
-  it as an estimate.
+Image tokens follow the backend's declared rule (`Capabilities.image_tokens`, the rules in
+`labeler.vlm.tokens`); a backend without one bills nothing and its runs cost $0.
 
 Thinking tokens are billed as output. A dry run cannot know them, so it assumes
 `OUTPUT_TOKENS[effort]` per query (answer included); the summary of a real run uses the
@@ -20,11 +13,12 @@ Override with `--price-in` / `--price-out` when they change or for another model
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
+from data_schemas.text_table import text_table
+from labeler.vlm import capabilities
 from labeler.vlm.base import VlmReply, VlmRequest
 
 if TYPE_CHECKING:
@@ -93,29 +87,18 @@ def price_for(
     return Price(tin, tout)
 
 
+def bills_tokens(backend: str) -> bool:
+    """Whether `backend`'s provider bills tokens (it declares an image token rule)."""
+    return capabilities(backend).image_tokens is not None
+
+
 def image_tokens(
     backend: str, model: str, media_resolution: str | None, size: tuple[int, int] = ASSUMED_IMAGE
 ) -> int:
-    """Input tokens one image of `size` (W, H px) costs on `backend`/`model`."""
-    w, h = size
-    if backend == "gemini":
-        if model.startswith("gemini-3"):
-            return {"low": 280, "medium": 560}.get(media_resolution or "high", 1120)
-        if media_resolution == "low":
-            return 64
-        if media_resolution in ("medium", "high"):
-            return 256
-        if w <= 384 and h <= 384:
-            return 258
-        return 258 * math.ceil(w / 768) * math.ceil(h / 768)
-    if backend == "openai":
-        if media_resolution == "low":
-            return 85
-        fit = min(1.0, 2048 / max(w, h))
-        fw, fh = w * fit, h * fit
-        short = min(1.0, 768 / min(fw, fh))
-        return 85 + 170 * math.ceil(fw * short / 512) * math.ceil(fh * short / 512)
-    return 0
+    """Input tokens one image of `size` (W, H px) costs on `backend`/`model` (0 when the
+    backend bills nothing)."""
+    rule = capabilities(backend).image_tokens
+    return rule(model, media_resolution, size) if rule is not None else 0
 
 
 @dataclass(frozen=True)
@@ -256,7 +239,7 @@ class RunCost:
         mine = (self.backend, self.model, self.media_resolution, self.effort)
         settings = [mine] + [s for s in REFERENCE_SETTINGS if s != mine]
         for backend, model, media, effort in settings:
-            if backend not in ("gemini", "openai"):
+            if not bills_tokens(backend):
                 rows.append((f"{backend} (this run)", model or "-", "-", "-", "0", "0", "$0", "$0"))
                 continue
             u = estimate(backend, model, media, effort, requests, images, per_request)
@@ -287,33 +270,19 @@ class RunCost:
         return (
             f"estimated cost of {requests} queries to send ({images} images, {w}x{h} assumed "
             f"where the size matters; output tokens per query assumed by thinking setting):\n"
-            + _table(header, rows)
+            + text_table(header, rows, left=4)
             + (
                 f"\n? no price known for {self.model!r}: pass --price-in and --price-out (USD "
                 "per million tokens)"
-                if self.backend in ("gemini", "openai") and self.price() is None
+                if bills_tokens(self.backend) and self.price() is None
                 else ""
             )
         )
 
     def reported(self, usage: Usage) -> str:
         """The summary line of a run from the tokens the provider reported."""
-        if self.backend not in ("gemini", "openai"):
+        if not bills_tokens(self.backend):
             return f"cost: none ({self.backend} answers locally)"
         return cost_line(
             f"cost of {usage.requests} requests", usage, self.price(), self.batch, self.model
         )
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    cells = [list(header), *[list(r) for r in rows]]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    lines = [
-        "  ".join(
-            c.ljust(wd) if i < 4 else c.rjust(wd)
-            for i, (c, wd) in enumerate(zip(r, widths, strict=True))
-        )
-        for r in cells
-    ]
-    lines.insert(1, "  ".join("-" * wd for wd in widths))
-    return "\n".join(lines)

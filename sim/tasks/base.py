@@ -3,6 +3,11 @@
 A task is a `TaskSpec` in `sim.TASKS`; `spec.make(rng)` builds a `TaskEpisode` whose scene is
 randomized from `rng` (one generator per episode seed). The env compiles `parts()`, calls
 `bind()` once, then `after_step()` after every 50 Hz control step.
+
+A sim task extends the built-in labeling task of its name (`data_schemas.tasks`, marked
+`sim=True` there, importable without MuJoCo): that record states the name, the keyframe
+signal, the query rate and the cameras; the spec adds what only the simulation knows. A new
+sim task is its module plus one line in `sim/tasks/__init__.py`, beside its labeling task.
 """
 
 from __future__ import annotations
@@ -14,6 +19,8 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from data_schemas.errors import TaskError
+from data_schemas.tasks import BUILTIN_TASKS, Task
 from sim.appearance import Appearance
 from sim.scene import SceneParts
 
@@ -59,19 +66,42 @@ class TaskEpisode(Protocol):
         ...
 
 
+def labeling_task(name: str) -> Task:
+    """The built-in labeling task a sim task `name` extends. Raises `TaskError` naming the
+    fix when there is none, or it is not marked as a sim task or has no signal."""
+    task = BUILTIN_TASKS.get(name)
+    if task is None or not task.sim or not task.signal:
+        raise TaskError(
+            f"sim task {name!r} needs a built-in labeling task of that name with sim=True and "
+            "a signal in data_schemas/tasks.py BUILTIN_TASKS"
+        )
+    return task
+
+
 @dataclass(frozen=True)
 class TaskSpec:
-    """A registered sim task."""
+    """A registered sim task: its labeling task and what only the simulation knows."""
 
-    name: str
-    #: The `/bpp/ground_truth` signal whose rising edges are the keyframes.
-    signal: str
+    #: The labeling task it extends (`labeling_task(name)`): name, signal, rate, cameras.
+    task: Task
     #: Episode horizon, s.
     horizon_s: float
+    #: Sizes of the privileged oracle state and of the task conditioning vector.
     oracle_dim: int
     task_vector_dim: int
+    #: One line for `bpp-sim list`.
     summary: str
     make: Callable[[np.random.Generator], TaskEpisode]
+
+    @property
+    def name(self) -> str:
+        return self.task.name
+
+    @property
+    def signal(self) -> str:
+        """The `/bpp/ground_truth` signal whose rising edges are the keyframes (the one the
+        labeling task's stub reads)."""
+        return self.task.signal or ""
 
 
 def one_hot(i: int, n: int) -> np.ndarray:

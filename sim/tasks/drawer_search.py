@@ -23,7 +23,7 @@ from sim.appearance import Appearance
 from sim.expert import Motion
 from sim.scene import SceneParts
 from sim.styles import StyleSpec, chance, draw, get_style
-from sim.tasks.base import TaskSpec, body_id, joint_qpos
+from sim.tasks.base import TaskSpec, body_id, joint_qpos, labeling_task
 
 CABINET_X = (-0.2, 0.2)
 #: y of the drawer fronts (closed), m; the cabinets extend behind it.
@@ -254,8 +254,7 @@ def make(rng: np.random.Generator) -> DrawerEpisode:
 
 
 SPEC = TaskSpec(
-    name="drawer_search",
-    signal="drawer_open",
+    task=labeling_task("drawer_search"),
     horizon_s=50.0,
     oracle_dim=6,
     task_vector_dim=0,

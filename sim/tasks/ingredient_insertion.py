@@ -23,7 +23,7 @@ from sim.appearance import Appearance
 from sim.expert import Motion
 from sim.scene import SceneParts
 from sim.styles import chance, draw, get_style
-from sim.tasks.base import TaskSpec, body_id, one_hot
+from sim.tasks.base import TaskSpec, body_id, labeling_task, one_hot
 
 BOWL_XY = (0.24, 0.14)
 BOWL_R = 0.085
@@ -214,8 +214,7 @@ def make(rng: np.random.Generator) -> IngredientEpisode:
 
 
 SPEC = TaskSpec(
-    name="ingredient_insertion",
-    signal="lemon_released",
+    task=labeling_task("ingredient_insertion"),
     horizon_s=40.0,
     oracle_dim=3,
     task_vector_dim=0,

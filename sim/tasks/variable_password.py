@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.tasks.base import TaskSpec
+from sim.tasks.base import TaskSpec, labeling_task
 from sim.tasks.password import PasswordEpisode
 
 LENGTH = 4
@@ -42,8 +42,7 @@ def make(rng: np.random.Generator) -> PasswordEpisode:
 
 
 SPEC = TaskSpec(
-    name="variable_password",
-    signal="button_pressed",
+    task=labeling_task("variable_password"),
     horizon_s=HORIZON_S,
     oracle_dim=4,
     task_vector_dim=12,

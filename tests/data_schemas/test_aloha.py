@@ -119,8 +119,8 @@ def test_label_review_train_on_an_aloha_folder(tmp_path: Path) -> None:
     from data_schemas.tasks import get_task
     from labeler.cli import main as label
     from tests.support.vlm_servers import FakeOpenAIServer, ReceivedRequest
-    from trainer.config import make_config
-    from trainer.loop import build_dataset
+    from trainer.core.config import make_config
+    from trainer.train.loop import build_dataset
 
     def bright(req: ReceivedRequest) -> str:
         img = cv2.imdecode(np.frombuffer(req.images[-1], np.uint8), cv2.IMREAD_COLOR)

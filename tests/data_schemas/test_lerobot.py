@@ -176,8 +176,8 @@ def test_label_with_out_then_train_from_those_sidecars(tmp_path: Path) -> None:
     from data_schemas.tasks import get_task
     from labeler.cli import main as label
     from tests.support.vlm_servers import FakeOpenAIServer
-    from trainer.config import make_config
-    from trainer.loop import build_dataset
+    from trainer.core.config import make_config
+    from trainer.train.loop import build_dataset
 
     root = write_lerobot(tmp_path / "ds", LeRobotSpec(version="v3.0", duration_s=5.0))
     out = tmp_path / "sidecars"

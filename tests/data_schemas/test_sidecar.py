@@ -38,6 +38,21 @@ def test_round_trip_is_exact_and_has_the_design_fields() -> None:
     assert obj["review"] == {"status": "unreviewed", "revision": 0, "history": []}
     assert sc.loads(text) == s
     assert sc.dumps(sc.loads(text)) == text
+    assert "server" not in obj["detector"]  # the provider's own endpoint: not written
+
+
+def test_the_labeling_server_is_written_only_when_set_and_read_back() -> None:
+    s = make_sidecar()
+    at = dataclasses.replace(
+        s, detector=dataclasses.replace(s.detector, server="http://127.0.0.1:8000")
+    )
+    text = sc.dumps(at)
+    assert json.loads(text)["detector"]["server"] == "http://127.0.0.1:8000"
+    assert sc.loads(text) == at and sc.loads(sc.dumps(s)).detector.server is None
+    bad = json.loads(text)
+    bad["detector"]["server"] = 8000
+    with pytest.raises(SidecarError, match=r"detector\.server"):
+        sc.loads(json.dumps(bad))
 
 
 @pytest.mark.parametrize(

@@ -19,6 +19,7 @@ def test_builtin_tasks_cover_the_paper() -> None:
         "fixed_password",
         "variable_password",
         "ingredient_insertion",
+        "fixed_password_layout",  # a control, not the paper's: the layout as task vector
     }
     assert BUILTIN_TASKS["stacking_puzzle"].max_keyframes == 3
     assert BUILTIN_TASKS["drawer_search"].signal == "drawer_open"

@@ -4,6 +4,7 @@ after the labeler was killed while polling."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -81,6 +82,44 @@ def test_gemini_job_failing_partway_resubmits_only_the_rest(
     s = sc.load(sc.sidecar_path(ep, "drawer_search"))
     assert s.complete and [k.t_ns for k in s.keyframes] == [2 * NS]
     assert s.detector.backend == "gemini" and s.detector.model == "gemini-test"
+
+
+def test_a_sidecar_of_other_settings_is_asked_again_in_a_batch_not_left_unknown(
+    make_episode, tmp_path, monkeypatch
+) -> None:
+    # Same backend, model and prompt but another rate: the sidecar is not current (the
+    # engine's rule), so the batch submits the queries the cache lacks; the cache-only
+    # labeling pass after it then finds every answer.
+    monkeypatch.setenv("GEMINI_API_KEY", "gk-test")
+    ep = make_episode("ep", "mcap", events=EVENTS)
+    cache = tmp_path / "c.sqlite"
+    with FakeGeminiBatchServer(answer=truth(ep)) as srv:
+        assert main([str(ep), *gemini_args(srv, cache)]) == 0
+        assert main([str(ep), *gemini_args(srv, cache, "--rate", "2")]) == 0
+        sizes = [len(j.requests) for j in srv.jobs.values()]
+        assert main([str(ep), *gemini_args(srv, cache, "--rate", "2")]) == 0  # now current
+        assert len(srv.jobs) == 2
+    s = sc.load(sc.sidecar_path(ep, "drawer_search"))
+    assert s.complete and s.detector.rate_hz == 2.0 and len(s.queries) == 13
+    assert sizes == [7, 6]  # the new half-second queries; the whole seconds were cached
+
+
+def test_a_reviewed_sidecar_is_not_sent_to_a_batch(make_episode, tmp_path, monkeypatch) -> None:
+    # The engine never relabels a person's review without --force, so its unknown queries
+    # are not paid for either.
+    monkeypatch.setenv("GEMINI_API_KEY", "gk-test")
+    ep = make_episode("ep", "mcap", events=EVENTS)
+    cache = tmp_path / "c.sqlite"
+    out = sc.sidecar_path(ep, "drawer_search")
+    with FakeGeminiBatchServer(
+        answer=truth(ep), outcome=lambda i: "error" if i == 2 else "ok"
+    ) as srv:
+        assert main([str(ep), *gemini_args(srv, cache)]) == 1
+        first = sc.load(out)
+        sc.save(out, dataclasses.replace(first, review=sc.Review("accepted")), first)
+        assert main([str(ep), *gemini_args(srv, cache)]) == 0
+        assert len(srv.jobs) == 1
+    assert sc.load(out).review.status == "accepted" and not sc.load(out).complete
 
 
 @pytest.mark.parametrize("lost", [(), (3,)])

@@ -18,6 +18,7 @@ from labeler.cli import main
 from labeler.vlm.base import STRICT_SUFFIX
 from tests.episode_factory import NS
 from tests.support.vlm_servers import FakeGeminiServer, FakeOpenAIServer, Fault, ReceivedRequest
+from trainer.core.history import default_latency
 
 WRIST = "/cam_wrist/image/compressed"
 TASK = ["--task", "drawer_search"]
@@ -64,6 +65,9 @@ def test_openai_backend_labels_from_the_images(make_episode, tmp_path) -> None:
     assert [k.t_ns for k in s.keyframes] == [2 * NS, 5 * NS]
     assert s.detector.backend == "openai" and s.detector.model == "fake-vl"
     assert all(q.tokens > 0 and not q.cached for q in s.queries)
+    # The server is recorded (origin only), so bpp-train counts this loopback model as local.
+    assert s.detector.server == srv.url.rsplit("/", 1)[0] and "127.0.0.1" in s.detector.server
+    assert default_latency([(s.detector.backend, s.detector.server)]) == 0.0
     with open_episode(ep) as e:
         recorded = {
             f.data for f in e.frames(WRIST, [int(t) for t in e.topics[WRIST].times_ns]).values()

@@ -457,3 +457,26 @@ def test_lerobot_export_on_a_full_disk_is_one_line_and_leaves_nothing(
         assert rc == 1 and len(lines) == 1, err
         assert str(dest / "ds") in lines[0] and "disk is full" in lines[0], err
         assert sorted(p.name for p in small.iterdir()) == ["filler"]
+
+
+def test_one_failed_export_is_one_reported_line_and_the_caller_goes_on() -> None:
+    import errno
+
+    from data_schemas.errors import BppError
+    from labeler.export_cli import _exporting
+
+    lines: list[str] = []
+
+    def unreadable() -> int:
+        raise OSError(errno.EACCES, "Permission denied")
+
+    def ours() -> int:
+        raise BppError("ep.mcap: no sidecar; run bpp-label first")
+
+    assert _exporting(Path("ep.mcap"), lines.append, lambda: 3) == 3
+    assert _exporting(Path("ep.mcap"), lines.append, unreadable) is None
+    assert _exporting(Path("ep.mcap"), lines.append, ours) is None
+    assert lines == [
+        "ep.mcap: Permission denied; not exported",
+        "ep.mcap: no sidecar; run bpp-label first",
+    ]

@@ -31,8 +31,8 @@ from tests.formats_factory import (
     write_lerobot,
 )
 from tests.trainer.factory import write_episode, write_sidecar
-from trainer.config import make_config
-from trainer.loop import build_dataset
+from trainer.core.config import make_config
+from trainer.train.loop import build_dataset
 
 NS = 1_000_000_000
 TASK = "fixed_password"

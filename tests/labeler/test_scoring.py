@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from data_schemas import sidecar as sc
 from labeler import scoring
+from labeler.errors import ScoreError
 from labeler.scoring import Counts, Detection, Reference
+from tests.support.sidecars import make_sidecar
 
 NS = 1_000_000_000
 
@@ -90,6 +95,39 @@ def test_table_has_a_row_per_entry() -> None:
     lines = txt.splitlines()
     assert lines[0].split()[:4] == ["episode", "tp", "fp", "fn"]
     assert lines[2].startswith("ep_0") and lines[3].startswith("overall")
+
+
+def test_table_lines_are_fixed_width_names_left_numbers_right() -> None:
+    txt = scoring.table([("a.mcap", scoring.score(Counts(tp=1, fp=2)))], extra={"cost": ["$1"]})
+    assert txt.splitlines() == [
+        "episode  tp  fp  fn  prec  recall    F1  offset_s  agree  queries  cost",
+        "-------  --  --  --  ----  ------  ----  --------  -----  -------  ----",
+        "a.mcap    1   2   0  0.33    1.00  0.50     0.000      -        0    $1",
+    ]
+
+
+def test_a_reviewed_reference_keeps_phi_only_of_an_accepted_sidecar() -> None:
+    side = make_sidecar(5, keyframes=(2,))
+    accepted = dataclasses.replace(side, review=sc.Review("accepted"))
+    ref = scoring.reviewed_reference(accepted, keep_phi=True)
+    assert ref.keyframes_ns == (2 * NS,) and ref.phi == (False, False, True, False, False)
+    assert ref.phi_times_ns == tuple(k * NS for k in range(5))
+    assert scoring.reviewed_reference(accepted, keep_phi=False) == Reference((2 * NS,))
+    edited = dataclasses.replace(side, review=sc.Review("edited"))
+    assert scoring.reviewed_reference(edited, keep_phi=True) == Reference((2 * NS,))
+
+
+def test_loading_a_reviewed_reference_refuses_an_unreviewed_sidecar(tmp_path: Path) -> None:
+    path = tmp_path / "ep.mcap.drawer_search.keyframes.json"
+    sc.save(path, make_sidecar(), None)
+    with pytest.raises(ScoreError, match="not reviewed yet; review it in bpp-view"):
+        scoring.load_reviewed_reference(path, keep_phi=True)
+    with pytest.raises(ScoreError, match=r"missing\.json"):
+        scoring.load_reviewed_reference(tmp_path / "missing.json", keep_phi=True)
+    side = sc.load(path)
+    sc.save(path, dataclasses.replace(side, review=sc.Review("edited")), side)
+    ref, loaded = scoring.load_reviewed_reference(path, keep_phi=True)
+    assert ref == Reference((2 * NS,)) and loaded.review.status == "edited"
 
 
 def _brute_max(det: list[int], ref: list[int], tau: int) -> int:

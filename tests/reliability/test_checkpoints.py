@@ -23,9 +23,9 @@ from safetensors.torch import load_file
 
 from tests.reliability.conftest import DENSE
 from tests.trainer.factory import TINY, make_dataset_dir, write_episode, write_sidecar
-from trainer.checkpoint import INDEX, CheckpointError, load_checkpoint
 from trainer.cli import EXIT_NONFINITE, main
-from trainer.policy import load_policy
+from trainer.core.checkpoint import INDEX, CheckpointError, load_checkpoint
+from trainer.policy.loaded import load_policy
 
 pytestmark = pytest.mark.slow
 TASK = "fixed_password"
@@ -273,8 +273,8 @@ def test_row13_non_finite_loss_batch_or_lr_stop_within_one_step(
     capsys: pytest.CaptureFixture[str],
     record_figure,
 ) -> None:
-    import trainer.loop
-    from trainer.diffusion import Diffusion
+    import trainer.train.loop
+    from trainer.policy.diffusion import Diffusion
 
     at = 5  # the step that goes bad; checkpoints every 2 steps before it
     results: dict[str, tuple[int, str, list[str], int | None, list[dict[str, Any]]]] = {}
@@ -288,7 +288,7 @@ def test_row13_non_finite_loss_batch_or_lr_stop_within_one_step(
         results[name] = (rc, err, _non_finite(run), step, _metrics(run))
 
     # NaN in the batch at step `at`.
-    real_to_device = trainer.loop.to_device
+    real_to_device = trainer.train.loop.to_device
     calls = {"n": 0}
 
     def nan_batch(batch: dict[str, Any], device: Any) -> dict[str, Any]:
@@ -300,7 +300,7 @@ def test_row13_non_finite_loss_batch_or_lr_stop_within_one_step(
         return out
 
     with monkeypatch.context() as m:
-        m.setattr(trainer.loop, "to_device", nan_batch)
+        m.setattr(trainer.train.loop, "to_device", nan_batch)
         run_case("nan_batch", data)
     # NaN loss at step `at` (finite batch).
     real_loss = Diffusion.loss

@@ -194,7 +194,7 @@ def test_row22_fifos_named_like_our_files_never_block(
     assert rc == 1 and dt < 20, err
     assert f"{fifo}: a FIFO, not a regular file" in err
     assert all(sc.load(sc.sidecar_path(e, TASK)).complete for e in eps[1:])
-    # bpp-train reads sidecars with this same function (trainer/episodes.py, distill.py)
+    # bpp-train reads sidecars with this same function (trainer/data/episodes.py, distill.py)
     with pytest.raises(SidecarError, match="a FIFO"):
         sc.load(fifo)
     task_fifo = tmp_path / "task.toml"

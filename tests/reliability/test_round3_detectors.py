@@ -145,8 +145,8 @@ def test_row30_oversized_weights_file_is_refused_before_it_is_read(
 def test_row30_detector_for_another_task_or_prompt_is_refused(
     tmp_path: Path, capsys, record_figure
 ) -> None:
-    from trainer.detector import DetectorError, DetectorSettings
-    from trainer.detector import make_detector as make_online
+    from trainer.evaluation.online_detectors import DetectorError, DetectorSettings
+    from trainer.evaluation.online_detectors import make_detector as make_online
 
     ep = make_eps(tmp_path / "eps", 1)[0]
     other = make_detector(tmp_path / "mug", task="mug_replacement")
@@ -160,7 +160,8 @@ def test_row30_detector_for_another_task_or_prompt_is_refused(
     line = one_line(capsys.readouterr().err)
     assert rc == 2 and "another prompt" in line and "distill one for this task" in line, line
     assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
-    # bpp-eval's online detector (--detector vlm --vlm detector) refuses it the same way.
+    # bpp-eval's online detector (--detector vlm --vlm distilled, here by its old name
+    # detector) refuses it the same way.
     settings = DetectorSettings(name="vlm", vlm="detector", model=str(other))
     with pytest.raises(DetectorError, match="distilled for task mug_replacement, not drawer"):
         make_online(settings, get_task(TASK))

@@ -24,8 +24,8 @@ import pytest
 
 from tests.reliability.helpers import fill, tmpfs
 from tests.trainer.factory import TINY, make_dataset_dir, write_episode
-from trainer.checkpoint import INDEX, load_checkpoint
 from trainer.cli import main
+from trainer.core.checkpoint import INDEX, load_checkpoint
 
 pytestmark = pytest.mark.slow
 TASK = "fixed_password"

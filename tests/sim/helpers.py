@@ -7,15 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 
 import sim
-from sim.env import Observation
+from sim.env import Observation, recording_horizon_s
 
-#: Query rate of each sim task, Hz (data_schemas/tasks.py).
-QUERY_HZ = {
-    "drawer_search": 1.0,
-    "fixed_password": 2.0,
-    "variable_password": 2.0,
-    "ingredient_insertion": 1.0,
-}
+#: Query rate of each sim task, Hz (its labeling task's).
+QUERY_HZ = {name: spec.task.rate_hz for name, spec in sim.TASKS.items()}
 
 
 @dataclass
@@ -32,7 +27,8 @@ def run_expert(
 ) -> Run:
     """The expert's episode `seed` of `task` in operator `style`; `render=False` is physics
     only (observations then hold no images)."""
-    env = sim.make_env(task, seed=seed, image_size=image_size, render=render)
+    horizon = recording_horizon_s(task, [style])
+    env = sim.make_env(task, seed=seed, image_size=image_size, render=render, horizon_s=horizon)
     obs = env.reset()
     policy = env.expert(style)
     observations, actions = [obs], []

@@ -15,7 +15,7 @@ from sim.appearance import KEYPAD_TOPIC, Appearance, AppearanceError
 from sim.cli import main as sim_main
 from sim.env import CAMERA_TOPICS, make_env
 from sim.record import record_episode
-from trainer.evaluate import run_env
+from trainer.evaluation.evaluate import run_env
 
 TOP = CAMERA_TOPICS["top"]
 

@@ -60,11 +60,15 @@ def test_record_unknown_task_is_one_clear_line(
     assert "drawer_search" in err
 
 
-def test_record_usage_errors_exit_2(tmp_path: Path) -> None:
+def test_record_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as e:
         main(["record"])
     assert e.value.code == 2
+    capsys.readouterr()
     assert main(["record", "fixed_password", str(tmp_path), "-n", "0"]) == 2
+    assert capsys.readouterr().err == "bpp-sim: -n must be at least 1\n"
+    assert main(["record", "fixed_password", str(tmp_path), "--image-size", "8"]) == 2
+    assert capsys.readouterr().err == "bpp-sim: --image-size must be between 16 and 512\n"
 
 
 def test_record_goes_round_robin_over_the_styles_and_writes_each_into_the_metadata(

@@ -78,10 +78,11 @@ def test_unknown_task_names_the_known_ones() -> None:
         sim.make_env("nope")
 
 
-def test_list_tasks_names_the_four_sim_tasks() -> None:
+def test_list_tasks_names_the_papers_four_sim_tasks_and_the_control() -> None:
     assert sim.list_tasks() == [
         "drawer_search",
         "fixed_password",
+        "fixed_password_layout",  # the control with the layout as task vector
         "ingredient_insertion",
         "variable_password",
     ]

@@ -136,7 +136,7 @@ def test_recorded_episode_opens_with_the_project_reader(recorded: Path) -> None:
 
 def test_a_failed_demo_writes_no_file(tmp_path: Path) -> None:
     env = sim.make_env(TASK, seed=0, image_size=16)
-    env.spec = type(env.spec)(**{**env.spec.__dict__, "horizon_s": 1.0})  # too short to finish
+    env.horizon_s = 1.0  # too short to finish
     res = record_episode(TASK, 0, tmp_path, env=env)
     assert not res.success and res.path is None
     assert list(tmp_path.iterdir()) == []

@@ -6,6 +6,7 @@ Physics only wherever no file is needed: an episode then takes a fraction of a s
 from __future__ import annotations
 
 import hashlib
+import itertools
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import sim
 import sim.tasks.buttons as buttons
 from data_schemas.readers import open_episode
 from sim.cli import _parser
-from sim.env import get_spec
+from sim.env import get_spec, recording_horizon_s
 from sim.record import record_episode
 from sim.styles import (
     HELD_OUT,
@@ -262,3 +263,30 @@ def test_password_operators_are_told_the_task_horizon() -> None:
     for task in PASSWORD_TASKS:
         ep = get_spec(task).make(np.random.default_rng(0))
         assert ep.horizon_s == get_spec(task).horizon_s  # type: ignore[attr-defined]
+
+
+def test_dwell_waits_after_every_press_in_a_longer_horizon_and_is_no_default() -> None:
+    """`dwell` (the latency ablation's pacing) leaves >= 2.5 s from each release to the next
+    press, where `steady` leaves about 1 s, and finishes in its longer horizon."""
+    task = "variable_password"
+    assert recording_horizon_s(task, ["steady"]) == get_spec(task).horizon_s
+    assert recording_horizon_s(task, ["steady", "dwell"]) == 1.75 * get_spec(task).horizon_s
+    assert "dwell" not in TRAINING_MIX and "dwell" not in HELD_OUT
+    gaps = {}
+    for style in ("steady", "dwell"):
+        down, success = down_signal(task, 0, style)
+        assert success
+        presses = press_intervals(down)
+        gaps[style] = [(on - off) * STEP_S for (_, off), (on, _) in itertools.pairwise(presses)]
+    assert min(gaps["dwell"]) >= 2.5 > max(gaps["steady"])
+
+
+def test_a_recording_writes_its_horizon_in_the_metadata(tmp_path: Path) -> None:
+    task = "variable_password"
+    horizon = recording_horizon_s(task, ["dwell"])
+    env = sim.make_env(task, image_size=16, horizon_s=horizon)
+    res = record_episode(task, 0, tmp_path, env=env, style="dwell")
+    env.close()
+    assert res.path is not None and res.duration_s > get_spec(task).horizon_s / 2
+    with open_episode(res.path) as ep:
+        assert float(ep.metadata("bpp.episode")["horizon_s"]) == horizon

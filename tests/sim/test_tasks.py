@@ -1,4 +1,5 @@
-"""Each scripted expert completes its task, with exactly one sampled rising edge per event."""
+"""Each scripted expert completes its task, with exactly one sampled rising edge per event;
+the sim registry and the labeling task registry describe the same tasks."""
 
 from __future__ import annotations
 
@@ -8,8 +9,33 @@ import numpy as np
 import pytest
 
 import sim
+from data_schemas.errors import TaskError
+from data_schemas.tasks import BUILTIN_TASKS
+from labeler.guards import RATE_SLACK
+from sim.env import CAMERA_HZ, CAMERA_TOPICS
+from sim.tasks.base import labeling_task
 from sim.tasks.password import hamming_score
 from tests.sim.helpers import QUERY_HZ, raw_onsets, run_expert, sampled_onsets
+
+
+def test_every_sim_task_is_the_labeling_task_of_its_name_and_they_agree() -> None:
+    assert set(sim.TASKS) == {n for n, t in BUILTIN_TASKS.items() if t.sim}
+    for name, spec in sim.TASKS.items():
+        task = BUILTIN_TASKS[name]
+        assert spec.task is task and spec.name == name and spec.signal == task.signal
+        # bpp-label must be able to query the recorded episodes as the task says:
+        # its camera selectors pick a recorded camera and its rate is one the cameras give.
+        assert any(sel in topic for sel in task.cameras for topic in CAMERA_TOPICS.values())
+        assert task.rate_hz <= CAMERA_HZ * RATE_SLACK
+        # a naive history window longer than an episode could never be filled
+        assert task.history_horizon_s < spec.horizon_s
+
+
+def test_a_sim_task_without_a_labeling_task_is_refused_naming_the_fix() -> None:
+    for name in ("no_such_task", "mug_replacement"):  # unknown; a real-world task
+        with pytest.raises(TaskError, match=r"sim=True and a signal in data_schemas/tasks\.py"):
+            labeling_task(name)
+
 
 EXPECTED = {"fixed_password": 7, "variable_password": 4, "ingredient_insertion": 2}
 #: Seeds whose expert misses a grasp and retries it.
@@ -96,3 +122,15 @@ def test_ingredient_insertion_lemon_touching_the_bowl_vanishes() -> None:
     task = run.task_state
     assert sum(task.in_bowl) == 2  # type: ignore[attr-defined]
     assert run.observations[-1].oracle.tolist() == [0.0, 0.0, 1.0]
+
+
+def test_the_layout_control_is_fixed_password_with_the_layout_as_task_vector() -> None:
+    """Same seed, same episode (labels, password, expert presses); only the task vector
+    differs, and it says where each of digits 1-4 sits."""
+    plain = sim.TASKS["fixed_password"].make(np.random.default_rng(3))
+    control = sim.TASKS["fixed_password_layout"].make(np.random.default_rng(3))
+    assert control.labels == plain.labels and control.target == plain.target
+    assert plain.task_vector.size == 0
+    rows = control.task_vector.reshape(4, 9)
+    assert rows.sum(axis=1).tolist() == [1.0] * 4
+    assert [control.labels[int(np.argmax(r))] for r in rows] == list("1234")

@@ -13,9 +13,9 @@ from data_schemas.images import encode_jpeg
 from data_schemas.messages import COMPRESSED_IMAGE, JOINT_STATE, compressed_image, joint_state
 from data_schemas.sidecar import (
     Answer,
-    DetectorInfo,
     EpisodeRef,
     Keyframe,
+    LabelerInfo,
     Query,
     Review,
     Sidecar,
@@ -119,7 +119,7 @@ def make_sidecar(
     return Sidecar(
         episode=EpisodeRef(path="ep.mcap", sha256=sha256, start_ns=start_ns, end_ns=end_ns),
         task=TaskRef(name=TASK, prompt_sha256="1" * 64),
-        detector=DetectorInfo(backend="stub", model="stub", rate_hz=1.0, cameras=cameras),
+        detector=LabelerInfo(backend="stub", model="stub", rate_hz=1.0, cameras=cameras),
         queries=tuple(queries),
         keyframes=tuple(kfs),
         complete=True,

@@ -16,7 +16,7 @@ def make_sidecar(n_queries: int = 5, keyframes: tuple[int, ...] = (2,)) -> sc.Si
     return sc.Sidecar(
         episode=sc.EpisodeRef("ep.mcap", "ab" * 32, 0, n_queries * 10**9),
         task=sc.TaskRef("drawer_search", "cd" * 32),
-        detector=sc.DetectorInfo(
+        detector=sc.LabelerInfo(
             "stub", "ground-truth", 1.0, ("/cam_wrist",), params=(("fpr", "0"),)
         ),
         queries=qs,

@@ -18,9 +18,9 @@ from data_schemas import messages as m
 from data_schemas.hashing import episode_sha256
 from data_schemas.images import encode_jpeg
 from data_schemas.sidecar import (
-    DetectorInfo,
     EpisodeRef,
     Keyframe,
+    LabelerInfo,
     Query,
     Sidecar,
     TaskRef,
@@ -112,9 +112,7 @@ def write_sidecar(
     sc = Sidecar(
         episode=EpisodeRef(path=episode.name, sha256=sha, start_ns=start, end_ns=end),
         task=TaskRef(name=task.name, prompt_sha256=task.prompt_sha256),
-        detector=DetectorInfo(
-            backend="stub", model="ground-truth", rate_hz=5.0, cameras=(CAMS[1],)
-        ),
+        detector=LabelerInfo(backend="stub", model="ground-truth", rate_hz=5.0, cameras=(CAMS[1],)),
         queries=queries,
         keyframes=tuple(
             Keyframe(t_ns=round(k * NS), step=s, source=source)  # type: ignore[arg-type]

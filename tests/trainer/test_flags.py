@@ -1,4 +1,4 @@
-"""bpp-train's flags generated from TrainConfig (trainer/flags.py)."""
+"""bpp-train's flags generated from TrainConfig (trainer/flags.py on data_schemas/cli_flags.py)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import pytest
 
-from data_schemas.cli_flags import field_docs
-from trainer.cli import parser
-from trainer.config import TrainConfig
-from trainer.flags import Flag, add_config_flags, config_overrides
+from data_schemas.cli_flags import Flag, field_docs, range_problem, typed_values
+from trainer.cli import FLAGS, parser
+from trainer.core.config import PRESETS, TrainConfig
+from trainer.flags import add_config_flags
 
 
 def _actions() -> dict[str, argparse.Action]:
@@ -46,12 +46,33 @@ def test_field_types_give_choices_switches_and_repeatable_flags() -> None:
     # the preset unless given.
     assert "--no-global-cond" in acts
     assert "--no-freeze-encoder" not in acts
-    args = parser().parse_args(["ep", "--task", "t", "--method", "bpp", "--out", "r"])
-    assert args.global_cond is None and args.freeze_encoder is None and args.steps is None
+    base = ["ep", "--task", "t", "--method", "bpp", "--out", "r"]
+    assert typed_values(parser().parse_args(base), FLAGS) == {"method": "bpp"}
+    args = parser().parse_args([*base, "--cameras", "/a", "--camera", "/b", "--no-global-cond"])
+    assert typed_values(args, FLAGS) == {
+        "method": "bpp",
+        "cameras": ("/a", "/b"),
+        "global_cond": False,
+    }
+
+
+def test_overrides_hold_only_the_flags_typed_so_a_preset_value_typed_again_counts() -> None:
+    """ "Unset" is a flag left out of the mapping, not a value: typing the preset's own
+    --steps still marks it set (what a resume needs to take it over the saved run's)."""
+    steps = str(PRESETS["small"].steps)
     args = parser().parse_args(
-        ["ep", "--task", "t", "--method", "bpp", "--out", "r", "--cameras", "/a", "--cameras", "/b"]
+        ["ep", "--task", "t", "--method", "bpp", "--out", "r", "--steps", steps]
     )
-    assert config_overrides(args, [Flag("cameras")]) == {"cameras": ("/a", "/b")}
+    assert typed_values(args, FLAGS) == {"method": "bpp", "steps": PRESETS["small"].steps}
+
+
+def test_config_ranges_are_checked_with_the_flag_names() -> None:
+    cfg = PRESETS["small"]
+    assert range_problem(TrainConfig, cfg, FLAGS) is None
+    assert range_problem(TrainConfig, cfg.replace(steps=0), FLAGS) == "--steps must be at least 1"
+    assert range_problem(TrainConfig, cfg.replace(val_episodes=-1), FLAGS) == (
+        "--val-episodes must not be negative"
+    )
 
 
 def test_help_is_the_field_doc() -> None:
@@ -73,8 +94,8 @@ def test_a_field_type_without_a_flag_is_refused() -> None:
 
 
 def test_help_speaks_in_flags_and_defaults_not_python_names() -> None:
-    from trainer.config import PRESETS
-    from trainer.flags import listed_presets, preset_note, user_help
+    from data_schemas.cli_flags import user_help
+    from trainer.flags import listed_presets, preset_note
 
     options = {"history_window": "--history-window"}
     assert user_help("None: sized per `history_window` (`data`).", options) == (

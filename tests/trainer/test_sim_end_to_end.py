@@ -32,6 +32,7 @@ def test_train_on_a_recorded_sim_episode_and_act_in_the_env(tmp_path, monkeypatc
     from sim.env import make_env
     from sim.record import record_episode
     from trainer.cli import main
+    from trainer.policy.observation import Observation
 
     res = record_episode("fixed_password", 0, tmp_path / "eps", image_size=32)
     assert res.path is not None
@@ -67,11 +68,13 @@ def test_train_on_a_recorded_sim_episode_and_act_in_the_env(tmp_path, monkeypatc
             assert set(pol.config.cameras) <= set(obs.images)
             assert pol.config.proprio_dim == obs.proprio.shape[0]
             a = pol.act(
-                obs.images,
-                obs.proprio,
-                obs.task_vector,
-                [obs.images],
-                oracle=obs.oracle if method == "oracle" else None,
+                Observation(
+                    obs.images,
+                    obs.proprio,
+                    obs.task_vector,
+                    [obs.images],
+                    oracle=obs.oracle if method == "oracle" else None,
+                )
             )
             assert a.shape == (8, pol.config.action_dim) and np.isfinite(a).all()
             env.step(a[0])

@@ -14,7 +14,7 @@ from types import ModuleType
 
 import pytest
 
-from trainer.config import PRESETS
+from trainer.core.config import PRESETS
 
 ROOT = Path(__file__).resolve().parents[2]
 TASK = "variable_password"
@@ -158,7 +158,7 @@ def test_an_evaluation_is_reused_only_for_the_same_arguments_step_and_code(
     assert len(evals()) == 1 and "--shift" in evals()[0] and "handover" in evals()[0]
     st.evaluate(run, spec, None, b, "freeze")  # another shift: another evaluation
     assert len(evals()) == 2
-    import trainer.provenance as prov
+    import trainer.core.provenance as prov
 
     other = {**prov.code_version(), "source_sha256": "0" * 64}
     monkeypatch.setattr(prov, "code_version", lambda: other)

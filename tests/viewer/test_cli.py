@@ -18,6 +18,11 @@ def test_unknown_task_is_a_usage_error(episodes: Path, capsys):
     assert len(err.splitlines()) == 1 and "no_such_task" in err
 
 
+def test_a_port_out_of_range_is_a_usage_error(episodes: Path, capsys):
+    assert main([str(episodes), "--task", TASK, "--port", "70000"]) == 2
+    assert capsys.readouterr().err == "bpp-view: --port 70000: must be 0..65535\n"
+
+
 def test_folder_without_episodes_is_a_usage_error(tmp_path: Path, capsys):
     assert main([str(tmp_path), "--task", TASK]) == 2
     assert "no episodes found" in capsys.readouterr().err

@@ -35,12 +35,12 @@ import torch
 from data_schemas.episode import match_cameras
 from data_schemas.files import NotRegularFile, read_regular
 from data_schemas.images import ImageFrame, encode_jpeg
-from data_schemas.records import decode
+from data_schemas.records import decode, encode
 from data_schemas.tasks import TASK_NAME
-from trainer.checkpoint import atomic_bytes
+from trainer.core.checkpoint import atomic_bytes
 from trainer.distill.errors import DistillError
 from trainer.distill.model import PairClassifier, architecture_problem, footprint, prepare_frame
-from trainer.model import DEPTHS
+from trainer.policy.model import DEPTHS
 
 FORMAT = "bpp.detector/1"
 WEIGHTS = "model.safetensors"
@@ -74,9 +74,7 @@ class DetectorSpec:
     format: str = FORMAT
 
     def to_json(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["cameras"], d["selectors"] = list(self.cameras), list(self.selectors)
-        return d
+        return encode(self)
 
     @staticmethod
     def from_json(obj: Any, where: str) -> DetectorSpec:

@@ -1,6 +1,7 @@
-"""The `detector` backend: a distilled local classifier (bpp-distill) answering queries.
+"""The `distilled` backend (formerly `detector`, still accepted): a distilled local
+classifier (bpp-distill) answering queries.
 
-`--vlm detector --model detectors/T` loads the detector folder; each request's JPEGs are
+`--vlm distilled --model detectors/T` loads the detector folder; each request's JPEGs are
 decoded, resized to the detector's input and classified on the CPU in milliseconds. Replies
 are "YES"/"NO" like a VLM's, so the engine, cache and sidecars treat it as any backend. The
 weights' sha256 is part of `params()`, so a retrained detector never reuses cached answers.
@@ -22,7 +23,7 @@ import cv2
 import numpy as np
 
 from data_schemas.errors import BppError, EpisodeError
-from labeler.vlm.base import BackendConfig, RequestRejected, VlmReply, VlmRequest
+from labeler.vlm.base import BackendConfig, Capabilities, RequestRejected, VlmReply, VlmRequest
 from trainer.distill.artifact import load_detector
 
 if TYPE_CHECKING:
@@ -38,12 +39,14 @@ def _decode(jpeg: bytes) -> np.ndarray:
 
 
 class DetectorBackend:
-    name = "detector"
+    name = "distilled"
     cacheable = True
+    #: Classifies on this CPU in milliseconds; no batch API, bills nothing.
+    capabilities = Capabilities(location="local")
 
     def __init__(self, cfg: BackendConfig) -> None:
         if not cfg.model:
-            raise BppError("--vlm detector needs --model DIR, a folder written by bpp-distill")
+            raise BppError("--vlm distilled needs --model DIR, a folder written by bpp-distill")
         self.detector = load_detector(Path(cfg.model))
         if cfg.task_name is not None:
             self.detector.check_task(cfg.task_name, cfg.task_prompt_sha256 or "")

@@ -44,7 +44,8 @@ def _reference(e: EpisodeSamples, task: Task) -> tuple[str, scoring.Reference]:
     its own (teacher) answers."""
     side = e.sidecar
     if side.human_reviewed:
-        return "reviewed", scoring.Reference(tuple(k.t_ns for k in side.keyframes))
+        # No phi: the per-query comparison with the sidecar's answers is `teacher_accuracy`.
+        return "reviewed", scoring.reviewed_reference(side, keep_phi=False)
     if task.signal:
         try:
             return "ground-truth", scoring.ground_truth_of(e.path, task)

@@ -1,6 +1,6 @@
 """`PairClassifier`: (previous, current) frames per camera -> logit of P(YES).
 
-One ResNet trunk per camera (the policy's encoder family, `trainer.model.ResNet`), shared by
+One ResNet trunk per camera (the policy's encoder family, `trainer.policy.model.ResNet`), shared by
 the previous and current frames; each frame's feature map is pooled to 2x2 and the head sees
 [current, current - previous] of every camera, then an MLP gives one logit.
 """
@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from trainer.frame_cache import resize_rgb
-from trainer.model import ResNet
+from trainer.data.frame_cache import resize_rgb
+from trainer.policy.model import ResNet
 
 POOL = 2
 #: The largest detector bpp-distill builds and a detector.json may ask for: each bound is

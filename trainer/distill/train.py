@@ -19,28 +19,12 @@ from torch import Tensor, nn
 from data_schemas import sidecar as sc
 from data_schemas.tasks import Task
 from labeler import scoring
+from trainer.core.distill_config import DistillConfig
 from trainer.distill.artifact import DetectorSpec, save_detector
 from trainer.distill.data import EpisodeSamples, episode_samples, labeled_episodes, split_episodes
 from trainer.distill.errors import DistillError
 from trainer.distill.evaluate import HeldOut, evaluate_episode
 from trainer.distill.model import PairClassifier, architecture_problem
-
-
-@dataclass(frozen=True)
-class DistillConfig:
-    """`bpp-distill` settings."""
-
-    steps: int = 400
-    image_size: int = 64
-    batch_size: int = 32
-    lr: float = 2e-3
-    backbone: str = "resnet10"
-    width: int = 16
-    reviewed_weight: float = 3.0
-    val_fraction: float = 0.25
-    seed: int = 0
-    #: Random shift of both frames together, px (augmentation).
-    shift_px: int = 3
 
 
 def _augment(prev: Tensor, cur: Tensor, shift: int, gen: torch.Generator) -> tuple[Tensor, Tensor]:

@@ -1,0 +1,151 @@
+"""The policy network encodes each distinct real frame once and never padding."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from trainer.core.config import make_config
+from trainer.data.dataset import Stats
+from trainer.policy.model import Policy, feature_side
+
+
+def _stats(K: int) -> Stats:
+    return Stats(
+        action_mean=(0.0,) * 3,
+        action_std=(1.0,) * 3,
+        proprio_mean=(0.0,) * 2,
+        proprio_std=(1.0,) * 2,
+        task_dim=0,
+        oracle_dim=0,
+        max_keyframes=K,
+        history_len=0,
+        history_horizon_s=4.0,
+        history_stride_s=1.0,
+        control_rate_hz=50.0,
+        obs_rate_hz=15.0,
+    )
+
+
+def test_only_distinct_real_frames_reach_the_encoder():
+    cfg = make_config(
+        "small",
+        method="bpp",
+        image_size=32,
+        chunk=4,
+        encoder_width=8,
+        d_model=32,
+        n_layers=1,
+        n_heads=2,
+    )
+    m = Policy(cfg, _stats(3), n_cams=1)
+    seen = []
+    m.encoders[0].register_forward_hook(lambda mod, inp, out: seen.append(inp[0].shape[0]))
+    B = 4
+    batch = {
+        # 2 distinct current frames + 1 keyframe shared by two samples.
+        "frames": [torch.zeros(3, 32, 32, 3, dtype=torch.uint8)],
+        "cur": torch.tensor([[0], [1], [0], [1]]),
+        "kf": torch.tensor([[[2], [0], [0]], [[2], [0], [0]], [[0], [0], [0]], [[0], [0], [0]]]),
+        "kf_valid": torch.tensor([[1, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 0]], dtype=torch.bool),
+        "proprio": torch.zeros(B, 2),
+        "task": torch.zeros(B, 0),
+        "oracle": torch.zeros(B, 0),
+    }
+    out = m(batch, torch.randn(B, 4, 3), torch.randint(0, 100, (B,)))
+    assert seen == [3] and out.shape == (B, 4, 3)
+    memory, pad, cond = m.observation(batch)
+    assert cond is not None and cond.shape == (B, 32)
+    hw = feature_side(32) ** 2
+    assert memory.shape == (B, 1 + hw + 3 * hw, 32)
+    # Padding slots are hidden from attention: sample 2 sees no keyframe tokens.
+    assert pad[2, 1 + hw :].all() and not pad[0, 1 + hw : 1 + 2 * hw].any()
+
+
+def _tiny(method: str, **kw):
+    return make_config(
+        "small",
+        method=method,
+        image_size=32,
+        chunk=4,
+        encoder_width=8,
+        d_model=32,
+        n_layers=1,
+        n_heads=2,
+        **kw,
+    )
+
+
+def _batch(B: int, task: torch.Tensor, kf_valid: torch.Tensor) -> dict:
+    return {
+        "frames": [torch.zeros(2, 32, 32, 3, dtype=torch.uint8)],
+        "cur": torch.zeros(B, 1, dtype=torch.long),
+        "kf": torch.ones(B, 3, 1, dtype=torch.long),
+        "kf_valid": kf_valid,
+        "proprio": torch.zeros(B, 2),
+        "task": task,
+        "oracle": torch.zeros(B, 0),
+    }
+
+
+def test_global_conditioning_reaches_every_query():
+    """With global_cond the task vector and the occupied keyframe slots enter each query's
+    residual stream directly; without it only through one attended memory token."""
+    stats = Stats(**{**_stats(3).__dict__, "task_dim": 4})
+    torch.manual_seed(0)
+    m = Policy(_tiny("bpp"), stats, n_cams=1).eval()
+    noisy, k = torch.zeros(2, 4, 3), torch.tensor([50, 50])
+    none = torch.zeros(2, 3, dtype=torch.bool)
+    two = torch.tensor([[True, True, False]] * 2)
+    base = _batch(2, torch.tensor([[1.0, 0, 0, 0]] * 2), none)
+    other_task = _batch(2, torch.tensor([[0, 0, 0, 1.0]] * 2), none)
+    # Same frames, same (padding) keyframe images: only the occupied-slot count differs.
+    more_kf = _batch(2, torch.tensor([[1.0, 0, 0, 0]] * 2), two)
+    with torch.no_grad():
+        a = m(base, noisy, k)
+        assert not torch.allclose(a, m(other_task, noisy, k))
+        assert not torch.allclose(a, m(more_kf, noisy, k))
+    legacy = Policy(_tiny("bpp", global_cond=False), stats, n_cams=1)
+    assert legacy.cond_mlp is None and legacy.observation(base)[2] is None
+    # The ablation without the count vector: only the padding mask tells the count.
+    torch.manual_seed(0)
+    blind = Policy(_tiny("bpp", keyframe_count_cond=False), stats, n_cams=1).eval()
+    assert blind.cond_mlp is not None and blind.cond_mlp[0].in_features == 2 + 4
+    with torch.no_grad():
+        assert torch.equal(blind.observation(base)[2], blind.observation(more_kf)[2])
+
+
+def test_ptp_predicts_past_actions_as_extra_queries():
+    stats = Stats(**{**_stats(0).__dict__, "history_len": 3})
+    m = Policy(_tiny("ptp"), stats, n_cams=1)
+    assert m.n_past == 3
+    B = 2
+    batch = {
+        "frames": [torch.zeros(2, 32, 32, 3, dtype=torch.uint8)],
+        "cur": torch.zeros(B, 1, dtype=torch.long),
+        "hist": torch.ones(B, 3, 1, dtype=torch.long),
+        "hist_valid": torch.ones(B, 3, dtype=torch.bool),
+        "proprio": torch.zeros(B, 2),
+        "task": torch.zeros(B, 0),
+        "oracle": torch.zeros(B, 0),
+    }
+    out = m(batch, torch.randn(B, 3 + 4, 3), torch.randint(0, 100, (B,)))
+    assert out.shape == (B, 7, 3)
+    assert Policy(_tiny("naive"), stats, n_cams=1).n_past == 0
+
+
+@pytest.mark.parametrize(("stride", "side"), [(32, 1), (16, 2), (8, 4)])
+def test_a_smaller_encoder_stride_gives_a_32px_frame_more_image_tokens(stride, side):
+    """The encoder's output stride sets the image tokens of a frame: one per 32x32 px at the
+    standard stride, a 4x4 grid of a 32 px frame at stride 8, the channels unchanged."""
+    from trainer.policy.model import ResNet
+
+    assert feature_side(32, stride) == side and feature_side(64, stride) == 2 * side
+    net = ResNet("resnet10", 8, stride)
+    assert net(torch.zeros(2, 3, 32, 32)).shape == (2, 64, side, side)
+    policy = Policy(_tiny("bpp", feature_stride=stride), _stats(2), n_cams=2)
+    assert policy.n_spatial == side * side
+    assert (
+        policy.encode_frames([torch.zeros(3, 32, 32, 3, dtype=torch.uint8)] * 2)[0].shape[1]
+        == side**2
+    )

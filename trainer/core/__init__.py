@@ -1,0 +1,1 @@
+"""The trainer's base: its settings, plain records, checkpoints and provenance."""

@@ -1,0 +1,1 @@
+"""Episodes to training samples: streams, latency-masked keyframes, the frame cache."""

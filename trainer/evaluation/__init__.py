@@ -1,0 +1,2 @@
+"""Closed-loop evaluation in simulation: rollouts, shifts, online keyframe detectors,
+diagnostic probes, and the deployment runtime."""

@@ -1,0 +1,1 @@
+"""Offline evaluation of a run on recorded episodes (no simulator)."""

@@ -1,0 +1,1 @@
+"""The diffusion-transformer policy, its sampler, and a trained policy loaded to act."""

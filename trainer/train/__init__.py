@@ -1,0 +1,1 @@
+"""The training loop and the run folder it writes (metrics, preemption, validation)."""
