@@ -5,9 +5,9 @@ keyframes are exact. Here every keyframe comes from a model that sees only pixel
 
 1. `bpp-distill` a detector from the training demos' stub labels (the teacher), at the
    demos' resolution;
-2. `bpp-label` the same demos with it (`--vlm detector`) into a sidecar folder of its own;
+2. `bpp-label` the same demos with it (`--vlm distilled`) into a sidecar folder of its own;
 3. `bpp-train` bpp on those labels, with Table A's settings;
-4. `bpp-eval` it with the same detector online (`--detector vlm --vlm detector --model`),
+4. `bpp-eval` it with the same detector online (`--detector vlm --vlm distilled --model`),
    on the Table A shifts, seeds and episode count.
 
 Each step is skipped when its output exists (delete the folder to redo it). The training
@@ -16,6 +16,8 @@ shift`); the oracle-keyframe row is read from that folder's bpp runs (pooled see
 Writes `docs/detector_in_loop.{md,json}`.
 
     python benchmarks/detector_in_loop.py --work runs/sim_table/shift [--demos 150]
+    python benchmarks/detector_in_loop.py --work runs/sim_table/shift --steps 16000 \
+        --oracle-runs bpp_long,bpp_long_s1      # beside Table A at 16,000 steps
 """
 
 from __future__ import annotations
@@ -62,13 +64,19 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=8000, help="bpp training steps (Table A's)")
     p.add_argument("--distill-steps", type=int, default=400, help="bpp-distill's default")
     p.add_argument("--shifts", default=",".join(SHIFTS))
+    p.add_argument(
+        "--oracle-runs",
+        default="bpp,bpp_s1",
+        help="the work folder's bpp runs (oracle keyframes) to pool beside it, comma-separated",
+    )
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     a = p.parse_args()
     base = a.work / TASK
     demos = sorted((base / "demos").glob("*.mcap"))[: a.demos]
     if len(demos) < a.demos:
         raise SystemExit(f"{base / 'demos'}: {len(demos)} demos, {a.demos} wanted")
-    out = base / "detector_loop"
+    # Its own folder per training length, so a longer study never reuses a shorter run.
+    out = base / ("detector_loop" if a.steps == 8000 else f"detector_loop_{a.steps}")
     out.mkdir(exist_ok=True)
     log = out / "log.txt"
     det, side, run = out / "detector", out / "sidecars", out / "bpp_detector"
@@ -85,7 +93,7 @@ def main() -> None:
     _step(
         "label",
         side.is_dir() and len(list(side.rglob("*.json"))) >= len(demos),
-        _py("labeler.cli", *paths, "--task", TASK, "--vlm", "detector", "--model", str(det),
+        _py("labeler.cli", *paths, "--task", TASK, "--vlm", "distilled", "--model", str(det),
             "--out", str(side)),
         log,
     )  # fmt: skip
@@ -101,11 +109,11 @@ def main() -> None:
     for shift in a.shifts.split(","):
         name = "eval.json" if shift == "none" else f"eval_{shift}.json"
         ev = ["--episodes", str(a.episodes), "--videos", "0", "--shift", shift]
-        ev += ["--detector", "vlm", "--vlm", "detector", "--model", str(det)]
+        ev += ["--detector", "vlm", "--vlm", "distilled", "--model", str(det)]
         _step(f"eval {shift}", (run / name).is_file(),
               _py("trainer.eval_cli", str(run), *ev, "--out", str(run / name)), log)  # fmt: skip
         tag = "latency_default" if shift == "none" else f"{shift}_latency_default"
-        oracle_kf = _pooled([base / "bpp", base / "bpp_s1"], f"eval_{tag}.json")
+        oracle_kf = _pooled([base / r for r in a.oracle_runs.split(",")], f"eval_{tag}.json")
         mine = _pooled([run], name)
         rows.append({"shift": shift, "detector": mine, "oracle_keyframes": oracle_kf})
     doc = {"task": TASK, "demos": a.demos, "steps": a.steps, "rows": rows,
@@ -113,7 +121,7 @@ def main() -> None:
     (a.docs / "detector_in_loop.json").write_text(json.dumps(doc, indent=1) + "\n")
     lines = [
         "| shift | bpp, distilled detector in the loop (1 seed) | bpp, oracle keyframes "
-        "(stub, 2 seeds pooled) | difference |",
+        f"(stub, {len(a.oracle_runs.split(','))} seeds pooled) | difference |",
         "|---|---|---|---|",
     ]
     for r in rows:
