@@ -188,6 +188,9 @@ def summarize(results: list[EpisodeResult], seed: int) -> dict[str, Any]:
         "success_ci95": list(wilson(k, n)),
         "success_ci_method": "Wilson score interval",
         "episodes": n,
+        #: episodes the task ended itself; the rest ran out of time (`results[].final_oracle`
+        #: says where they stopped)
+        "task_ended": sum(r.task_ended for r in results),
     }
 
 

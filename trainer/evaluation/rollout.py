@@ -86,6 +86,12 @@ class EpisodeResult:
     scripted_steps: int = 0
     handback_s: float | None = None
     first_act_s: float | None = None
+    #: Whether the task ended the episode itself (a password entered, the button released)
+    #: rather than the horizon or --max-steps, and the task's `(O,)` oracle state at the end
+    #: (one-hot press count or lemons in the bowl; drawer_search: the drawers checked):
+    #: where a failed episode stopped.
+    task_ended: bool = False
+    final_oracle: list[float] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -109,6 +115,8 @@ class EpisodeResult:
             "queries": self.queries,
             "answers": self.answers,
             "policy_calls": self.policy_calls,
+            "task_ended": self.task_ended,
+            "final_oracle": self.final_oracle,
         }
 
 
@@ -181,6 +189,8 @@ def run_episode(
         scripted_steps=shift.scripted_steps if shift is not None else 0,
         handback_s=_seconds(shift.handback_ns) if shift is not None else None,
         first_act_s=first_act_s,
+        task_ended=bool(env.task_state.done),
+        final_oracle=[round(float(v), 3) for v in obs.oracle],
     )
 
 

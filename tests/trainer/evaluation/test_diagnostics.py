@@ -43,6 +43,20 @@ def test_the_expert_through_the_rollout_and_policy_interface_succeeds(env):
     for seed in (100_000, 100_001):
         res = run_episode(env, ExpertPolicy(env, 20), VP, seed, RolloutConfig(20), None)
         assert res.success and res.score == 1.0 and res.policy_calls > 10
+        # The password entered ends the episode; the oracle's last class is "all pressed".
+        assert res.task_ended and res.final_oracle[-1] == 1.0 and sum(res.final_oracle) == 1
+
+
+def test_an_episode_cut_short_says_it_ran_out_and_where_it_stopped(env):
+    """A failed rollout records that the task did not end it and the press count it
+    reached, so an evaluation tells "never finished" from "finished wrong"."""
+    from trainer.evaluation.probes import ExpertPolicy
+    from trainer.evaluation.rollout import RolloutConfig, run_episode
+
+    res = run_episode(env, ExpertPolicy(env, 20), VP, 100_000, RolloutConfig(20, 40), None)
+    doc = res.to_json()
+    assert doc["task_ended"] is False and doc["steps"] == 40
+    assert doc["final_oracle"][0] == 1.0 and sum(doc["final_oracle"]) == 1  # no press yet
 
 
 def test_shifted_password_asks_for_another_button_at_every_position():
