@@ -142,6 +142,10 @@ BUDGETS["gate"] = Budget(
 #: The oracle gate of a task without appearance options (ingredient_insertion): every
 #: camera at 32 px, the training mix, the small preset.
 BUDGETS["gate_plain"] = Budget(150, 32, 50, "small", styles=None, runs=("oracle",))
+#: The same at 48 px, recorded and trained (a lemon spans 2-3 px of the top camera, not 1-2).
+BUDGETS["gate48"] = Budget(
+    **{**asdict(BUDGETS["gate_plain"]), "image_size": 48, "train_flags": ("--image-size", "48")}
+)
 #: The password gate with the keypad camera alone at 64 px, where a 32 px frame's single image token
 #: per camera becomes a 2x2 grid of tokens (the keypad's layout is shuffled per episode).
 BUDGETS["gate64"] = Budget(
