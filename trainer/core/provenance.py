@@ -14,7 +14,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
+#: The repository (or installed site) root that holds the packages.
+ROOT = Path(__file__).resolve().parents[2]
 #: Packages whose code decides what a run or an evaluation computes.
 PACKAGES = ("data_schemas", "labeler", "sim", "trainer")
 
