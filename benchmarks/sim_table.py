@@ -72,6 +72,7 @@ SIM_TASKS = (
     "ingredient_insertion",
     "drawer_search",
     "fixed_password_layout",  # a control, not the paper's task
+    "ingredient_insertion_easy",  # a variant, not the paper's task
 )
 TINY_MODEL = [
     "--image-size", "48", "--chunk", "16", "--encoder-width", "8", "--d-model", "32",

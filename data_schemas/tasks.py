@@ -156,17 +156,22 @@ BUILTIN_TASKS: dict[str, Task] = {
             # fixed_password_layout: a control, not the paper's task (sim/tasks/fixed_password.py)
             for name in ("fixed_password", "variable_password", "fixed_password_layout")
         ),
-        Task(
-            name="ingredient_insertion",
-            prompt=(
-                f"{_PREV} Has the robot just let go of a lemon over the red bowl? Say YES "
-                "if the gripper is open above the bowl now and was holding a lemon in the "
-                "previous observation. Otherwise say NO."
-            ),
-            signal="lemon_released",
-            history_horizon_s=13.0,
-            history_stride_s=2.6,
-            sim=True,
+        *(
+            Task(
+                name=name,
+                prompt=(
+                    f"{_PREV} Has the robot just let go of a lemon over the red bowl? Say YES "
+                    "if the gripper is open above the bowl now and was holding a lemon in the "
+                    "previous observation. Otherwise say NO."
+                ),
+                signal="lemon_released",
+                history_horizon_s=13.0,
+                history_stride_s=2.6,
+                sim=True,
+            )
+            # ingredient_insertion_easy: a variant, not the paper's task
+            # (sim/tasks/ingredient_insertion.py)
+            for name in ("ingredient_insertion", "ingredient_insertion_easy")
         ),
     )
 }

@@ -15,5 +15,6 @@ TASKS: dict[str, TaskSpec] = {
         fixed_password.CONTROL_SPEC,
         variable_password.SPEC,
         ingredient_insertion.SPEC,
+        ingredient_insertion.EASY_SPEC,
     )
 }

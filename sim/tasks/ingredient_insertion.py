@@ -8,11 +8,19 @@ pressed; the episode ends when the button is released.
 Signal `lemon_released`: True from the moment the gripper lets go of a lemon above the bowl
 until the hand closes again or leaves the bowl (the expert lingers 1.5-2 s so a 1 Hz query
 sees it). Oracle: one-hot of lemons in the bowl (3 classes, 0..2).
+
+`ingredient_insertion_easy` is a variant, not the paper's task, for the compute a CPU trains
+with: the same rules, 6-10 lemons and the vanishing, but each lemon 1.5x as long and 1.25x as
+high (the same width across the fingers, so they still close on it), grasped within 3 cm
+of the pinch point (not 1.8 cm), and spawned in the middle 0.6 x 0.44 m of the table (not
+0.8 x 0.54 m). At 32 px a lemon is then two to four pixels of the top camera, not one or
+two, and a grasp tolerates the error of a policy that sees that little.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -29,15 +37,36 @@ BOWL_XY = (0.24, 0.14)
 BOWL_R = 0.085
 BUTTON_XY = (-0.3, 0.2)
 LEMON_HALF = (0.019, 0.027, 0.016)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """What the easy variant changes: lemon half sizes (m; x across the fingers), the grasp
+    tolerance (m, pinch point to lemon centre) and the spawn box (m, x and y ranges)."""
+
+    lemon_half: tuple[float, float, float] = LEMON_HALF
+    grasp_tolerance: float = robot.Grasper.tolerance
+    spawn_x: tuple[float, float] = (-0.4, 0.4)
+    spawn_y: tuple[float, float] = (-0.28, 0.26)
+
+
+PAPER = Variant()
+EASY = Variant(
+    lemon_half=(LEMON_HALF[0], LEMON_HALF[1] * 1.5, LEMON_HALF[2] * 1.25),
+    grasp_tolerance=0.03,
+    spawn_x=(-0.3, 0.3),
+    spawn_y=(-0.22, 0.22),
+)
 #: Lemons that touched the bowl are parked here (m), out of every camera's view.
 PARK = (0.0, 0.0, -2.0)
 
 
-def lemon_positions(rng: np.random.Generator, n: int) -> np.ndarray:
-    """(n, 2) lemon centres on the table, m, clear of the bowl, the button and each other."""
+def lemon_positions(rng: np.random.Generator, n: int, v: Variant = PAPER) -> np.ndarray:
+    """(n, 2) lemon centres in `v`'s spawn box, m, clear of the bowl, the button and each
+    other."""
     out: list[np.ndarray] = []
     while len(out) < n:
-        p = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.28, 0.26)])
+        p = np.array([rng.uniform(*v.spawn_x), rng.uniform(*v.spawn_y)])
         if np.linalg.norm(p - BOWL_XY) < BOWL_R + 0.07 or np.linalg.norm(p - BUTTON_XY) < 0.1:
             continue
         if all(np.linalg.norm(p - q) > 0.085 for q in out):
@@ -46,14 +75,15 @@ def lemon_positions(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 class IngredientEpisode:
-    def __init__(self, rng: np.random.Generator) -> None:
+    def __init__(self, rng: np.random.Generator, variant: Variant = PAPER) -> None:
+        self.variant = variant
         self.n = int(rng.integers(6, 11))
-        self.xy = lemon_positions(rng, self.n)
+        self.xy = lemon_positions(rng, self.n, variant)
         self.yaw = rng.uniform(-0.4, 0.4, self.n)
         self.lemons = tuple(f"lemon{i}" for i in range(self.n))
         #: Grasps the expert missed and retried (for tests and statistics).
         self.missed_grasps = 0
-        self.grasper = robot.Grasper(self.lemons)
+        self.grasper = robot.Grasper(self.lemons, tolerance=variant.grasp_tolerance)
         self.button = buttons.PressCounter(("button",), ("go",))
         self.task_vector = np.zeros(0, np.float32)
         self.in_bowl = [False] * self.n
@@ -66,7 +96,7 @@ class IngredientEpisode:
 
     def parts(self, appearance: Appearance = Appearance()) -> SceneParts:
         del appearance  # no appearance option applies to this task (`sim.appearance`)
-        lx, ly, lz = LEMON_HALF
+        lx, ly, lz = self.variant.lemon_half
         lemons = "".join(
             f'<body name="{name}" pos="{x:.4f} {y:.4f} {lz + 0.001}" euler="0 0 {yaw:.3f}">'
             f'<freejoint/><geom name="{name}" type="ellipsoid" size="{lx} {ly} {lz}" '
@@ -213,6 +243,10 @@ def make(rng: np.random.Generator) -> IngredientEpisode:
     return IngredientEpisode(rng)
 
 
+def make_easy(rng: np.random.Generator) -> IngredientEpisode:
+    return IngredientEpisode(rng, EASY)
+
+
 SPEC = TaskSpec(
     task=labeling_task("ingredient_insertion"),
     horizon_s=40.0,
@@ -220,4 +254,15 @@ SPEC = TaskSpec(
     task_vector_dim=0,
     summary="drop exactly two of 6-10 lemons into the red bowl, then press the button",
     make=make,
+)
+
+#: A variant, not the paper's task (see the module docstring).
+EASY_SPEC = TaskSpec(
+    task=labeling_task("ingredient_insertion_easy"),
+    horizon_s=40.0,
+    oracle_dim=3,
+    task_vector_dim=0,
+    summary="ingredient_insertion with longer lemons, a 3 cm grasp and a smaller spawn area "
+    "(a variant, not the paper's task)",
+    make=make_easy,
 )

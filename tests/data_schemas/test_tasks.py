@@ -20,6 +20,7 @@ def test_builtin_tasks_cover_the_paper() -> None:
         "variable_password",
         "ingredient_insertion",
         "fixed_password_layout",  # a control, not the paper's: the layout as task vector
+        "ingredient_insertion_easy",  # a variant, not the paper's: easier to grasp
     }
     assert BUILTIN_TASKS["stacking_puzzle"].max_keyframes == 3
     assert BUILTIN_TASKS["drawer_search"].signal == "drawer_open"

@@ -78,11 +78,12 @@ def test_unknown_task_names_the_known_ones() -> None:
         sim.make_env("nope")
 
 
-def test_list_tasks_names_the_papers_four_sim_tasks_and_the_control() -> None:
+def test_list_tasks_names_the_papers_four_sim_tasks_the_control_and_the_variant() -> None:
     assert sim.list_tasks() == [
         "drawer_search",
         "fixed_password",
         "fixed_password_layout",  # the control with the layout as task vector
         "ingredient_insertion",
+        "ingredient_insertion_easy",  # the variant with larger lemons and a wider grasp
         "variable_password",
     ]

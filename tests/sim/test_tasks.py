@@ -37,7 +37,12 @@ def test_a_sim_task_without_a_labeling_task_is_refused_naming_the_fix() -> None:
             labeling_task(name)
 
 
-EXPECTED = {"fixed_password": 7, "variable_password": 4, "ingredient_insertion": 2}
+EXPECTED = {
+    "fixed_password": 7,
+    "variable_password": 4,
+    "ingredient_insertion": 2,
+    "ingredient_insertion_easy": 2,
+}
 #: Seeds whose expert misses a grasp and retries it.
 WITH_A_MISS = {("ingredient_insertion", 2), ("drawer_search", 3)}
 SEEDS = {
@@ -81,6 +86,25 @@ def test_variable_password_expert_enters_its_password_with_four_presses(seed: in
 @pytest.mark.parametrize("seed", SEEDS["ingredient_insertion"])
 def test_ingredient_insertion_expert_drops_two_lemons_then_presses(seed: int) -> None:
     _check("ingredient_insertion", seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", (0, 2))
+def test_the_easy_ingredient_variant_keeps_the_rules_and_the_expert_still_succeeds(
+    seed: int,
+) -> None:
+    """ingredient_insertion_easy: the same 6-10 lemons from the same seed, longer and higher
+    (never wider across the fingers), in a smaller spawn box, grasped within 3 cm; the
+    expert's demo is still two lemons in and the button, one keyframe per lemon."""
+    from sim.tasks.ingredient_insertion import EASY, LEMON_HALF
+
+    plain = sim.TASKS["ingredient_insertion"].make(np.random.default_rng(seed))
+    easy = sim.TASKS["ingredient_insertion_easy"].make(np.random.default_rng(seed))
+    assert easy.n == plain.n and 6 <= easy.n <= 10
+    assert EASY.lemon_half[0] == LEMON_HALF[0] and EASY.lemon_half[1] > LEMON_HALF[1]
+    assert easy.grasper.tolerance == 0.03 > plain.grasper.tolerance
+    assert np.all(np.abs(easy.xy[:, 0]) <= 0.3) and np.all(np.abs(easy.xy[:, 1]) <= 0.22)
+    _check("ingredient_insertion_easy", seed)
 
 
 @pytest.mark.slow
