@@ -37,6 +37,8 @@ BOWL_XY = (0.24, 0.14)
 BOWL_R = 0.085
 BUTTON_XY = (-0.3, 0.2)
 LEMON_HALF = (0.019, 0.027, 0.016)
+#: Lemons that touched the bowl are parked here (m), out of every camera's view.
+PARK = (0.0, 0.0, -2.0)
 
 
 @dataclass(frozen=True)
@@ -57,8 +59,6 @@ EASY = Variant(
     spawn_x=(-0.3, 0.3),
     spawn_y=(-0.22, 0.22),
 )
-#: Lemons that touched the bowl are parked here (m), out of every camera's view.
-PARK = (0.0, 0.0, -2.0)
 
 
 def lemon_positions(rng: np.random.Generator, n: int, v: Variant = PAPER) -> np.ndarray:
