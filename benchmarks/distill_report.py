@@ -228,7 +228,7 @@ def closed_loop(
         ),
         (
             "distilled detector (measured latency)",
-            ["--detector", "vlm", "--vlm", "detector", "--model", str(det_dir)],
+            ["--detector", "vlm", "--vlm", "distilled", "--model", str(det_dir)],
         ),
     ]
     rows = []
@@ -371,7 +371,7 @@ DOC = """# Distilled keyframe detectors
 `bpp-distill` trains a small pair-frame classifier (one ResNet-10 trunk per camera, width 16,
 shared by the previous and current frame; head on [current, current - previous] pooled
 features) on a task's labeled queries, and the result answers queries as a labeler backend
-(`bpp-label ... --vlm detector --model DIR`) or online (`trainer.distill.load_detector`).
+(`bpp-label ... --vlm distilled --model DIR`) or online (`trainer.distill.load_detector`).
 `bpp-label score` measures any detector against reviewed labels or sim ground truth.
 
 ## Usage
@@ -384,9 +384,9 @@ bpp-label score episodes/ --task T --compare prompts/v2.toml --compare gemini:ge
     --compare detector:detectors/T --compare "label=low-rate,rate=0.5"
 # distill, then label with the detector like with any backend
 bpp-distill episodes/ --task T --out detectors/T [--steps 400] [--image-size 64]
-bpp-label episodes/ --task T --vlm detector --model detectors/T
+bpp-label episodes/ --task T --vlm distilled --model detectors/T
 # closed loop, through the labeler backend (latency = measured + --detector-latency)
-bpp-eval RUN --detector vlm --vlm detector --model detectors/T
+bpp-eval RUN --detector vlm --vlm distilled --model detectors/T
 ```
 
 Matching is one-to-one within ±tau: a greedy scan in time order, which is a maximum
@@ -442,7 +442,7 @@ and detectors go to out/distill_report/; `--reuse` keeps detectors trained befor
 """
 
 
-CLOSED_LEFT = """Not run here (pass --eval-run RUN). `bpp-eval RUN --detector vlm --vlm detector
+CLOSED_LEFT = """Not run here (pass --eval-run RUN). `bpp-eval RUN --detector vlm --vlm distilled
 --model DIR` uses the detector through its labeler backend with its measured latency (plus
 `--detector-latency`); compare it against `--detector stub --detector-latency 3`."""
 

@@ -8,7 +8,7 @@ background thread with its real latency:
 - `--detector stub`: the sim's ground truth, answering at once and released after the run's
   training latency (as `bpp-eval` does);
 - `--detector vlm --vlm openai|gemini|detector --model M [--base-url URL]`: a live backend
-  (a distilled detector with `--vlm detector --model DIR`);
+  (a distilled detector with `--vlm distilled --model DIR`);
 - `--fake-vlm-delay S`: a loopback OpenAI-compatible server (tests/support) that answers
   from the sim's ground truth after S seconds, through the real SDK and HTTP.
 

@@ -94,7 +94,7 @@ def test_every_built_in_batch_provider_exists_and_unknown_names_get_the_defaults
 
 
 def test_the_distilled_detector_declares_itself_local_through_its_entry_point() -> None:
-    caps = capabilities("detector")
+    caps = capabilities("distilled")
     assert caps.answers_locally() and caps.batch is None and caps.image_tokens is None
 
 

@@ -62,7 +62,7 @@ def edit_config(folder: Path, **fields: Any) -> None:
 
 
 def label(ep: Path, det: Path) -> list[str]:
-    return [str(ep), "--task", TASK, "--vlm", "detector", "--model", str(det), "--no-cache", "-q"]
+    return [str(ep), "--task", TASK, "--vlm", "distilled", "--model", str(det), "--no-cache", "-q"]
 
 
 def one_line(err: str) -> str:
@@ -162,7 +162,7 @@ def test_row30_detector_for_another_task_or_prompt_is_refused(
     assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
     # bpp-eval's online detector (--detector vlm --vlm distilled, here by its old name
     # detector) refuses it the same way.
-    settings = DetectorSettings(name="vlm", vlm="detector", model=str(other))
+    settings = DetectorSettings(name="vlm", vlm="distilled", model=str(other))
     with pytest.raises(DetectorError, match="distilled for task mug_replacement, not drawer"):
         make_online(settings, get_task(TASK))
     record_figure(

@@ -128,7 +128,7 @@ def test_changed_weights_are_refused(detector, sim_set, tmp_path, capsys) -> Non
     with pytest.raises(DistillError, match="sha256 does not match"):
         load_detector(bad)
     ep = str(sorted(sim_set.glob("*.mcap"))[0])
-    assert label_main([ep, "--task", TASK, "--vlm", "detector", "--model", str(bad)]) == 2
+    assert label_main([ep, "--task", TASK, "--vlm", "distilled", "--model", str(bad)]) == 2
     assert "Re-run bpp-distill" in capsys.readouterr().err
 
 
