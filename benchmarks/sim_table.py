@@ -209,6 +209,7 @@ BUDGETS["shift_long"] = Budget(
             "oracle_long",
             "current_long",
             "ptp_long",
+            "ptp_long_s1",
         ),
         "work_name": "shift",
         "note": "Every run trains 16,000 steps. The naive row is naive with the 8 s window "
@@ -290,6 +291,7 @@ RUNS = (
     RunSpec("bpp_long_s1", "bpp", ("--seed", "1"), steps=16_000, pool="bpp"),
     RunSpec("current_long", "current", steps=16_000),
     RunSpec("ptp_long", "ptp", steps=16_000),
+    RunSpec("ptp_long_s1", "ptp", ("--seed", "1"), steps=16_000, pool="ptp_long"),
     # Table B: the same methods on fewer and more demos.
     RunSpec("naive_n50", "naive", demos=50),
     RunSpec("bpp_n50", "bpp", demos=50),
@@ -316,6 +318,7 @@ OPTIONAL = (
     "bpp_long_s1",
     "current_long",
     "ptp_long",
+    "ptp_long_s1",
     "naive_n50",
     "bpp_n50",
     "naive_n450",
