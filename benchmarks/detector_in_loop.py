@@ -72,6 +72,7 @@ def main() -> None:
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     a = p.parse_args()
     base = a.work / TASK
+    oracle_runs = a.oracle_runs.split(",")
     demos = sorted((base / "demos").glob("*.mcap"))[: a.demos]
     if len(demos) < a.demos:
         raise SystemExit(f"{base / 'demos'}: {len(demos)} demos, {a.demos} wanted")
@@ -113,7 +114,7 @@ def main() -> None:
         _step(f"eval {shift}", (run / name).is_file(),
               _py("trainer.eval_cli", str(run), *ev, "--out", str(run / name)), log)  # fmt: skip
         tag = "latency_default" if shift == "none" else f"{shift}_latency_default"
-        oracle_kf = _pooled([base / r for r in a.oracle_runs.split(",")], f"eval_{tag}.json")
+        oracle_kf = _pooled([base / r for r in oracle_runs], f"eval_{tag}.json")
         mine = _pooled([run], name)
         rows.append({"shift": shift, "detector": mine, "oracle_keyframes": oracle_kf})
     doc = {"task": TASK, "demos": a.demos, "steps": a.steps, "rows": rows,
@@ -121,7 +122,7 @@ def main() -> None:
     (a.docs / "detector_in_loop.json").write_text(json.dumps(doc, indent=1) + "\n")
     lines = [
         "| shift | bpp, distilled detector in the loop (1 seed) | bpp, oracle keyframes "
-        f"(stub, {len(a.oracle_runs.split(','))} seeds pooled) | difference |",
+        f"(stub, {len(oracle_runs)} seeds pooled) | difference |",
         "|---|---|---|---|",
     ]
     for r in rows:
