@@ -217,6 +217,13 @@ BUDGETS["shift_long"] = Budget(
         "in-distribution validation seeds.",
     }
 )
+#: The latency plot on today's pacing at 16,000 steps, where bpp at 0 s learns the task
+#: (0.72 over two seeds; 0.32 at 8,000 steps, too low to show a fall).
+BUDGETS["latency_long"] = replace(
+    BUDGETS["latency"],
+    runs=("bpp_d2_long", "bpp_d1_long", "bpp_d3_long", "bpp_long", "bpp_long_s1"),
+    note="Every run trains 16,000 steps; bpp_long and bpp_long_s1 are Table A's bpp at 0 s.",
+)
 #: Table B, data efficiency: naive and bpp trained on 50, 150 and 450 of the shift budget's
 #: demos (the 150 runs are Table A's first seeds), in distribution and on handover.
 BUDGETS["data"] = Budget(
@@ -292,6 +299,10 @@ RUNS = (
     RunSpec("current_long", "current", steps=16_000),
     RunSpec("ptp_long", "ptp", steps=16_000),
     RunSpec("ptp_long_s1", "ptp", ("--seed", "1"), steps=16_000, pool="ptp_long"),
+    # The latency plot at 16,000 steps (budget latency_long), beside bpp_long at 0 s.
+    RunSpec("bpp_d1_long", "bpp", ("--latency", "1"), steps=16_000),
+    RunSpec("bpp_d2_long", "bpp", ("--latency", "2"), steps=16_000),
+    RunSpec("bpp_d3_long", "bpp", ("--latency", "3"), latencies=(None, 0.0), steps=16_000),
     # Table B: the same methods on fewer and more demos.
     RunSpec("naive_n50", "naive", demos=50),
     RunSpec("bpp_n50", "bpp", demos=50),
