@@ -299,6 +299,9 @@ RUNS = (
     RunSpec("current_long", "current", steps=16_000),
     RunSpec("ptp_long", "ptp", steps=16_000),
     RunSpec("ptp_long_s1", "ptp", ("--seed", "1"), steps=16_000, pool="ptp_long"),
+    # The oracle with a twice as wide model (d_model 128): is the password gate capacity?
+    RunSpec("oracle_wide", "oracle", ("--d-model", "128")),
+    RunSpec("oracle_wide_long", "oracle", ("--d-model", "128"), steps=16_000),
     # The latency plot at 16,000 steps (budget latency_long), beside bpp_long at 0 s.
     RunSpec("bpp_d1_long", "bpp", ("--latency", "1"), steps=16_000),
     RunSpec("bpp_d2_long", "bpp", ("--latency", "2"), steps=16_000),
