@@ -256,6 +256,9 @@ class RunSpec:
     steps: int | None = None
 
 
+#: bpp-train flags of keypoint image tokens at stride 4 (an 8x8 map of a 32 px frame).
+KEYPOINTS = ("--image-pool", "keypoints", "--feature-stride", "4")
+
 RUNS = (
     RunSpec("oracle", "oracle"),
     RunSpec("current", "current"),
@@ -302,6 +305,10 @@ RUNS = (
     # The oracle with a twice as wide model (d_model 128): is the password gate capacity?
     RunSpec("oracle_wide", "oracle", ("--d-model", "128")),
     RunSpec("oracle_wide_long", "oracle", ("--d-model", "128"), steps=16_000),
+    # The oracle with keypoint image tokens (a spatial softmax over an 8x8 map of a 32 px
+    # frame): is the gate's shortfall where things are in the frame?
+    RunSpec("oracle_kp", "oracle", KEYPOINTS),
+    RunSpec("oracle_kp_long", "oracle", KEYPOINTS, steps=16_000),
     # The latency plot at 16,000 steps (budget latency_long), beside bpp_long at 0 s.
     RunSpec("bpp_d1_long", "bpp", ("--latency", "1"), steps=16_000),
     RunSpec("bpp_d2_long", "bpp", ("--latency", "2"), steps=16_000),

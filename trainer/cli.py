@@ -82,6 +82,8 @@ FLAGS: tuple[Flag, ...] = (
     Flag("backbone"),
     Flag("encoder_width"),
     Flag("feature_stride"),
+    Flag("image_pool"),
+    Flag("keypoints"),
     Flag("d_model"),
     Flag("n_layers", "--layers"),
     Flag("n_heads", "--heads"),

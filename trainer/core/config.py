@@ -49,7 +49,8 @@ METHODS: dict[str, MethodNeeds] = {
 Backbone = Literal["resnet10", "resnet18", "resnet34"]
 BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
 Precision = Literal["auto", "bf16", "fp32"]
-FeatureStride = Literal[8, 16, 32]
+FeatureStride = Literal[4, 8, 16, 32]
+ImagePool = Literal["flatten", "keypoints"]
 HistoryWindow = Literal["data", "paper"]
 #: How naive/PTP window slots before the episode start are filled (`TrainConfig.history_pad`).
 HistoryPad = Literal["replicate", "mask"]
@@ -90,10 +91,18 @@ class TrainConfig:
     #: Channels of the first ResNet stage (64 is the standard ResNet; smaller is narrower).
     encoder_width: int = 16
     #: Output stride of the image encoder, px per token side: 32 (the standard ResNet)
-    #: pools a 32 px frame into one image token; 16 and 8 keep the last one or two stages at
-    #: full resolution, so a 32 px frame gives 2x2 or 4x4 tokens, for small details whose
-    #: place in the frame matters (a shuffled keypad's caps).
+    #: pools a 32 px frame into one image token; 16, 8 and 4 keep the last one, two or three
+    #: stages at full resolution, so a 32 px frame gives 2x2, 4x4 or 8x8 tokens (or one
+    #: keypoint map of that size, `image_pool`), for small details whose place in the frame
+    #: matters (a shuffled keypad's caps, a lemon).
     feature_stride: FeatureStride = 32
+    #: How a camera's final feature map (C, h, w) becomes tokens. flatten: one token per
+    #: cell. keypoints: one token per frame from a spatial softmax, the expected image x and
+    #: y of each of `keypoints` learned feature maps, beside the map's mean over cells:
+    #: where a small thing is (a lemon, a coloured cap) as a number, not a cell to attend to.
+    image_pool: ImagePool = "flatten"
+    #: Learned keypoint maps of `image_pool` keypoints.
+    keypoints: int = field(default=32, metadata=as_flag(ge=1))
     #: Transformer width (token size).
     d_model: int = 128
     #: Transformer decoder layers.
@@ -222,6 +231,8 @@ LEGACY: dict[str, Any] = {
     "history_pad": "mask",
     "keyframe_count_cond": True,
     "feature_stride": 32,
+    "image_pool": "flatten",
+    "keypoints": 32,
     # Runs from before the topics were recorded picked them per episode (trainer.data.episodes).
     "action_topic": "",
     "proprio_topic": "",

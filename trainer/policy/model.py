@@ -102,6 +102,30 @@ def feature_side(image_size: int, stride: int = 32) -> int:
     return s
 
 
+class KeypointPool(nn.Module):
+    """Spatial softmax (Levine et al. 2016; Diffusion Policy's image pooling): a 1x1 conv
+    makes `k` maps of a (C, side, side) feature map, each softmaxed over its cells with a
+    learned temperature; the expected x and y in [-1, 1] of each map, beside the feature
+    map's mean over cells (what is seen, not only where): (N, C, side, side) ->
+    (N, 2k + C)."""
+
+    grid: Tensor  # (hw, 2) cell centres, x then y
+
+    def __init__(self, channels: int, k: int, side: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(channels, k, 1)
+        self.log_temp = nn.Parameter(torch.zeros(()))
+        axis = torch.linspace(-1.0, 1.0, side) if side > 1 else torch.zeros(1)
+        ys, xs = torch.meshgrid(axis, axis, indexing="ij")
+        self.register_buffer("grid", torch.stack([xs.flatten(), ys.flatten()], 1))
+        self.out_dim = 2 * k + channels
+
+    def forward(self, fm: Tensor) -> Tensor:
+        logits = self.conv(fm).flatten(2) / self.log_temp.exp()  # (N, k, hw)
+        where = torch.softmax(logits, dim=-1) @ self.grid  # (N, k, 2)
+        return torch.cat([where.flatten(1), fm.mean((2, 3))], 1)
+
+
 def timestep_embedding(t: Tensor, dim: int) -> Tensor:
     """Sinusoidal embedding of integer diffusion steps: (B,) -> (B, dim)."""
     half = dim // 2
@@ -121,8 +145,12 @@ class Policy(nn.Module):
             ResNet(cfg.backbone, cfg.encoder_width, cfg.feature_stride) for _ in range(n_cams)
         )
         feat = 8 * cfg.encoder_width  # channels of the last ResNet stage
-        self.n_spatial = feature_side(cfg.image_size, cfg.feature_stride) ** 2
-        self.img_proj = nn.Linear(feat, d)
+        side = feature_side(cfg.image_size, cfg.feature_stride)
+        self.keypoints = (
+            KeypointPool(feat, cfg.keypoints, side) if cfg.image_pool == "keypoints" else None
+        )
+        self.n_spatial = 1 if self.keypoints is not None else side**2
+        self.img_proj = nn.Linear(self.keypoints.out_dim if self.keypoints else feat, d)
         self.spatial_emb = nn.Parameter(torch.randn(self.n_spatial, d) * 0.02)
         self.camera_emb = nn.Parameter(torch.randn(n_cams, d) * 0.02)
         self.current_emb = nn.Parameter(torch.randn(d) * 0.02)
@@ -169,7 +197,8 @@ class Policy(nn.Module):
             x = f.permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
             with torch.no_grad() if self.cfg.freeze_encoder else nullcontext():
                 fm = enc(x)  # (U, C, h, w); a frozen encoder needs no backward pass
-            tok = self.img_proj(fm.flatten(2).transpose(1, 2))  # (U, hw, d)
+            flat = self.keypoints(fm)[:, None] if self.keypoints else fm.flatten(2).transpose(1, 2)
+            tok = self.img_proj(flat)  # (U, n_spatial, d)
             out.append(tok + self.spatial_emb + self.camera_emb[c])
         return out
 

@@ -134,7 +134,7 @@ def test_ptp_predicts_past_actions_as_extra_queries():
     assert Policy(_tiny("naive"), stats, n_cams=1).n_past == 0
 
 
-@pytest.mark.parametrize(("stride", "side"), [(32, 1), (16, 2), (8, 4)])
+@pytest.mark.parametrize(("stride", "side"), [(32, 1), (16, 2), (8, 4), (4, 8)])
 def test_a_smaller_encoder_stride_gives_a_32px_frame_more_image_tokens(stride, side):
     """The encoder's output stride sets the image tokens of a frame: one per 32x32 px at the
     standard stride, a 4x4 grid of a 32 px frame at stride 8, the channels unchanged."""
@@ -149,3 +149,43 @@ def test_a_smaller_encoder_stride_gives_a_32px_frame_more_image_tokens(stride, s
         policy.encode_frames([torch.zeros(3, 32, 32, 3, dtype=torch.uint8)] * 2)[0].shape[1]
         == side**2
     )
+
+
+def test_keypoint_pooling_reads_where_a_feature_is():
+    """A spatial softmax reports the place of the strongest response as a coordinate: a
+    map lit in one cell gives that cell's x and y in [-1, 1] (sharp once the temperature
+    is low), and moving the cell moves the keypoint by as much."""
+    from trainer.policy.model import KeypointPool
+
+    pool = KeypointPool(channels=1, k=1, side=8)
+    with torch.no_grad():
+        pool.conv.weight.fill_(1.0)
+        pool.conv.bias.zero_()
+        pool.log_temp.fill_(-3.0)
+    fm = torch.zeros(2, 1, 8, 8)
+    fm[0, 0, 1, 6] = 1.0  # row 1 (y), column 6 (x)
+    fm[1, 0, 5, 2] = 1.0
+    out = pool(fm)
+    assert out.shape == (2, 2 * 1 + 1)
+    cell = 2 / 7  # eight cells spanning [-1, 1]
+    assert torch.allclose(out[0, :2], torch.tensor([-1 + 6 * cell, -1 + 1 * cell]), atol=0.02)
+    assert torch.allclose(out[1, :2], torch.tensor([-1 + 2 * cell, -1 + 5 * cell]), atol=0.02)
+    assert torch.allclose(out[:, 2], torch.full((2,), 1 / 64))  # the map's mean
+
+
+def test_keypoint_pooling_gives_one_token_per_frame_at_any_stride():
+    """`image_pool keypoints` turns each camera's frame into one token whatever the map's
+    size, and the policy trains through it (gradients reach the keypoint conv)."""
+    policy = Policy(
+        _tiny("bpp", feature_stride=4, image_pool="keypoints", keypoints=8), _stats(3), n_cams=1
+    )
+    assert policy.n_spatial == 1
+    frames = torch.randint(0, 255, (2, 32, 32, 3), dtype=torch.uint8)
+    tok = policy.encode_frames([frames])[0]
+    assert tok.shape == (2, 1, 32)
+    batch = _batch(2, torch.zeros(2, 0), torch.ones(2, 3, dtype=torch.bool))
+    batch["frames"] = [frames]
+    out = policy(batch, torch.randn(2, 4, 3), torch.randint(0, 100, (2,)))
+    out.square().mean().backward()
+    assert policy.keypoints is not None and policy.keypoints.conv.weight.grad is not None
+    assert policy.keypoints.conv.weight.grad.abs().sum() > 0
