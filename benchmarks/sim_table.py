@@ -140,6 +140,9 @@ BUDGETS = {
 BUDGETS["gate"] = Budget(
     150, 32, 50, "small", styles=None, runs=("oracle",), appearance="colour_caps,keypad_camera"
 )
+#: The password gate's appearance with demos of the original script alone (no aborted
+#: approaches to a wrong button, one pace): is the gate's shortfall the mix of operators?
+BUDGETS["gate_steady"] = replace(BUDGETS["gate"], styles="original")
 #: The oracle gate of a task without appearance options (ingredient_insertion): every
 #: camera at 32 px, the training mix, the small preset.
 BUDGETS["gate_plain"] = Budget(150, 32, 50, "small", styles=None, runs=("oracle",))
