@@ -40,8 +40,8 @@ def read_cell(cell: str) -> tuple[float, int, int]:
         return float(delta), int(k), int(n)
     doc = json.loads(Path(cell).read_text())
     results = doc["results"]
-    delta = float(doc["detector"]["latency_s"])
-    return delta, sum(bool(r["success"]) for r in results), len(results)
+    wins = sum(bool(r["success"]) for r in results)
+    return float(doc["detector"]["latency_s"]), wins, len(results)
 
 
 def series(label: str, slack_min: str, slack_median: str, cells: list[str]) -> Series:

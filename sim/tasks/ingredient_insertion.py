@@ -146,6 +146,12 @@ class IngredientEpisode:
     def lemon_xyz(self, data: mujoco.MjData, i: int) -> np.ndarray:
         return data.xpos[self._lemon_bodies[i]].copy()
 
+    def nearest_lemons(self, data: mujoco.MjData, xy: np.ndarray) -> list[int]:
+        """Lemons still on the table, nearest to `xy` ((2,) m) first."""
+        left = [i for i in range(self.n) if not self.in_bowl[i]]
+        dist = [float(np.linalg.norm(self.lemon_xyz(data, i)[:2] - xy)) for i in left]
+        return [left[k] for k in np.argsort(dist, kind="stable")]
+
     def over_bowl(self, data: mujoco.MjData) -> bool:
         hand = data.site_xpos[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "pinch")]
         return bool(np.linalg.norm(hand[:2] - BOWL_XY) < BOWL_R + 0.03)
@@ -194,19 +200,26 @@ class IngredientEpisode:
     def expert(
         self, data: mujoco.MjData, rng: np.random.Generator, style: str = "steady"
     ) -> Iterator[np.ndarray]:
-        """Pick two random lemons (some grasps miss and are retried), drop each in the bowl,
-        then press the button, in operator `style` (`sim.styles.STYLES`): its pace scales the
-        travel, its linger the waits; some styles hesitate before a grasp, `searcher`
-        sometimes heads for another lemon first. `steady` is the original script."""
+        """Pick the lemon nearest the hand, twice (some grasps miss and are retried), drop
+        each in the bowl, then press the button, in operator `style` (`sim.styles.STYLES`):
+        its pace scales the travel, its linger the waits; some styles hesitate before a
+        grasp, `searcher` sometimes heads for the next nearest lemon first. `steady` is the
+        original script.
+
+        Nearest first, not a random lemon: which lemon comes next is then a function of
+        the scene, and a policy that imitates a random pick among 6-10 lemons averages
+        them and closes its gripper on the table between them (measured: oracle rollouts
+        at 32 px grasped 6-17 cm from every lemon). The lemons in the bowl still vanish,
+        so how many went in must still be remembered."""
         s = get_style(style)
         m = Motion(robot.HOME)
         speed = rng.uniform(0.3, 0.5) * s.pace
         yield from m.hold(rng.uniform(0.2, 0.8) * s.linger)
-        order = [int(i) for i in rng.permutation(self.n)]
-        for n_in, i in enumerate(order[:2]):
+        for _ in range(2):
+            near = self.nearest_lemons(data, m.cmd[:2])
+            i = near[0]
             if chance(rng, s.reach_abort_p):  # heads for another lemon, changes its mind
-                j = order[2 + n_in]
-                q = self.lemon_xyz(data, j)
+                q = self.lemon_xyz(data, near[1])
                 yield from m.move((q[0], q[1], 0.12), speed)
                 yield from m.hold(draw(rng, s.abort_s))
             for attempt in range(4):

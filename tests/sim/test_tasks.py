@@ -141,6 +141,29 @@ def test_password_score_is_one_minus_normalized_hamming_distance() -> None:
     assert hamming_score(list("1223"), "1213") == 0.75
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["ingredient_insertion", "ingredient_insertion_easy"])
+def test_the_lemon_expert_takes_the_lemon_nearest_its_hand_each_time(task: str) -> None:
+    """The demonstrator's rule: each lemon it goes for is the one nearest the hand when it
+    sets off (so which lemon comes next follows from the scene, and a policy need not
+    average over 6-10 equally likely ones); the first is the one nearest the start."""
+    import sim.robot as robot
+
+    for seed in (1, 4):
+        env = sim.make_env(task, seed=seed, image_size=16, render=False)
+        obs = env.reset()
+        ep = env.task_state
+        nearest_home = ep.nearest_lemons(env.data, robot.HOME[:2])  # type: ignore[attr-defined]
+        order: list[int] = []
+        policy = env.expert("steady")
+        while not env.done:
+            order += [i for i, b in enumerate(ep.in_bowl) if b and i not in order]  # type: ignore[attr-defined]
+            obs = env.step(policy(obs))
+        env.close()
+        assert env.success and order[0] == nearest_home[0], (seed, order, nearest_home)
+        assert len(order) == 2
+
+
 def test_ingredient_insertion_lemon_touching_the_bowl_vanishes() -> None:
     run = run_expert("ingredient_insertion", 1)
     task = run.task_state
