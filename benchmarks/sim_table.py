@@ -303,6 +303,8 @@ RUNS = (
     ),
     RunSpec("bpp_long_s1", "bpp", ("--seed", "1"), steps=16_000, pool="bpp"),
     RunSpec("current_long", "current", steps=16_000),
+    # naive_long's second seed (ingredient_insertion_easy's in-distribution rows).
+    RunSpec("naive_long_s1", "naive", ("--seed", "1"), steps=16_000, pool="naive_long"),
     RunSpec("ptp_long", "ptp", steps=16_000),
     RunSpec("ptp_long_s1", "ptp", ("--seed", "1"), steps=16_000, pool="ptp_long"),
     # The oracle with a twice as wide model (d_model 128): is the password gate capacity?
