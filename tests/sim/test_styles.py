@@ -35,13 +35,14 @@ from tests.sim.helpers import QUERY_HZ, run_expert
 
 #: sha256 (first 16 hex digits) of the float64 actions of the original, pre-style expert,
 #: taken from the unmodified code: `original` must reproduce them bit for bit (and `steady`,
-#: which differs only in its press holds, does on the tasks without buttons).
+#: which differs only in its press holds, does on the tasks without buttons). The lemon
+#: expert's digest is of its nearest-lemon-first rule, which replaced a random pick.
 ORIGINAL = {
     ("variable_password", 0): "45ab9a8bfef913d9",
     ("variable_password", 1): "63cbda207d549719",
     ("fixed_password", 0): "4d94b484950cde61",
     ("drawer_search", 1): "9e0ffea6880690dd",
-    ("ingredient_insertion", 0): "880e9e87d69a4a9b",
+    ("ingredient_insertion", 0): "79e6c74fe72d6ae3",
 }
 PASSWORD_TASKS = ("variable_password", "fixed_password")
 #: Every style but original (kept as it was) holds each press at least this long, s.
