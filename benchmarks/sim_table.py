@@ -324,32 +324,9 @@ RUNS = (
     RunSpec("naive_n450", "naive", demos=450),
     RunSpec("bpp_n450", "bpp", demos=450),
 )
-#: Ablations and extra seeds run only when --runs (or the budget) names them.
-OPTIONAL = (
-    "bpp_d1",
-    "bpp_d2",
-    "naive_frozen",
-    "naive_s1",
-    "bpp_s1",
-    "naive_clock",
-    "bpp_nocount",
-    "naive_paper",
-    "naive_w8",
-    "naive_w4",
-    "oracle_long",
-    "bpp_long",
-    "naive_long",
-    "naive_w8_long",
-    "naive_w8_long_s1",
-    "bpp_long_s1",
-    "current_long",
-    "ptp_long",
-    "ptp_long_s1",
-    "naive_n50",
-    "bpp_n50",
-    "naive_n450",
-    "bpp_n450",
-)
+#: The runs of a budget without its own list; every other run (ablations, extra seeds,
+#: longer training, the studies' candidates) runs only when --runs or the budget names it.
+STANDARD = ("oracle", "current", "naive", "ptp", "bpp", "bpp_d3")
 #: What Table A calls a run: the stub's keyframes are the simulator's truth.
 LABELS = {
     "bpp": "bpp (oracle keyframes)",
@@ -795,7 +772,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", default="variable_password", help="comma-separated sim tasks")
     p.add_argument(
         "--runs",
-        help="runs to include (default: the budget's; else all but: " + ", ".join(OPTIONAL) + ")",
+        help="runs to include (default: the budget's; else " + ", ".join(STANDARD) + ")",
     )
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "sim_table")
     p.add_argument("--docs", type=Path, default=ROOT / "docs", help="where tables/plots go")
@@ -817,7 +794,7 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"sim_table: unknown sim task {bad[0]}; known: {', '.join(SIM_TASKS)}")
         return 2
-    default_runs = b.runs or tuple(s.name for s in RUNS if s.name not in OPTIONAL)
+    default_runs = b.runs or STANDARD
     wanted = args.runs.split(",") if args.runs else list(default_runs)
     unknown = [w for w in wanted if w not in {s.name for s in RUNS}]
     if unknown:

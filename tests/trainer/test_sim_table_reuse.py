@@ -214,3 +214,17 @@ def test_table_b_runs_train_on_the_first_n_recorded_demos(
     small, base = (c[3 : c.index("--task")] for c in tools.trains())
     assert small == files[:50] and base == files[:150]
     assert st._record(tmp_path / TASK / "naive_n50")["demos"] == 50
+
+
+def test_a_budget_without_its_own_runs_trains_the_standard_set_only(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
+) -> None:
+    """Ablations, extra seeds and longer runs are added to RUNS for studies that name them;
+    a budget that names none (here `tiny`) must not start training them."""
+    st, tools = patched
+    assert st.BUDGETS["tiny"].runs is None
+    st.main(["--budget", "tiny", "--tasks", TASK, "--work", str(tmp_path / "w"),
+             "--docs", str(tmp_path / "d"), "--jobs", "1"])  # fmt: skip
+    trained = {Path(c[c.index("--out") + 1]).name for c in tools.trains()}
+    assert trained == set(st.STANDARD)
+    assert len(st.RUNS) > len(st.STANDARD)  # there are others, and they stayed out
