@@ -11,13 +11,19 @@ keyframes are exact. Here every keyframe comes from a model that sees only pixel
    on the Table A shifts, seeds and episode count.
 
 Each step is skipped when its output exists (delete the folder to redo it). The training
-demos are the first `--demos` of a Table A work folder (`benchmarks/sim_table.py --budget
-shift`); the oracle-keyframe row is read from that folder's bpp runs (pooled seeds).
-Writes `docs/detector_in_loop.{md,json}`.
+demos are the first `--demos` of a sim_table work folder (`benchmarks/sim_table.py
+--budget shift` for Table A); the oracle-keyframe row is read from that folder's bpp runs
+(pooled seeds), and bpp here is trained with the first of those runs' own bpp-train
+arguments (task, preset, steps, cameras), so the two rows differ only in their keyframes.
+Shifts default to Table A's on the password task and to `none` elsewhere (the shifts script
+presses). Writes `docs/STEM.{md,json}` (`--stem`, default `detector_in_loop`).
 
     python benchmarks/detector_in_loop.py --work runs/sim_table/shift [--demos 150]
-    python benchmarks/detector_in_loop.py --work runs/sim_table/shift --steps 16000 \
-        --oracle-runs bpp_long,bpp_long_s1      # beside Table A at 16,000 steps
+    python benchmarks/detector_in_loop.py --work runs/sim_table/shift \
+        --oracle-runs bpp_long,bpp_long_s1 --stem detector_in_loop_long  # 16,000 steps
+    python benchmarks/detector_in_loop.py --work runs/sim_table/gate_plain \
+        --task ingredient_insertion_easy --oracle-runs bpp_long,bpp_long_s1 \
+        --stem detector_in_loop_ingredient_easy
 """
 
 from __future__ import annotations
@@ -32,10 +38,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from shift_report import SHIFTS, pool  # noqa: E402
-from sim_table import _py, _run  # noqa: E402
+from sim_table import TRAINED_WITH, _py, _run  # noqa: E402
 
-TASK = "variable_password"
-TOP = "/cam_top/image/compressed"
+#: The task whose shifts Table A evaluates (the shifts script its presses).
+SHIFT_TASK = "variable_password"
 
 
 def _step(name: str, done: bool, cmd: list[str], log: Path) -> None:
@@ -56,58 +62,87 @@ def _pooled(runs: list[Path], name: str) -> dict[str, Any] | None:
     return {"success": c.rate, "ci95": list(c.ci), "n": c.episodes, "seeds": c.seeds}
 
 
+def oracle_train_args(run: Path) -> list[str]:
+    """The bpp-train arguments (task, method, preset, steps and the budget's flags) that
+    sim_table trained `run` with, from its record; SystemExit when it has none."""
+    record = run / TRAINED_WITH
+    if not record.is_file():
+        raise SystemExit(f"{record}: missing; train the run with benchmarks/sim_table.py first")
+    args: list[str] = json.loads(record.read_text())["args"]
+    return args
+
+
+def flag(args: list[str], name: str) -> str | None:
+    """The value of `name` in an argument list (None when absent)."""
+    return args[args.index(name) + 1] if name in args[:-1] else None
+
+
+def _demo_size(stamp: Path) -> str:
+    """The demos' recorded resolution, px, from sim_table's record stamp (`demos.json`)."""
+    if not stamp.is_file():
+        raise SystemExit(f"{stamp}: missing; record the demos with benchmarks/sim_table.py")
+    return flag(json.loads(stamp.read_text())["args"], "--image-size") or "32"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--work", type=Path, required=True, help="a --budget shift work folder")
+    p.add_argument("--work", type=Path, required=True, help="a sim_table work folder (BUDGET)")
+    p.add_argument("--task", default=SHIFT_TASK, help=f"task (default {SHIFT_TASK})")
     p.add_argument("--demos", type=int, default=150, help="training demos (Table A: 150)")
     p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--steps", type=int, default=8000, help="bpp training steps (Table A's)")
     p.add_argument("--distill-steps", type=int, default=400, help="bpp-distill's default")
-    p.add_argument("--shifts", default=",".join(SHIFTS))
+    p.add_argument(
+        "--shifts",
+        help=f"comma-separated (default: {','.join(SHIFTS)} on {SHIFT_TASK}, none elsewhere)",
+    )
     p.add_argument(
         "--oracle-runs",
         default="bpp,bpp_s1",
         help="the work folder's bpp runs (oracle keyframes) to pool beside it, comma-separated",
     )
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
+    p.add_argument("--stem", default="detector_in_loop", help="the docs files' name")
     a = p.parse_args()
-    base = a.work / TASK
+    task = a.task
+    base = a.work / task
     oracle_runs = a.oracle_runs.split(",")
+    train_args = oracle_train_args(base / oracle_runs[0])
+    steps = int(flag(train_args, "--steps") or 8000)
+    shifts = (a.shifts or (",".join(SHIFTS) if task == SHIFT_TASK else "none")).split(",")
     demos = sorted((base / "demos").glob("*.mcap"))[: a.demos]
     if len(demos) < a.demos:
         raise SystemExit(f"{base / 'demos'}: {len(demos)} demos, {a.demos} wanted")
     # Its own folder per training length, so a longer study never reuses a shorter run.
-    out = base / ("detector_loop" if a.steps == 8000 else f"detector_loop_{a.steps}")
+    out = base / ("detector_loop" if steps == 8000 else f"detector_loop_{steps}")
     out.mkdir(exist_ok=True)
     log = out / "log.txt"
     det, side, run = out / "detector", out / "sidecars", out / "bpp_detector"
     paths = [str(d) for d in demos]
-    size = "32"  # the demos' resolution (Table A records at 32 px)
+    size = _demo_size(a.work / task / "demos.json")
     t0 = time.perf_counter()
     _step(
         "distill",
         (det / "detector.json").is_file(),
-        _py("trainer.distill_cli", *paths, "--task", TASK, "--out", str(det),
+        _py("trainer.distill_cli", *paths, "--task", task, "--out", str(det),
             "--image-size", size, "--steps", str(a.distill_steps), "--threads", "1"),
         log,
     )  # fmt: skip
     _step(
         "label",
         side.is_dir() and len(list(side.rglob("*.json"))) >= len(demos),
-        _py("labeler.cli", *paths, "--task", TASK, "--vlm", "distilled", "--model", str(det),
+        _py("labeler.cli", *paths, "--task", task, "--vlm", "distilled", "--model", str(det),
             "--out", str(side)),
         log,
     )  # fmt: skip
     _step(
         "train",
         (run / "checkpoint.json").is_file(),
-        _py("trainer.cli", *paths, "--task", TASK, "--method", "bpp", "--preset", "small",
-            "--steps", str(a.steps), "--cameras", TOP, "--sidecars", str(side),
+        _py("trainer.cli", *paths, *train_args, "--sidecars", str(side),
             "--out", str(run), "--threads", "1"),
         log,
     )  # fmt: skip
     rows: list[dict[str, Any]] = []
-    for shift in a.shifts.split(","):
+    for shift in shifts:
         name = "eval.json" if shift == "none" else f"eval_{shift}.json"
         ev = ["--episodes", str(a.episodes), "--videos", "0", "--shift", shift]
         ev += ["--detector", "vlm", "--vlm", "distilled", "--model", str(det)]
@@ -117,9 +152,9 @@ def main() -> None:
         oracle_kf = _pooled([base / r for r in oracle_runs], f"eval_{tag}.json")
         mine = _pooled([run], name)
         rows.append({"shift": shift, "detector": mine, "oracle_keyframes": oracle_kf})
-    doc = {"task": TASK, "demos": a.demos, "steps": a.steps, "rows": rows,
+    doc = {"task": task, "demos": a.demos, "steps": steps, "train_args": train_args, "rows": rows,
            "wall_s": round(time.perf_counter() - t0)}  # fmt: skip
-    (a.docs / "detector_in_loop.json").write_text(json.dumps(doc, indent=1) + "\n")
+    (a.docs / f"{a.stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
     lines = [
         "| shift | bpp, distilled detector in the loop (1 seed) | bpp, oracle keyframes "
         f"(stub, {len(oracle_runs)} seeds pooled) | difference |",
@@ -132,7 +167,7 @@ def main() -> None:
         lines.append(
             f"| {r['shift']} | {cell(d) if d else '-'} | {cell(o) if o else '-'} | {diff} |"
         )
-    (a.docs / "detector_in_loop.md").write_text("\n".join(lines) + "\n")
+    (a.docs / f"{a.stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -52,6 +52,7 @@ import json
 import os
 import platform
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -564,14 +565,24 @@ def train_and_eval(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path)
 
 
 def step_ratios(rows: list[EvalRow]) -> dict[str, float]:
-    """Per-step training cost ratios from the runs' own clocks (nan where missing)."""
-    ms = {r.run: r.step_ms for r in rows if not r.error}
+    """Per-step training cost ratios from the runs' own clocks: each method's median ms a
+    step over its runs (a budget may name them `bpp_long`, `bpp_s1`...); nan where a method
+    has no run."""
+    by: dict[str, list[float]] = {}
+    for r in rows:
+        if not r.error and r.step_ms == r.step_ms:  # not nan
+            by.setdefault(r.method, []).append(r.step_ms)
+    ms = {m: statistics.median(v) for m, v in by.items()}
     nan = float("nan")
 
     def ratio(a: str, b: str) -> float:
         return ms[a] / ms[b] if a in ms and b in ms and ms[b] > 0 else nan
 
     return {"bpp/current": ratio("bpp", "current"), "naive/bpp": ratio("naive", "bpp")}
+
+
+def _ratio_text(x: float) -> str:
+    return "n/a" if x != x else f"{x:.2f}x"
 
 
 def markdown(
@@ -641,8 +652,9 @@ def markdown(
         lines.append("")
         lines.append(
             f"{task}: step cost from the runs' own clocks (other jobs share the machine, so "
-            f"`benchmarks/train_step.py` is the clean measure): bpp/current "
-            f"{ratios['bpp/current']:.2f}x, naive/bpp {ratios['naive/bpp']:.2f}x (paper's "
+            "`benchmarks/train_step.py` is the clean measure; each method's median over its "
+            f"runs): bpp/current {_ratio_text(ratios['bpp/current'])}, naive/bpp "
+            f"{_ratio_text(ratios['naive/bpp'])} (paper's "
             "training hours: bpp/current 12.84/9.95 = 1.29x, naive/bpp 21.67/12.84 = 1.69x)."
         )
         lines.append("")

@@ -228,3 +228,18 @@ def test_a_budget_without_its_own_runs_trains_the_standard_set_only(
     trained = {Path(c[c.index("--out") + 1]).name for c in tools.trains()}
     assert trained == set(st.STANDARD)
     assert len(st.RUNS) > len(st.STANDARD)  # there are others, and they stayed out
+
+
+def test_step_ratios_go_by_method_not_by_run_name() -> None:
+    st = _sim_table()
+    row = st.EvalRow
+    rows = [
+        row("bpp_long", "bpp", "0 s", step_ms=120.0),
+        row("bpp_long_s1", "bpp", "0 s", step_ms=160.0),
+        row("current_long", "current", "", step_ms=100.0),
+        row("naive_long", "naive", "", error="exit 143"),
+    ]
+    ratios = st.step_ratios(rows)
+    assert ratios["bpp/current"] == pytest.approx(1.4)  # the median of 120 and 160 over 100
+    assert ratios["naive/bpp"] != ratios["naive/bpp"]  # naive did not train: nan
+    assert st._ratio_text(ratios["naive/bpp"]) == "n/a"

@@ -1,0 +1,47 @@
+"""benchmarks/detector_in_loop.py trains bpp on detected keyframes with the oracle-keyframe
+run's own arguments, so the two rows it compares differ only in their keyframes."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _module() -> ModuleType:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location(
+        "detector_in_loop", ROOT / "benchmarks/detector_in_loop.py"
+    )
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_training_arguments_come_from_the_oracle_keyframe_run(tmp_path: Path) -> None:
+    dil = _module()
+    run = tmp_path / "bpp_long"
+    run.mkdir()
+    args = ["--task", "ingredient_insertion_easy", "--method", "bpp", "--steps", "16000"]
+    (run / "sim_table_args.json").write_text(json.dumps({"args": args, "code": "x"}))
+    assert dil.oracle_train_args(run) == args
+    assert dil.flag(args, "--steps") == "16000"
+    assert dil.flag(args, "--cameras") is None
+    with pytest.raises(SystemExit, match=r"sim_table_args\.json: missing"):
+        dil.oracle_train_args(tmp_path / "bpp")
+
+
+def test_the_demos_resolution_is_read_from_the_record_stamp(tmp_path: Path) -> None:
+    dil = _module()
+    stamp = tmp_path / "demos.json"
+    stamp.write_text(json.dumps({"args": ["variable_password", "-n", "450", "--image-size", "48"]}))
+    assert dil._demo_size(stamp) == "48"
+    with pytest.raises(SystemExit, match=r"demos\.json: missing"):
+        dil._demo_size(tmp_path / "gone" / "demos.json")
