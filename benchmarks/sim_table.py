@@ -304,6 +304,7 @@ RUNS = (
     ),
     RunSpec("bpp_long_s1", "bpp", ("--seed", "1"), steps=16_000, pool="bpp"),
     RunSpec("current_long", "current", steps=16_000),
+    RunSpec("current_long_s1", "current", ("--seed", "1"), steps=16_000, pool="current_long"),
     # naive_long's second seed (ingredient_insertion_easy's in-distribution rows).
     RunSpec("naive_long_s1", "naive", ("--seed", "1"), steps=16_000, pool="naive_long"),
     RunSpec("ptp_long", "ptp", steps=16_000),
