@@ -111,6 +111,9 @@ class Budget:
     eval_seed: int | None = None
     #: A sentence the table prints under its settings (what is particular to the budget).
     note: str = ""
+    #: Reuse demos and runs made by other source code when their arguments match
+    #: (`--any-code`: a new evaluation of runs trained earlier; evaluations still rerun).
+    any_code: bool = False
 
     @property
     def recorded(self) -> int:
@@ -228,6 +231,27 @@ BUDGETS["latency_long"] = replace(
     runs=("bpp_d2_long", "bpp_d1_long", "bpp_d3_long", "bpp_long", "bpp_long_s1"),
     note="Every run trains 16,000 steps; bpp_long and bpp_long_s1 are Table A's bpp at 0 s.",
 )
+#: Table A on ingredient_insertion_easy at 16,000 steps, on gate_plain's demos and runs
+#: (the training mix of styles, every camera at 32 px), two seeds a method. naive keeps its
+#: default window: no window was chosen on this task's validation seeds.
+BUDGETS["ingredient_shift"] = replace(
+    BUDGETS["gate_plain"],
+    shifts=shift_report.SHIFTS,
+    runs=(
+        "naive_long",
+        "naive_long_s1",
+        "bpp_long",
+        "bpp_long_s1",
+        "current_long",
+        "current_long_s1",
+        "oracle_long",
+    ),
+    work_name="gate_plain",
+    note="Every run trains 16,000 steps on ingredient_insertion_easy's 150 demos (all "
+    "cameras at 32 px). The naive row is naive with its default window (covering the "
+    "90th-percentile demo, the task's stride); unlike variable_password's, no window was "
+    "chosen on validation seeds.",
+)
 #: Table B, data efficiency: naive and bpp trained on 50, 150 and 450 of the shift budget's
 #: demos (the 150 runs are Table A's first seeds), in distribution and on handover.
 BUDGETS["data"] = Budget(
@@ -290,7 +314,7 @@ RUNS = (
     # The oracle at twice the preset's steps: is the gate's shortfall the training budget?
     RunSpec("oracle_long", "oracle", steps=16_000),
     RunSpec("bpp_long", "bpp", steps=16_000, pool="bpp"),
-    RunSpec("naive_long", "naive", steps=16_000),
+    RunSpec("naive_long", "naive", steps=16_000, pool="naive"),
     # Table A at the steps where the oracle passes its gate (budget shift_long): naive with
     # the window naive_select chose on validation (8 s), two training seeds each. Their rows
     # pool as "naive" and "bpp", so the pre-registered rule reads them.
@@ -303,10 +327,10 @@ RUNS = (
         pool="naive",
     ),
     RunSpec("bpp_long_s1", "bpp", ("--seed", "1"), steps=16_000, pool="bpp"),
-    RunSpec("current_long", "current", steps=16_000),
-    RunSpec("current_long_s1", "current", ("--seed", "1"), steps=16_000, pool="current_long"),
+    RunSpec("current_long", "current", steps=16_000, pool="current"),
+    RunSpec("current_long_s1", "current", ("--seed", "1"), steps=16_000, pool="current"),
     # naive_long's second seed (ingredient_insertion_easy's in-distribution rows).
-    RunSpec("naive_long_s1", "naive", ("--seed", "1"), steps=16_000, pool="naive_long"),
+    RunSpec("naive_long_s1", "naive", ("--seed", "1"), steps=16_000, pool="naive"),
     RunSpec("ptp_long", "ptp", steps=16_000),
     RunSpec("ptp_long_s1", "ptp", ("--seed", "1"), steps=16_000, pool="ptp_long"),
     # The oracle with a twice as wide model (d_model 128): is the password gate capacity?
@@ -354,6 +378,8 @@ class EvalRow:
     step_ms: float = float("nan")
     eval_s: float = 0.0
     error: str | None = None
+    #: The commit the run was trained at when other code than the table's (`--any-code`).
+    trained_at: str | None = None
 
 
 def _py(module: str, *args: str) -> list[str]:
@@ -385,7 +411,7 @@ def record_demos(task: str, b: Budget, work: Path) -> Path:
     key = {"args": args[1:2] + args[3:], "code": code_version()["source_sha256"]}
     stamp = work / task / "demos.json"
     have = sorted(demos.glob("*.mcap")) if demos.is_dir() else []
-    if len(have) < b.recorded or _read_json(stamp) != key:
+    if len(have) < b.recorded or not same_key(_read_json(stamp), key, b.any_code):
         if demos.exists():
             shutil.rmtree(demos)
         t0 = time.perf_counter()
@@ -442,6 +468,26 @@ def _record(run: Path) -> Any:
     return doc
 
 
+def same_key(saved: Any, key: dict[str, Any], any_code: bool) -> bool:
+    """Whether a saved record matches `key`; with `any_code`, whatever code made it."""
+    if not any_code or not isinstance(saved, dict):
+        return bool(saved == key)
+    return {k: v for k, v in saved.items() if k != "code"} == {
+        k: v for k, v in key.items() if k != "code"
+    }
+
+
+def trained_commit(run: Path) -> str | None:
+    """The commit a run was trained at when that was other source code than today's (None:
+    the same code, or no record)."""
+    from trainer.core.provenance import code_version
+
+    doc = _read_json(run / TRAINED_WITH)
+    if not isinstance(doc, dict) or doc.get("code") == code_version()["source_sha256"]:
+        return None
+    return str(doc.get("commit") or "unknown")[:12]
+
+
 def trained_with(spec: RunSpec, b: Budget, work: Path, task: str, steps: int) -> dict[str, Any]:
     """What decides a run's weights, free of where the work folder is: the bpp-train
     arguments, the preset's values (an edited preset is another run), the source code's
@@ -479,7 +525,7 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     run = work / task / spec.name
     steps = _target_steps(spec, b)
     key = trained_with(spec, b, work, task, steps)
-    if _record(run) == key and _trained_step(run) == steps:
+    if same_key(_record(run), key, b.any_code) and _trained_step(run) == steps:
         return run
     from trainer.core.provenance import code_version
 
@@ -552,6 +598,7 @@ def train_and_eval(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path)
     try:
         run = train(task, spec, demos, b, work)
         rows = [evaluate(run, spec, lat, b, sh) for sh in b.shifts for lat in lats]
+        rows = [replace(r, trained_at=trained_commit(run)) for r in rows]
     except Exception as e:  # one run failing must not lose the others' results
         return [EvalRow(spec.name, spec.method, "", error=str(e))]
     for r in rows:  # one write per line: runs finish on several threads
@@ -619,6 +666,15 @@ def markdown(
     ]
     if b.note:
         lines += [b.note, ""]
+    older = sorted(
+        {f"{r.run} `{r.trained_at}`" for rs in results.values() for r in rs if r.trained_at}
+    )
+    if older:
+        lines += [
+            "Runs trained at other source code (`--any-code`; their arguments and preset "
+            f"match, every evaluation ran with this code): {', '.join(older)}.",
+            "",
+        ]
     if b.shifts != ("none",):
         data = any(s.demos for s in RUNS if s.name in (b.runs or ()))
         for task, rows in results.items():
@@ -794,8 +850,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, help="override the budget's evaluation episodes")
     p.add_argument("--demos", type=int, help="override the budget's demo count (smoke runs)")
     p.add_argument("--no-gate", action="store_true", help="go on when the oracle fails")
+    p.add_argument(
+        "--any-code",
+        action="store_true",
+        help="reuse demos and runs that other source code made with the same arguments "
+        "(evaluations rerun with today's; the table names each run's commit)",
+    )
     args = p.parse_args(argv)
     b = BUDGETS[args.budget]
+    if args.any_code:
+        b = replace(b, any_code=True)
     if args.steps:
         b = Budget(**{**asdict(b), "steps": args.steps})
     if args.episodes:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import mujoco
 import numpy as np
@@ -63,6 +63,51 @@ class TaskEpisode(Protocol):
         """The scripted demonstrator in operator `style` (a name in `sim.styles.STYLES`;
         `steady` is the original script): yields one `(4,)` action per control step; it
         reads the simulator state (privileged) between yields and keeps its own memory."""
+        ...
+
+
+@runtime_checkable
+class Shiftable(Protocol):
+    """An episode made of discrete steps (presses, insertions) that a shifted evaluation
+    (`trainer.evaluation.shifts`) can script around: another operator may do the first
+    steps, the hand may freeze between them, and a state-reading expert may finish."""
+
+    @property
+    def n_steps(self) -> int:
+        """Steps in a successful episode."""
+        ...
+
+    def steps_done(self) -> int:
+        """Steps done so far (from the simulator's state, privileged)."""
+        ...
+
+    def at_rest(self, data: mujoco.MjData) -> bool:
+        """Whether the hand is between steps (the last one finished), so it may freeze."""
+        ...
+
+    def step_script(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        style: str,
+        start: int,
+        end: int,
+        start_cmd: np.ndarray | None = None,
+    ) -> Iterator[np.ndarray]:
+        """Steps `start .. end - 1` in operator `style` from the current command, then stop;
+        `(4,)` actions, one per control step."""
+        ...
+
+    def freeze_script(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        start_cmd: np.ndarray,
+        hold_s: float,
+        drift: bool,
+    ) -> Iterator[np.ndarray]:
+        """Hover for `hold_s` s without doing a step (with `drift`, over a place that
+        invites one), then stop."""
         ...
 
 

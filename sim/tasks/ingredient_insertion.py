@@ -28,15 +28,17 @@ import numpy as np
 import sim.robot as robot
 import sim.tasks.buttons as buttons
 from sim.appearance import Appearance
-from sim.expert import Motion
+from sim.expert import Motion, hover_script
 from sim.scene import SceneParts
-from sim.styles import chance, draw, get_style
+from sim.styles import StyleSpec, chance, draw, get_style
 from sim.tasks.base import TaskSpec, body_id, labeling_task, one_hot
 
 BOWL_XY = (0.24, 0.14)
 BOWL_R = 0.085
 BUTTON_XY = (-0.3, 0.2)
 LEMON_HALF = (0.019, 0.027, 0.016)
+#: Height the hand travels and hovers at between lemons, m (the freeze shift holds there).
+TRAVEL_Z = 0.15
 #: Lemons that touched the bowl are parked here (m), out of every camera's view.
 PARK = (0.0, 0.0, -2.0)
 
@@ -216,32 +218,50 @@ class IngredientEpisode:
         speed = rng.uniform(0.3, 0.5) * s.pace
         yield from m.hold(rng.uniform(0.2, 0.8) * s.linger)
         for _ in range(2):
-            near = self.nearest_lemons(data, m.cmd[:2])
-            i = near[0]
-            if chance(rng, s.reach_abort_p):  # heads for another lemon, changes its mind
-                q = self.lemon_xyz(data, near[1])
-                yield from m.move((q[0], q[1], 0.12), speed)
-                yield from m.hold(draw(rng, s.abort_s))
-            for attempt in range(4):
-                p = self.lemon_xyz(data, i)
-                aim = p[:2] + rng.normal(0.0, 0.003, 2)
-                if attempt == 0 and rng.random() < 0.25:
-                    aim[1] += rng.choice([-1.0, 1.0]) * rng.uniform(0.045, 0.055)  # a miss
-                yield from m.move((aim[0], aim[1], 0.12), speed * rng.uniform(0.8, 1.2))
-                if chance(rng, s.reach_hesitate_p):
-                    yield from m.hold(draw(rng, s.reach_hesitate_s))
-                yield from m.move((aim[0], aim[1], 0.004), rng.uniform(0.15, 0.25))
-                yield from m.close(rng.uniform(0.35, 0.5))
-                yield from m.move((aim[0], aim[1], 0.14), rng.uniform(0.15, 0.25))
-                if self.grasper.held == i:
-                    break
-                self.missed_grasps += 1
-                yield from m.open(rng.uniform(0.3, 0.6))  # missed: open and try again
-            drop = np.asarray(BOWL_XY) + rng.normal(0.0, 0.01, 2)
-            yield from m.move((drop[0], drop[1], 0.15), speed * rng.uniform(0.8, 1.2))
-            yield from m.hold(rng.uniform(0.1, 0.4) * s.linger)
-            yield from m.open(rng.uniform(1.6, 2.0))
-            yield from m.move((drop[0] - 0.13, drop[1] - 0.1, 0.15), speed)
+            yield from self._insert(m, data, rng, s, speed)
+        yield from self._press_button(m, rng, speed)
+
+    def _insert(
+        self, m: Motion, data: mujoco.MjData, rng: np.random.Generator, s: StyleSpec, speed: float
+    ) -> Iterator[np.ndarray]:
+        """Pick the lemon nearest the hand (retrying missed grasps), drop it in the bowl and
+        move aside."""
+        near = self.nearest_lemons(data, m.cmd[:2])
+        i = near[0]
+        if chance(rng, s.reach_abort_p) and len(near) > 1:  # heads for another, changes its mind
+            q = self.lemon_xyz(data, near[1])
+            yield from m.move((q[0], q[1], 0.12), speed)
+            yield from m.hold(draw(rng, s.abort_s))
+        for attempt in range(4):
+            p = self.lemon_xyz(data, i)
+            aim = p[:2] + rng.normal(0.0, 0.003, 2)
+            if attempt == 0 and rng.random() < 0.25:
+                aim[1] += rng.choice([-1.0, 1.0]) * rng.uniform(0.045, 0.055)  # a miss
+            yield from m.move((aim[0], aim[1], 0.12), speed * rng.uniform(0.8, 1.2))
+            if chance(rng, s.reach_hesitate_p):
+                yield from m.hold(draw(rng, s.reach_hesitate_s))
+            yield from m.move((aim[0], aim[1], 0.004), rng.uniform(0.15, 0.25))
+            yield from m.close(rng.uniform(0.35, 0.5))
+            yield from m.move((aim[0], aim[1], 0.14), rng.uniform(0.15, 0.25))
+            if self.grasper.held == i:
+                break
+            self.missed_grasps += 1
+            yield from m.open(rng.uniform(0.3, 0.6))  # missed: open and try again
+        yield from self._drop(m, rng, s, speed)
+
+    def _drop(
+        self, m: Motion, rng: np.random.Generator, s: StyleSpec, speed: float
+    ) -> Iterator[np.ndarray]:
+        """Carry whatever is held over the bowl, open, and move aside."""
+        drop = np.asarray(BOWL_XY) + rng.normal(0.0, 0.01, 2)
+        yield from m.move((drop[0], drop[1], 0.15), speed * rng.uniform(0.8, 1.2))
+        yield from m.hold(rng.uniform(0.1, 0.4) * s.linger)
+        yield from m.open(rng.uniform(1.6, 2.0))
+        yield from m.move((drop[0] - 0.13, drop[1] - 0.1, 0.15), speed)
+
+    def _press_button(
+        self, m: Motion, rng: np.random.Generator, speed: float
+    ) -> Iterator[np.ndarray]:
         hover, down = buttons.press_motion_z()
         bx, by = np.asarray(BUTTON_XY) + rng.normal(0.0, 0.004, 2)
         yield from m.close(0.3)
@@ -250,6 +270,70 @@ class IngredientEpisode:
         yield from m.hold(rng.uniform(0.5, 0.8))
         yield from m.move((bx, by, hover + 0.05), 0.2)
         yield from m.hold(1.0)
+
+    # -- the shifted evaluation's scripts (`trainer.evaluation.shifts`); steps: the two
+    # insertions, then the button press
+    @property
+    def n_steps(self) -> int:
+        return 3
+
+    def steps_done(self) -> int:
+        """Lemons in the bowl, plus one once the button was pressed."""
+        return self.inserted + (self.pressed_with is not None)
+
+    def at_rest(self, data: mujoco.MjData) -> bool:
+        """Between steps: nothing held and the hand away from the bowl and the button."""
+        return self.grasper.held is None and not self.over_bowl(data) and not self.button.is_down
+
+    def step_script(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        style: str,
+        start: int,
+        end: int,
+        start_cmd: np.ndarray | None = None,
+    ) -> Iterator[np.ndarray]:
+        """Steps `start .. end - 1` (insertions 0 and 1, the button press 2) in operator
+        `style` from the current command (`start_cmd`, default `data.ctrl[:4]`), then stop,
+        aside of the bowl or above the button. It rises to travel height first, drops a
+        lemon the hand holds, and opens the fingers before a grasp; it assumes `start`
+        steps were done and does not check."""
+        if not 0 <= start <= end <= self.n_steps:
+            raise ValueError(f"step_script needs 0 <= start <= end <= {self.n_steps}")
+        s = get_style(style)
+        m = Motion(np.asarray(data.ctrl[:4] if start_cmd is None else start_cmd, np.float64))
+
+        def script() -> Iterator[np.ndarray]:
+            if start == end:
+                return
+            speed = rng.uniform(0.3, 0.5) * s.pace
+            if m.cmd[2] < 0.12:
+                yield from m.move((m.cmd[0], m.cmd[1], 0.12), 0.2)
+            for _ in range(start, min(end, 2)):
+                if self.grasper.held is not None:
+                    yield from self._drop(m, rng, s, speed)
+                    continue
+                if m.cmd[3] < robot.FINGER_OPEN:
+                    yield from m.open(0.4)
+                yield from self._insert(m, data, rng, s, speed)
+            if end == self.n_steps:
+                yield from self._press_button(m, rng, speed)
+
+        return script()
+
+    def freeze_script(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        start_cmd: np.ndarray,
+        hold_s: float,
+        drift: bool,
+    ) -> Iterator[np.ndarray]:
+        """Hover at travel height for `hold_s` s, drifting over the bowl and back with
+        `drift` (an empty hand where lemons went in: no lemon is released), then stop."""
+        del data, rng
+        return hover_script(start_cmd, hold_s, TRAVEL_Z, BOWL_XY if drift else None)
 
 
 def make(rng: np.random.Generator) -> IngredientEpisode:

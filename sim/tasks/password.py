@@ -22,7 +22,7 @@ import numpy as np
 import sim.robot as robot
 import sim.tasks.buttons as buttons
 from sim.appearance import KEYPAD_CAMERA, Appearance
-from sim.expert import DT, Motion
+from sim.expert import DT, Motion, hover_script
 from sim.scene import SceneParts, look_at
 from sim.styles import StyleSpec, chance, draw, get_style
 from sim.tasks.base import one_hot
@@ -113,6 +113,39 @@ class PasswordEpisode:
 
     def oracle(self) -> np.ndarray:
         return one_hot(len(self.counter.pressed), len(self.target))
+
+    # -- the shifted evaluation's scripts (`sim.tasks.base.Shiftable`); steps: the presses
+    @property
+    def n_steps(self) -> int:
+        return len(self.target)
+
+    def steps_done(self) -> int:
+        return len(self.counter.pressed)
+
+    def at_rest(self, data: mujoco.MjData) -> bool:
+        del data
+        return not self.counter.is_down
+
+    def step_script(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        style: str,
+        start: int,
+        end: int,
+        start_cmd: np.ndarray | None = None,
+    ) -> Iterator[np.ndarray]:
+        return press_script(self, data, rng, style, start, end, start_cmd)
+
+    def freeze_script(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        start_cmd: np.ndarray,
+        hold_s: float,
+        drift: bool,
+    ) -> Iterator[np.ndarray]:
+        return freeze_script(self, data, rng, start_cmd, hold_s, drift)
 
     def expert(
         self, data: mujoco.MjData, rng: np.random.Generator, style: str = "steady"
@@ -240,10 +273,6 @@ def press_script(
     return script()
 
 
-#: Speed of freeze_script's rise and drift, m/s.
-FREEZE_SPEED = 0.25
-
-
 def freeze_script(
     episode: PasswordEpisode,
     data: mujoco.MjData,
@@ -265,22 +294,13 @@ def freeze_script(
     """
     del data
     hover = buttons.press_motion_z()[0]
-    start = np.asarray(start_cmd, np.float64).copy()
-    above = (float(start[0]), float(start[1]), max(float(start[2]), hover))
-    m = Motion(start)
-    out = list(m.move(above, FREEZE_SPEED, min_s=0.1)) if start[2] < hover else []
-    total = max(1, round(hold_s / DT))
+    start = np.asarray(start_cmd, np.float64)
+    drift: np.ndarray | None = None
     if drift_to_wrong:
         k = len(episode.counter.pressed)
         nxt = episode.target[k] if k < len(episode.target) else None
         wrong = [j for j, lab in enumerate(episode.labels) if lab != nxt]
         away = [j for j in wrong if np.linalg.norm(episode.positions[j] - start[:2]) > buttons.HALF]
         pool = away or wrong
-        x, y = episode.positions[pool[int(rng.integers(len(pool)))]]
-        go = list(m.move((x, y, above[2]), FREEZE_SPEED))
-        back = list(Motion(go[-1]).move(above, FREEZE_SPEED))
-        linger = max(0, (total - len(out) - len(go) - len(back)) // 2)
-        out += go + [go[-1].copy() for _ in range(linger)] + back
-    last = out[-1] if out else start
-    out += [last.copy() for _ in range(total - len(out))]
-    return iter(out)
+        drift = episode.positions[pool[int(rng.integers(len(pool)))]]
+    return hover_script(start, hold_s, hover, drift)

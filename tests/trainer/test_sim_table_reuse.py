@@ -243,3 +243,27 @@ def test_step_ratios_go_by_method_not_by_run_name() -> None:
     assert ratios["bpp/current"] == pytest.approx(1.4)  # the median of 120 and 160 over 100
     assert ratios["naive/bpp"] != ratios["naive/bpp"]  # naive did not train: nan
     assert st._ratio_text(ratios["naive/bpp"]) == "n/a"
+
+
+def test_any_code_reuses_runs_of_other_source_code_and_names_their_commit(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import trainer.core.provenance as provenance
+
+    st, tools = patched
+    spec, b = st.RunSpec("oracle", "oracle"), st.BUDGETS["cpu"]
+    demos = tmp_path / "demos"
+    run = st.train(TASK, spec, demos, b, tmp_path)
+    assert st.trained_commit(run) is None  # trained by today's code
+    real = provenance.code_version()
+    monkeypatch.setattr(
+        provenance, "code_version", lambda: {**real, "source_sha256": "f" * 64, "commit": "c0de"}
+    )
+    st.train(TASK, spec, demos, st.replace(b, any_code=True), tmp_path)
+    assert len(tools.trains()) == 1  # same arguments and preset: reused across code
+    assert st.trained_commit(run) == (real["commit"] or "unknown")[:12]
+    st.train(TASK, spec, demos, b, tmp_path)
+    assert len(tools.trains()) == 2  # without --any-code, other code is another run
+    other = st.Budget(**{**st.asdict(b), "preset": "medium", "any_code": True})
+    st.train(TASK, spec, demos, other, tmp_path)
+    assert len(tools.trains()) == 3  # --any-code never reuses other arguments

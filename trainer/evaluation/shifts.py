@@ -29,8 +29,7 @@ import numpy as np
 
 from data_schemas.errors import BppError
 from sim.env import SimEnv
-from sim.tasks.base import TaskSpec
-from sim.tasks.password import PasswordEpisode, freeze_script, press_script
+from sim.tasks.base import Shiftable, TaskSpec
 
 # defined apart so that bpp-eval --help lists them without this module's imports
 from trainer.evaluation.eval_choices import SHIFTS as SHIFTS
@@ -77,12 +76,19 @@ def plan_shift(name: ShiftName, seed: int) -> ShiftPlan:
 
 def check_task(name: ShiftName, spec: TaskSpec) -> None:
     """Raise ShiftError unless shift `name` applies to sim task `spec` (the tasks whose
-    episodes are presses: the password tasks). Builds one episode's logic, no scene."""
-    if name != "none" and not isinstance(spec.make(np.random.default_rng(0)), PasswordEpisode):
+    episodes are discrete steps, `sim.tasks.base.Shiftable`: the password tasks' presses,
+    ingredient_insertion's insertions). Builds one episode's logic, no scene."""
+    if name != "none" and not isinstance(spec.make(np.random.default_rng(0)), Shiftable):
         raise ShiftError(
-            f"--shift {name} scripts presses, so it applies to the password tasks only "
-            f"(fixed_password, variable_password), not {spec.name}; use --shift none"
+            f"--shift {name} scripts an episode's steps, so it applies to the password and "
+            f"ingredient tasks only, not {spec.name}; use --shift none"
         )
+
+
+def _shiftable(env: SimEnv) -> Shiftable:
+    ep = env.task_state
+    assert isinstance(ep, Shiftable), "check_task admits only Shiftable tasks"
+    return ep
 
 
 class ShiftDriver:
@@ -110,19 +116,17 @@ class ShiftDriver:
         self.scripted_steps = 0
         self.handback_ns = 0 if self.name == "none" else None
         if self.name == "handover":
-            ep = env.task_state
-            assert isinstance(ep, PasswordEpisode)
-            self._script = press_script(ep, env.data, self._rng, HANDOVER_STYLE, 0, self.plan.press)
+            ep = _shiftable(env)
+            self._script = ep.step_script(env.data, self._rng, HANDOVER_STYLE, 0, self.plan.press)
             self._fired = True
 
     def override(self, env: SimEnv, last_action: np.ndarray) -> np.ndarray | None:
         """The scripted action for this control step, or None (the policy acts)."""
         if self.name == "freeze" and not self._fired:
-            ep = env.task_state
-            assert isinstance(ep, PasswordEpisode)
-            if len(ep.counter.pressed) >= self.plan.press and not ep.counter.is_down:
-                self._script = freeze_script(
-                    ep, env.data, self._rng, last_action, self.plan.hold_s, self.plan.drift
+            ep = _shiftable(env)
+            if ep.steps_done() >= self.plan.press and ep.at_rest(env.data):
+                self._script = ep.freeze_script(
+                    env.data, self._rng, last_action, self.plan.hold_s, self.plan.drift
                 )
                 self._fired = True
         if self._script is None:
@@ -160,13 +164,12 @@ class StateExpert:
         """(chunk, 4) float32: the next commands of a script from the current state (read
         from the simulator, not `obs`)."""
         del obs
-        ep = self.env.task_state
-        assert isinstance(ep, PasswordEpisode)
+        ep = _shiftable(self.env)
         driven = self._last is not None and not np.allclose(self.env.data.ctrl, self._last)
         if self._script is None or driven:
-            n = len(ep.target)
-            done = min(len(ep.counter.pressed), n)
-            self._script = press_script(ep, self.env.data, self._rng, "steady", done, n)
+            n = ep.n_steps
+            done = min(ep.steps_done(), n)
+            self._script = ep.step_script(self.env.data, self._rng, "steady", done, n)
         out = []
         for _ in range(self.chunk):
             a = next(self._script, None)

@@ -134,8 +134,9 @@ def test_the_privileged_expert_recovers_every_shift(env, shift):
         assert res.success, (shift, seed)
 
 
-def test_shifts_apply_to_the_password_tasks_only():
+def test_shifts_apply_to_the_tasks_made_of_steps_only():
     check_task("handover", TASKS["fixed_password"])
+    check_task("freeze", TASKS["ingredient_insertion_easy"])
     check_task("none", TASKS["drawer_search"])
-    with pytest.raises(ShiftError, match=r"password tasks only.*drawer_search"):
+    with pytest.raises(ShiftError, match=r"password and ingredient tasks only.*drawer_search"):
         check_task("freeze", TASKS["drawer_search"])
