@@ -203,6 +203,13 @@ BUDGETS["latency_dwell"] = replace(
     runs=("bpp_d3", "bpp", "bpp_d2", "bpp_d1"),
     work_name="latency_dwell",
 )
+#: ... at 16,000 steps, where bpp at 0 s learns today's pacing (the runs are named apart,
+#: so the 8,000-step ones stay).
+BUDGETS["latency_dwell_long"] = replace(
+    BUDGETS["latency_dwell"],
+    runs=("bpp_d3_long", "bpp_long", "bpp_d2_long", "bpp_d1_long"),
+    note="Every run trains 16,000 steps on 150 demos in the `dwell` pacing.",
+)
 #: Table A at 16,000 steps, where the oracle passes its gate (0.94 on every shift at 16k,
 #: 0.74 at 8k): naive with its validation-chosen 8 s window and bpp, two seeds each.
 BUDGETS["shift_long"] = Budget(
