@@ -1,21 +1,25 @@
 """Shifted evaluation: histories that the demonstrations do not cover (`bpp-eval --shift`).
 
 The paper's claim is that keyframes beat raw history when deployment histories fall
-outside the demonstrations. Each shift scripts part of an episode of a password task; the
-policy sees every frame of it (its window fills, the detector answers) but acts only
-outside it:
+outside the demonstrations. Each shift scripts part of an episode made of discrete steps
+(`sim.tasks.base.Shiftable`: a password task's presses; ingredient_insertion's two
+insertions, then its button press); the policy sees every frame of it (its window fills,
+the detector answers) but acts only outside it:
 
 - `none`: the policy drives the whole episode.
-- `handover`: the held-out `searcher` operator (changing pace, hovering over wrong buttons,
-  long pauses; never in a training mix) makes the first k presses, k in {1, 2}; then the
-  policy finishes the episode from wherever the searcher left the hand.
-- `freeze`: in the policy's own rollout, once press p in {1, 2} is released, the hand holds
-  at hover for 2-4 s; in the odd-seed half of the episodes it drifts over a wrong button
-  meanwhile (never pressing it); then the policy goes on.
+- `handover`: the held-out `searcher` operator (changing pace, hovering over wrong buttons
+  or heading for the wrong lemon, long pauses; never in a training mix) does the first k
+  steps, k in {1, 2}; then the policy finishes the episode from wherever the searcher left
+  the hand.
+- `freeze`: in the policy's own rollout, once step p in {1, 2} is done and the hand is at
+  rest (the button released; the lemon in and the hand away from the bowl), the hand holds
+  at hover for 2-4 s; in the odd-seed half of the episodes it drifts meanwhile over a wrong
+  button, or over the bowl with an empty hand (never pressing or releasing); then the
+  policy goes on.
 
 A shift's choices (k or p, the hold, the drift, the searcher's randomness) are a pure
 function of the episode seed, so every method meets the same shifted episodes. Both shifts
-keep the task recoverable: a scripted expert that reads the press count from the simulator
+keep the task recoverable: a scripted expert that reads the steps done from the simulator
 (`StateExpert`) finishes them (the gates of `benchmarks/sim_table.py --budget shift`).
 """
 
@@ -141,8 +145,8 @@ class ShiftDriver:
 
 
 class StateExpert:
-    """A scripted expert that reads the press count from the simulator (privileged) and
-    presses the remaining digits from wherever the hand is: the shifts' recoverability gate.
+    """A scripted expert that reads the steps done from the simulator (privileged) and does
+    the remaining ones from wherever the hand is: the shifts' recoverability gate.
 
     It restarts its script whenever someone else drove the hand since its last chunk (a
     shift's scripted segment), so it never replays a stale plan. `act` returns `chunk`
