@@ -120,10 +120,11 @@ class EvalFlags:
     #: actions of each chunk run open-loop before re-planning (default: the whole chunk, the
     #: measured best)
     execute_steps: int | None = flag(DEFAULT_EXECUTE_STEPS, metavar="N", ge=1)
-    #: histories the demos do not cover (password tasks): handover = the held-out searcher
-    #: operator makes the first 1-2 presses, then the policy finishes; freeze = a scripted
-    #: 2-4 s hold (half the time drifting over a wrong button) after press 1 or 2 of the
-    #: policy's own rollout (default: none)
+    #: histories the demos do not cover (password and ingredient tasks): handover = the
+    #: held-out searcher operator makes the first 1-2 presses (inserts 1-2 lemons), then the
+    #: policy finishes; freeze = a scripted 2-4 s hold (half the time drifting over a wrong
+    #: button, or the bowl) after press (lemon) 1 or 2 of the policy's own rollout (default:
+    #: none)
     shift: ShiftName = flag("none")
     #: render size, px (default: the demos')
     image_size: int | None = flag(None, metavar="PX")
