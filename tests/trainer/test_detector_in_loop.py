@@ -3,30 +3,16 @@ run's own arguments, so the two rows it compares differ only in their keyframes.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _module() -> ModuleType:
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    spec = importlib.util.spec_from_file_location(
-        "detector_in_loop", ROOT / "benchmarks/detector_in_loop.py"
-    )
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.support.benchmarks import load_benchmark
 
 
 def test_training_arguments_come_from_the_oracle_keyframe_run(tmp_path: Path) -> None:
-    dil = _module()
+    dil = load_benchmark("detector_in_loop")
     run = tmp_path / "bpp_long"
     run.mkdir()
     args = ["--task", "ingredient_insertion_easy", "--method", "bpp", "--steps", "16000"]
@@ -39,7 +25,7 @@ def test_training_arguments_come_from_the_oracle_keyframe_run(tmp_path: Path) ->
 
 
 def test_the_demos_resolution_is_read_from_the_record_stamp(tmp_path: Path) -> None:
-    dil = _module()
+    dil = load_benchmark("detector_in_loop")
     stamp = tmp_path / "demos.json"
     stamp.write_text(json.dumps({"args": ["variable_password", "-n", "450", "--image-size", "48"]}))
     assert dil._demo_size(stamp) == "48"

@@ -3,23 +3,10 @@ JSONs and literal counts alike, and the plot is written."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _latency_plot() -> ModuleType:
-    path = ROOT / "benchmarks/latency_plot.py"
-    spec = importlib.util.spec_from_file_location("latency_plot", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("latency_plot", mod)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.support.benchmarks import load_benchmark
 
 
 def _eval(path: Path, latency: float, successes: list[bool]) -> str:
@@ -29,7 +16,7 @@ def _eval(path: Path, latency: float, successes: list[bool]) -> str:
 
 
 def test_evaluations_at_one_latency_pool_and_literals_stand_beside_them(tmp_path, capsys):
-    lp = _latency_plot()
+    lp = load_benchmark("latency_plot")
     seed0 = _eval(tmp_path / "a.json", 0.0, [True, True, False, True])
     seed1 = _eval(tmp_path / "b.json", 0.0, [False, True, False, False])
     late = _eval(tmp_path / "c.json", 2.0, [False] * 3 + [True])

@@ -2,27 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-from types import ModuleType
-
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "layout_lookup_probe", ROOT / "benchmarks/layout_lookup_probe.py"
-    )
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.support.benchmarks import load_benchmark
 
 
 def test_each_row_targets_the_slot_of_its_press_digit() -> None:
-    probe = _module()
+    probe = load_benchmark("layout_lookup_probe")
     x, y = probe.lookup_data(np.random.default_rng(3), 4)
     assert x.shape == (28, 7 + 36) and y.shape == (28,)
     for row, slot in zip(x, y, strict=True):
@@ -33,7 +19,7 @@ def test_each_row_targets_the_slot_of_its_press_digit() -> None:
 
 
 def test_a_short_probe_reports_accuracies() -> None:
-    probe = _module()
+    probe = load_benchmark("layout_lookup_probe")
     ((step, acc, all7),) = probe.train_probe(16, 50, 10, (50,))
     assert step == 50 and acc.shape == (7,)
     assert ((acc >= 0) & (acc <= 1)).all() and 0 <= all7 <= 1
