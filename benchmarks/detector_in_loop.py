@@ -15,8 +15,8 @@ demos are the first `--demos` of a sim_table work folder (`benchmarks/sim_table.
 --budget shift` for Table A); the oracle-keyframe row is read from that folder's bpp runs
 (pooled seeds), and bpp here is trained with the first of those runs' own bpp-train
 arguments (task, preset, steps, cameras), so the two rows differ only in their keyframes.
-Shifts default to Table A's on the password task and to `none` elsewhere (the shifts script
-presses). Writes `docs/STEM.{md,json}` (`--stem`, default `detector_in_loop`).
+Shifts default to Table A's on the tasks that take them (the password and ingredient
+tasks) and to `none` elsewhere. Writes `docs/STEM.{md,json}` (`--stem`, default `detector_in_loop`).
 
     python benchmarks/detector_in_loop.py --work runs/sim_table/shift [--demos 150]
     python benchmarks/detector_in_loop.py --work runs/sim_table/shift \
@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from shift_report import SHIFTS, pool  # noqa: E402
 from sim_table import TRAINED_WITH, _py, _run  # noqa: E402
 
-#: The task whose shifts Table A evaluates (the shifts script its presses).
+#: The default task: Table A's.
 SHIFT_TASK = "variable_password"
 
 
@@ -77,6 +77,18 @@ def flag(args: list[str], name: str) -> str | None:
     return args[args.index(name) + 1] if name in args[:-1] else None
 
 
+def takes_shifts(task: str) -> bool:
+    """Whether bpp-eval --shift applies to sim task `task` (its episodes are steps)."""
+    from sim.tasks import TASKS
+    from trainer.evaluation.shifts import ShiftError, check_task
+
+    try:
+        check_task("handover", TASKS[task])
+    except ShiftError:
+        return False
+    return True
+
+
 def _demo_size(stamp: Path) -> str:
     """The demos' recorded resolution, px, from sim_table's record stamp (`demos.json`)."""
     if not stamp.is_file():
@@ -93,7 +105,7 @@ def main() -> None:
     p.add_argument("--distill-steps", type=int, default=400, help="bpp-distill's default")
     p.add_argument(
         "--shifts",
-        help=f"comma-separated (default: {','.join(SHIFTS)} on {SHIFT_TASK}, none elsewhere)",
+        help=f"comma-separated (default: {','.join(SHIFTS)} where the task takes shifts, else none)",
     )
     p.add_argument(
         "--oracle-runs",
@@ -108,7 +120,7 @@ def main() -> None:
     oracle_runs = a.oracle_runs.split(",")
     train_args = oracle_train_args(base / oracle_runs[0])
     steps = int(flag(train_args, "--steps") or 8000)
-    shifts = (a.shifts or (",".join(SHIFTS) if task == SHIFT_TASK else "none")).split(",")
+    shifts = (a.shifts or (",".join(SHIFTS) if takes_shifts(task) else "none")).split(",")
     demos = sorted((base / "demos").glob("*.mcap"))[: a.demos]
     if len(demos) < a.demos:
         raise SystemExit(f"{base / 'demos'}: {len(demos)} demos, {a.demos} wanted")

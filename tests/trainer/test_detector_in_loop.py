@@ -31,3 +31,9 @@ def test_the_demos_resolution_is_read_from_the_record_stamp(tmp_path: Path) -> N
     assert dil._demo_size(stamp) == "48"
     with pytest.raises(SystemExit, match=r"demos\.json: missing"):
         dil._demo_size(tmp_path / "gone" / "demos.json")
+
+
+def test_shifts_default_to_the_tasks_that_take_them() -> None:
+    dil = load_benchmark("detector_in_loop")
+    assert dil.takes_shifts("variable_password") and dil.takes_shifts("ingredient_insertion_easy")
+    assert not dil.takes_shifts("drawer_search")
