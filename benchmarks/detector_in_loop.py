@@ -105,7 +105,7 @@ def main() -> None:
     p.add_argument("--distill-steps", type=int, default=400, help="bpp-distill's default")
     p.add_argument(
         "--shifts",
-        help=f"comma-separated (default: {','.join(SHIFTS)} where the task takes shifts, else none)",
+        help=f"comma-separated (default: {','.join(SHIFTS)} where the task takes them, else none)",
     )
     p.add_argument(
         "--oracle-runs",
