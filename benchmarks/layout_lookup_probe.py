@@ -49,6 +49,7 @@ def train_probe(
     share of held-out layouts with all seven presses right)."""
     import torch
 
+    torch.set_num_threads(1)  # a small net: one thread is fastest and reproducible
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     xtr, ytr = (torch.from_numpy(a) for a in lookup_data(rng, layouts))
