@@ -239,7 +239,8 @@ BUDGETS["latency_long"] = replace(
     note="Every run trains 16,000 steps; bpp_long and bpp_long_s1 are Table A's bpp at 0 s.",
 )
 #: Table A on ingredient_insertion_easy at 16,000 steps, on gate_plain's demos and runs
-#: (the training mix of styles, every camera at 32 px), two seeds a method. naive keeps its
+#: (the training mix of styles, every camera at 32 px), two seeds of bpp and naive (one of
+#: current: `--runs ...,current_long_s1` adds its second). naive keeps its
 #: default window: no window was chosen on this task's validation seeds.
 BUDGETS["ingredient_shift"] = replace(
     BUDGETS["gate_plain"],
@@ -250,7 +251,6 @@ BUDGETS["ingredient_shift"] = replace(
         "bpp_long",
         "bpp_long_s1",
         "current_long",
-        "current_long_s1",
         "oracle_long",
     ),
     work_name="gate_plain",
