@@ -38,7 +38,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from shift_report import SHIFTS, pool  # noqa: E402
-from sim_table import TRAINED_WITH, _py, _run  # noqa: E402
+from sim_table import TRAINED_WITH, _py, _record, _run  # noqa: E402
 
 #: The default task: Table A's.
 SHIFT_TASK = "variable_password"
@@ -65,10 +65,12 @@ def _pooled(runs: list[Path], name: str) -> dict[str, Any] | None:
 def oracle_train_args(run: Path) -> list[str]:
     """The bpp-train arguments (task, method, preset, steps and the budget's flags) that
     sim_table trained `run` with, from its record; SystemExit when it has none."""
-    record = run / TRAINED_WITH
-    if not record.is_file():
-        raise SystemExit(f"{record}: missing; train the run with benchmarks/sim_table.py first")
-    args: list[str] = json.loads(record.read_text())["args"]
+    doc = _record(run)
+    if not isinstance(doc, dict):
+        raise SystemExit(
+            f"{run / TRAINED_WITH}: missing; train the run with benchmarks/sim_table.py first"
+        )
+    args: list[str] = doc["args"]
     return args
 
 
