@@ -320,6 +320,10 @@ RUNS = (
     RunSpec("naive_w4", "naive", ("--history-horizon", "4")),
     # The oracle at twice the preset's steps: is the gate's shortfall the training budget?
     RunSpec("oracle_long", "oracle", steps=16_000),
+    # The fixed_password gate at two and three times that (the control learns its lookup
+    # by 32,000 steps; 48,000 is about 50 min alone here, inside the gate's hour).
+    RunSpec("oracle_32k", "oracle", steps=32_000),
+    RunSpec("oracle_48k", "oracle", steps=48_000),
     RunSpec("bpp_long", "bpp", steps=16_000, pool="bpp"),
     RunSpec("naive_long", "naive", steps=16_000, pool="naive"),
     # Table A at the steps where the oracle passes its gate (budget shift_long): naive with
