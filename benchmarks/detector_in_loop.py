@@ -10,6 +10,14 @@ keyframes are exact. Here every keyframe comes from a model that sees only pixel
 4. `bpp-eval` it with the same detector online (`--detector vlm --vlm distilled --model`),
    on the Table A shifts, seeds and episode count.
 
+With `--rollouts N` the detector also learns from the policy's own behaviour: before step 1,
+the first oracle-keyframe bpp run is rolled out on N in-distribution episodes (seeds from
+ROLLOUT_SEED, apart from the demos', test and validation seeds; no shift) with `bpp-eval
+--record`, the stub labels those rollouts, and the detector is distilled from demos and
+rollouts together (DAgger's idea for the detector: the states a policy reaches that no
+demo shows, such as an empty hand over the bowl, with the teacher's answers). The policy
+is still trained on the demos alone.
+
 Each step is skipped when its output exists (delete the folder to redo it). The training
 demos are the first `--demos` of a sim_table work folder (`benchmarks/sim_table.py
 --budget shift` for Table A); the oracle-keyframe row is read from that folder's bpp runs
@@ -42,6 +50,10 @@ from sim_table import TRAINED_WITH, _py, _record, _run  # noqa: E402
 
 #: The default task: Table A's.
 SHIFT_TASK = "variable_password"
+#: First seed of the rollouts the detector learns from (`--rollouts`): apart from the demo
+#: seeds (from 0), the test seeds (100,000), the offline probes' (200,000) and the
+#: validation seeds (300,000).
+ROLLOUT_SEED = 400_000
 
 
 def _step(name: str, done: bool, cmd: list[str], log: Path) -> None:
@@ -98,6 +110,26 @@ def _demo_size(stamp: Path) -> str:
     return flag(json.loads(stamp.read_text())["args"], "--image-size") or "32"
 
 
+def loop_folder(steps: int, rollouts: int) -> str:
+    """The study's folder name: its own per training length and rollout count, so a longer
+    study or one taught on rollouts never reuses another's detector or run."""
+    name = "detector_loop" if steps == 8000 else f"detector_loop_{steps}"
+    return f"{name}_r{rollouts}" if rollouts else name
+
+
+def _rollouts(policy_run: Path, out: Path, task: str, n: int, log: Path) -> Path:
+    """`n` stub-labeled in-distribution rollouts of `policy_run` (oracle keyframes), recorded
+    into `out/rollouts`; returns that folder."""
+    folder = out / "rollouts"
+    ev = ["--episodes", str(n), "--seed", str(ROLLOUT_SEED), "--videos", "0"]
+    _step("rollouts", (out / "rollouts.json").is_file(),
+          _py("trainer.eval_cli", str(policy_run), *ev, "--record", str(folder),
+              "--out", str(out / "rollouts.json")), log)  # fmt: skip
+    _step("label rollouts", len(list(folder.glob("*.keyframes.json"))) >= n,
+          _py("labeler.cli", str(folder), "--task", task), log)  # fmt: skip
+    return folder
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--work", type=Path, required=True, help="a sim_table work folder (BUDGET)")
@@ -114,6 +146,12 @@ def main() -> None:
         default="bpp,bpp_s1",
         help="the work folder's bpp runs (oracle keyframes) to pool beside it, comma-separated",
     )
+    p.add_argument(
+        "--rollouts",
+        type=int,
+        default=0,
+        help="rollouts of the oracle-keyframe run the detector learns from too (default 0)",
+    )
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     p.add_argument("--stem", default="detector_in_loop", help="the docs files' name")
     a = p.parse_args()
@@ -127,17 +165,20 @@ def main() -> None:
     if len(demos) < a.demos:
         raise SystemExit(f"{base / 'demos'}: {len(demos)} demos, {a.demos} wanted")
     # Its own folder per training length, so a longer study never reuses a shorter run.
-    out = base / ("detector_loop" if steps == 8000 else f"detector_loop_{steps}")
+    out = base / loop_folder(steps, a.rollouts)
     out.mkdir(exist_ok=True)
     log = out / "log.txt"
     det, side, run = out / "detector", out / "sidecars", out / "bpp_detector"
     paths = [str(d) for d in demos]
     size = _demo_size(a.work / task / "demos.json")
     t0 = time.perf_counter()
+    taught = paths
+    if a.rollouts:
+        taught = [*paths, str(_rollouts(base / oracle_runs[0], out, task, a.rollouts, log))]
     _step(
         "distill",
         (det / "detector.json").is_file(),
-        _py("trainer.distill_cli", *paths, "--task", task, "--out", str(det),
+        _py("trainer.distill_cli", *taught, "--task", task, "--out", str(det),
             "--image-size", size, "--steps", str(a.distill_steps), "--threads", "1"),
         log,
     )  # fmt: skip
@@ -167,7 +208,7 @@ def main() -> None:
         mine = _pooled([run], name)
         rows.append({"shift": shift, "detector": mine, "oracle_keyframes": oracle_kf})
     doc = {"task": task, "demos": a.demos, "steps": steps, "train_args": train_args, "rows": rows,
-           "wall_s": round(time.perf_counter() - t0)}  # fmt: skip
+           "rollouts": a.rollouts, "wall_s": round(time.perf_counter() - t0)}  # fmt: skip
     (a.docs / f"{a.stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
     lines = [
         "| shift | bpp, distilled detector in the loop (1 seed) | bpp, oracle keyframes "

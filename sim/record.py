@@ -75,20 +75,67 @@ def ground_truth_json(obs: Observation) -> str:
     )
 
 
-def _write_obs(w: McapEpisodeWriter, obs: Observation, quality: int) -> float:
-    """Write the state, ground truth and new frames of `obs`; returns JPEG encode time, s."""
-    t = obs.t_ns
-    vel = obs.velocity if obs.velocity is not None else np.zeros(0)
-    msg = joint_state(t, robot.JOINT_NAMES, obs.proprio.tolist(), vel.tolist())
-    w.write(JOINT_TOPIC, JOINT_STATE, t, msg)
-    w.write(GROUND_TRUTH_TOPIC, STRING, t, string(ground_truth_json(obs)))
-    enc = 0.0
-    for topic in obs.new_frames:
-        t0 = time.perf_counter()
-        jpg = encode_jpeg(obs.images[topic], quality)
-        enc += time.perf_counter() - t0
-        w.write(topic, COMPRESSED_IMAGE, t, compressed_image(t, jpg, frame_id=topic.split("/")[1]))
-    return enc
+class EpisodeRecorder:
+    """Writes one episode of an env as `record_episode` does: every observation (state,
+    ground truth, new frames) and every action, then the `bpp.episode` metadata.
+
+    Whoever drives the env (the expert here, a policy in `bpp-eval --record`) calls
+    `observe` after reset and after every step and `act` before every step; `close` keeps
+    the file, `abort` deletes it (nothing half-written is left either way)."""
+
+    def __init__(self, path: Path, quality: int = JPEG_QUALITY) -> None:
+        self.path = path
+        self.quality = quality
+        #: JPEG encode time so far, s.
+        self.encode_s = 0.0
+        self._w = McapEpisodeWriter(path)
+
+    def observe(self, obs: Observation) -> None:
+        """Write the state, ground truth and new frames of `obs`."""
+        t = obs.t_ns
+        vel = obs.velocity if obs.velocity is not None else np.zeros(0)
+        msg = joint_state(t, robot.JOINT_NAMES, obs.proprio.tolist(), vel.tolist())
+        self._w.write(JOINT_TOPIC, JOINT_STATE, t, msg)
+        self._w.write(GROUND_TRUTH_TOPIC, STRING, t, string(ground_truth_json(obs)))
+        for topic in obs.new_frames:
+            t0 = time.perf_counter()
+            jpg = encode_jpeg(obs.images[topic], self.quality)
+            self.encode_s += time.perf_counter() - t0
+            frame = compressed_image(t, jpg, frame_id=topic.split("/")[1])
+            self._w.write(topic, COMPRESSED_IMAGE, t, frame)
+
+    def act(self, t_ns: int, action: np.ndarray) -> None:
+        """Write the action `(A,)` commanded at episode time `t_ns`."""
+        msg = joint_state(t_ns, robot.ACTION_NAMES, [float(v) for v in action])
+        self._w.write(ACTION_TOPIC, JOINT_STATE, t_ns, msg)
+
+    def close(self, env: SimEnv, style: str, **extra: str) -> Path:
+        """Write the metadata of the episode `env` has just run (operator `style`, plus
+        `extra` keys) and finish the file."""
+        self._w.write_metadata(METADATA, {**episode_metadata(env, style), **extra})
+        self._w.close()
+        return self.path
+
+    def abort(self) -> None:
+        self._w.abort()
+
+
+def episode_metadata(env: SimEnv, style: str) -> dict[str, str]:
+    """The `bpp.episode` metadata of the episode `env` has just run."""
+    return {
+        "task": env.spec.name,
+        "seed": str(env.episode_seed),
+        "style": style,
+        "success": "true" if env.success else "false",
+        "score": f"{env.score:.6g}",
+        "task_vector": json.dumps([float(v) for v in env.task_vector]),
+        "image_size": str(env.image_size),
+        "appearance": env.appearance.text(),
+        "horizon_s": f"{env.horizon_s:g}",
+        "sim": "true",
+        "control_hz": str(env.control_hz),
+        "camera_hz": str(env.camera_hz),
+    }
 
 
 def record_episode(
@@ -112,49 +159,27 @@ def record_episode(
     env.physics_s = env.render_s = 0.0
     t_start = time.perf_counter()
     path = episode_path(out_dir, task, seed)
-    encode_s = 0.0
     steps = 0
-    w = McapEpisodeWriter(path)
+    rec = EpisodeRecorder(path, quality)
     try:
         obs = env.reset(seed=seed)
         policy = env.expert(style)
-        encode_s += _write_obs(w, obs, quality)
+        rec.observe(obs)
         while not env.done:
             action = robot.clip_action(policy(obs))
-            w.write(
-                ACTION_TOPIC,
-                JOINT_STATE,
-                obs.t_ns,
-                joint_state(obs.t_ns, robot.ACTION_NAMES, action.tolist()),
-            )
+            rec.act(obs.t_ns, action)
             obs = env.step(action)
             steps += 1
-            encode_s += _write_obs(w, obs, quality)
+            rec.observe(obs)
         keep = env.success or keep_failed
         if keep:
-            w.write_metadata(
-                METADATA,
-                {
-                    "task": task,
-                    "seed": str(seed),
-                    "style": style,
-                    "success": "true" if env.success else "false",
-                    "score": f"{env.score:.6g}",
-                    "task_vector": json.dumps([float(v) for v in env.task_vector]),
-                    "image_size": str(env.image_size),
-                    "appearance": env.appearance.text(),
-                    "horizon_s": f"{env.horizon_s:g}",
-                    "sim": "true",
-                    "control_hz": str(env.control_hz),
-                    "camera_hz": str(env.camera_hz),
-                },
-            )
-            w.close()
+            rec.close(env, style)
         else:
-            w.abort()
+            rec.abort()
     except BaseException:
-        w.abort()
+        rec.abort()
         raise
+    encode_s = rec.encode_s
     total = time.perf_counter() - t_start
     return RecordResult(
         task=task,

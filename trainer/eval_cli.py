@@ -131,6 +131,10 @@ class EvalFlags:
     #: save an MP4 and a filmstrip of the first K episodes in RUN_DIR/eval_media/ (default
     #: 0: no media)
     videos: int = flag(0, metavar="K", ge=0)
+    #: write every rollout into DIR as an episode file, as bpp-sim record writes demos
+    #: (failed ones too, with the ground-truth topic): data for bpp-label and bpp-distill
+    #: (default: none written)
+    record: Path | None = flag(None, metavar="DIR")
     #: eval JSON path (default RUN_DIR/eval.json)
     out: Path | None = flag(None, metavar="FILE")
     #: torch device: cpu, cuda (default cpu)
@@ -206,6 +210,8 @@ def _destination_problem(args: EvalFlags) -> str | None:
         targets.append((run / name, f"{run / name}", "pass --out FILE"))
     if args.videos > 0 and run.is_dir():
         targets.append((run / "eval_media" / "x", f"{run / 'eval_media'}", "drop --videos"))
+    if args.record is not None:
+        targets.append((args.record / "x", f"--record {args.record}", "pick another --record"))
     for path, what, fix in targets:
         if path.is_dir():
             return f"{what}: is a folder; name a file for the results"
@@ -221,8 +227,8 @@ def _offline_problem(args: EvalFlags) -> str | None:
     """Why the --offline flags cannot work, else None (their ranges are the fields')."""
     if args.offline is None:
         return "--sidecars needs --offline" if args.sidecars is not None else None
-    if args.videos or args.shift != "none":
-        return "--videos and --shift need the simulator; drop them with --offline"
+    if args.videos or args.shift != "none" or args.record is not None:
+        return "--videos, --shift and --record need the simulator; drop them with --offline"
     return None
 
 
@@ -313,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         image_size=args.image_size,
         shift=args.shift,
         videos=args.videos,
+        record=args.record,
         out=args.out,
         device=args.device,
     )

@@ -37,3 +37,15 @@ def test_shifts_default_to_the_tasks_that_take_them() -> None:
     dil = load_benchmark("detector_in_loop")
     assert dil.takes_shifts("variable_password") and dil.takes_shifts("ingredient_insertion_easy")
     assert not dil.takes_shifts("drawer_search")
+
+
+def test_a_study_taught_on_rollouts_has_its_own_folder_and_seeds_apart() -> None:
+    dil = load_benchmark("detector_in_loop")
+    assert dil.loop_folder(8000, 0) == "detector_loop"
+    assert dil.loop_folder(16000, 0) == "detector_loop_16000"
+    assert dil.loop_folder(16000, 100) == "detector_loop_16000_r100"
+    from trainer.evaluation.eval_choices import DEFAULT_SEED
+
+    sim_table = load_benchmark("sim_table")
+    # The rollouts' seeds are none of the test or validation episodes' (50 each a shift).
+    assert dil.ROLLOUT_SEED > sim_table.VALIDATION_SEED + 1000 > DEFAULT_SEED + 1000

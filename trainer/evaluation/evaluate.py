@@ -24,6 +24,7 @@ from data_schemas.errors import BppError
 from data_schemas.files import atomic_write
 from data_schemas.progress import Progress
 from data_schemas.tasks import Task, get_task
+from sim.record import EpisodeRecorder, episode_path
 from trainer.core.provenance import code_version
 from trainer.evaluation import eval_choices
 from trainer.evaluation.intervals import wilson
@@ -59,6 +60,9 @@ class EvalSettings:
     shift: ShiftName = "none"
     #: Episodes to save as MP4 + filmstrip in RUN_DIR/eval_media/.
     videos: int = 0
+    #: Folder to write every rollout into as an episode file (`sim.record`'s format, failed
+    #: ones too); None: none written.
+    record: Path | None = None
     out: Path | None = None
     device: str = "cpu"
 
@@ -264,6 +268,18 @@ def evaluate(
     return doc, results
 
 
+#: The `style` of a recorded rollout's episode metadata (demos name their operator).
+ROLLOUT_STYLE = "policy"
+
+
+def _recorder(folder: Path | None, env: SimEnv, seed: int) -> EpisodeRecorder | None:
+    """A recorder of episode `seed` into `folder` (None: no recording)."""
+    if folder is None:
+        return None
+    folder.mkdir(parents=True, exist_ok=True)
+    return EpisodeRecorder(episode_path(folder, env.spec.name, seed))
+
+
 def _rollouts(
     env: SimEnv,
     policy: LoadedPolicy,
@@ -288,7 +304,17 @@ def _rollouts(
             query_rate_hz=settings.rollout.query_rate_hz,
         )
         shift = ShiftDriver(settings.shift) if settings.shift != "none" else None
-        res = run_episode(env, policy, task, settings.seed + i, cfg, detector, shift)
+        seed = settings.seed + i
+        rec = _recorder(settings.record, env, seed)
+        try:
+            res = run_episode(env, policy, task, seed, cfg, detector, shift, rec)
+        except BaseException:
+            if rec is not None:
+                rec.abort()
+            raise
+        if rec is not None:
+            rec.close(env, ROLLOUT_STYLE, policy_method=policy.config.method,
+                      policy_run=str(run_dir), shift=settings.shift)  # fmt: skip
         if keep:
             from trainer.evaluation.media import save_episode_media
 

@@ -28,12 +28,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+import sim.robot as robot
 from data_schemas.tasks import Task
-from sim.env import NS_PER_STEP, SimEnv
+from sim.env import NS_PER_STEP, Observation, SimEnv
 from trainer.evaluation.eval_choices import (
     DEFAULT_EXECUTE_STEPS as DEFAULT_EXECUTE_STEPS,  # measured
 )
@@ -43,6 +44,15 @@ from trainer.evaluation.runtime import RobotObservation, Runtime, RuntimeOptions
 from trainer.evaluation.shifts import ShiftDriver
 from trainer.policy.chunk_policy import ChunkPolicy as ChunkPolicy  # defined apart: no MuJoCo there
 from trainer.policy.chunk_policy import jpeg_roundtrip as jpeg_roundtrip
+
+
+class Recorder(Protocol):
+    """Takes every observation and commanded action of a rollout (`sim.record.EpisodeRecorder`
+    writes them as an episode file)."""
+
+    def observe(self, obs: Observation) -> None: ...
+
+    def act(self, t_ns: int, action: np.ndarray) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -128,9 +138,11 @@ def run_episode(
     cfg: RolloutConfig,
     detector: Detector | None,
     shift: ShiftDriver | None = None,
+    recorder: Recorder | None = None,
 ) -> EpisodeResult:
     """Roll out `policy` on episode `seed` of `env`; `detector` is needed by bpp only;
-    `shift` scripts the segments of a shifted evaluation."""
+    `shift` scripts the segments of a shifted evaluation; `recorder` is handed every
+    observation and action (scripted ones too)."""
     t_wall = time.perf_counter()
     if policy.config.needs.keyframes and detector is None:
         raise ValueError(f"{policy.config.method} rollouts need a detector")
@@ -140,6 +152,8 @@ def run_episode(
     rt = Runtime(policy, task, detector, opts, inline=True)
     obs = env.reset(seed=seed)
     rt.reset(obs.task_vector, seed)
+    if recorder is not None:
+        recorder.observe(obs)
     if shift is not None:
         shift.start(env, seed)
     last_action = np.asarray(env.data.ctrl, np.float64).copy()
@@ -159,16 +173,19 @@ def run_episode(
         scripted = shift.override(env, last_action) if shift is not None else None
         if scripted is not None:
             rt.observe(view, t_s)  # the policy plans afresh once it has the controls back
-            obs = env.step(scripted)
-            last_action = scripted
-            steps += 1
-            continue
-        chunk = rt.step(view, t_s)
-        if chunk.fresh and first_act_s is None:
-            first_act_s = t_s
-        last_action = np.asarray(chunk.action, np.float64)
-        obs = env.step(chunk.action)
+            action = scripted
+        else:
+            chunk = rt.step(view, t_s)
+            if chunk.fresh and first_act_s is None:
+                first_act_s = t_s
+            action = np.asarray(chunk.action, np.float64)
+        if recorder is not None:
+            recorder.act(obs.t_ns, robot.clip_action(action))  # as the env applies it
+        obs = env.step(action)
+        last_action = action
         steps += 1
+        if recorder is not None:
+            recorder.observe(obs)
     answers = rt.answers
     counts = {a: answers.count(a) for a in ("yes", "no", "unknown")}
     return EpisodeResult(

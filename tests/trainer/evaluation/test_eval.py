@@ -358,3 +358,50 @@ def test_fit_probe_separates_linearly_separable_counts():
     x = np.c_[y + rng.normal(0, 0.1, 400), rng.normal(0, 1, (400, 3))]
     probe = fit_probe(x[:300], y[:300], 4)
     assert probe.accuracy(x[300:], y[300:]) > 0.95
+
+
+@pytest.mark.slow
+def test_bpp_eval_records_every_rollout_as_an_episode_the_labeler_reads(runs, tmp_path):
+    """`--record DIR` writes each rollout as bpp-sim record writes a demo: replaying its
+    actions in a fresh env of the same seed gives back its joint states exactly, its
+    metadata names the policy, and bpp-label's stub labels it from the ground-truth topic."""
+    import sim
+    from data_schemas.readers import open_episode
+    from labeler.cli import main as label
+
+    roll = tmp_path / "rollouts"
+    doc = _eval(runs["bpp"], "--record", str(roll), "--seed", "11")
+    files = sorted(roll.glob("*.mcap"))
+    assert [f.name for f in files] == ["variable_password_0011.mcap", "variable_password_0012.mcap"]
+    for f, r in zip(files, doc["results"], strict=True):
+        with open_episode(f) as ep:
+            meta = ep.metadata("bpp.episode")
+            actions = [np.asarray(m.position) for _, m in ep.reader.iter_topic("/action")]
+            states = ep.reader.iter_topic("/joint_states")
+            joints = [np.asarray(m.position, np.float32) for _, m in states]
+            assert "/bpp/ground_truth" in ep.topics and "/cam_top/image/compressed" in ep.topics
+        assert meta["style"] == "policy" and meta["policy_method"] == "bpp"
+        assert meta["seed"] == str(r["seed"]) and meta["success"] == "false"  # 40 steps
+        assert meta["shift"] == "none" and meta["policy_run"] == str(runs["bpp"])
+        assert len(actions) == r["steps"] == 40 and len(joints) == 41
+        env = sim.make_env("variable_password", image_size=48)
+        obs = env.reset(seed=r["seed"])
+        for a, q in zip(actions, joints, strict=False):
+            assert np.array_equal(obs.proprio, q)  # exact: the recorded actions drove it
+            obs = env.step(a)
+        assert np.array_equal(obs.proprio, joints[-1])
+        env.close()
+    assert label([str(roll), "--task", "variable_password"]) == 0
+    assert len(list(roll.glob("*.mcap.variable_password.keyframes.json"))) == 2
+
+
+def test_bpp_eval_refuses_a_record_folder_that_is_a_file_before_any_rollout(tmp_path, capsys):
+    from trainer.eval_cli import main
+
+    (tmp_path / "run").mkdir()
+    blocker = tmp_path / "taken"
+    blocker.write_text("x")
+    assert main([str(tmp_path / "run"), "--record", str(blocker)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"bpp-eval: --record {blocker}: ") and "is a file" in err
+    assert len(err.strip().splitlines()) == 1
