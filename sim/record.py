@@ -12,7 +12,9 @@ Recording is running the env with its expert and writing every observation and a
   (the episode's time limit, s), sim,
   control_hz, camera_hz
 
-Log time = sim time, on an episode clock starting at 0 ns.
+Log time = sim time, on an episode clock starting at 0 ns. `bpp-eval --record` writes a
+policy's rollouts the same way (`EpisodeRecorder`), with style `policy` and the keys
+policy_method, policy_run and shift added to the metadata.
 """
 
 from __future__ import annotations
