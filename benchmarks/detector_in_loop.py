@@ -18,6 +18,9 @@ rollouts together (DAgger's idea for the detector: the states a policy reaches t
 demo shows, such as an empty hand over the bowl, with the teacher's answers). The policy
 is still trained on the demos alone.
 
+`--seeds K` trains bpp on the detector's labels with K seeds (0 to K-1, seed 0 the oracle-
+keyframe run's own) and pools them, as the oracle-keyframe row pools its runs.
+
 Each step is skipped when its output exists (delete the folder to redo it). The training
 demos are the first `--demos` of a sim_table work folder (`benchmarks/sim_table.py
 --budget shift` for Table A); the oracle-keyframe row is read from that folder's bpp runs
@@ -117,6 +120,11 @@ def loop_folder(steps: int, rollouts: int) -> str:
     return f"{name}_r{rollouts}" if rollouts else name
 
 
+def seed_run(i: int) -> str:
+    """The folder of bpp's training seed `i` on the detector's labels."""
+    return "bpp_detector" if i == 0 else f"bpp_detector_s{i}"
+
+
 def _rollouts(policy_run: Path, out: Path, task: str, n: int, log: Path) -> Path:
     """`n` stub-labeled in-distribution rollouts of `policy_run` (oracle keyframes), recorded
     into `out/rollouts`; returns that folder."""
@@ -152,6 +160,12 @@ def main() -> None:
         default=0,
         help="rollouts of the oracle-keyframe run the detector learns from too (default 0)",
     )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="bpp training seeds on the detector's labels, pooled (default 1)",
+    )
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     p.add_argument("--stem", default="detector_in_loop", help="the docs files' name")
     a = p.parse_args()
@@ -168,7 +182,7 @@ def main() -> None:
     out = base / loop_folder(steps, a.rollouts)
     out.mkdir(exist_ok=True)
     log = out / "log.txt"
-    det, side, run = out / "detector", out / "sidecars", out / "bpp_detector"
+    det, side = out / "detector", out / "sidecars"
     paths = [str(d) for d in demos]
     size = _demo_size(a.work / task / "demos.json")
     t0 = time.perf_counter()
@@ -189,30 +203,35 @@ def main() -> None:
             "--out", str(side)),
         log,
     )  # fmt: skip
-    _step(
-        "train",
-        (run / "checkpoint.json").is_file(),
-        _py("trainer.cli", *paths, *train_args, "--sidecars", str(side),
-            "--out", str(run), "--threads", "1"),
-        log,
-    )  # fmt: skip
+    runs = [out / seed_run(i) for i in range(a.seeds)]
+    for i, run in enumerate(runs):
+        seed = ["--seed", str(i)] if i else []  # seed 0: the oracle-keyframe run's own
+        _step(
+            f"train {run.name}",
+            (run / "checkpoint.json").is_file(),
+            _py("trainer.cli", *paths, *train_args, *seed, "--sidecars", str(side),
+                "--out", str(run), "--threads", "1"),
+            log,
+        )  # fmt: skip
     rows: list[dict[str, Any]] = []
     for shift in shifts:
         name = "eval.json" if shift == "none" else f"eval_{shift}.json"
         ev = ["--episodes", str(a.episodes), "--videos", "0", "--shift", shift]
         ev += ["--detector", "vlm", "--vlm", "distilled", "--model", str(det)]
-        _step(f"eval {shift}", (run / name).is_file(),
-              _py("trainer.eval_cli", str(run), *ev, "--out", str(run / name)), log)  # fmt: skip
+        for run in runs:
+            cmd = _py("trainer.eval_cli", str(run), *ev, "--out", str(run / name))
+            _step(f"eval {run.name} {shift}", (run / name).is_file(), cmd, log)
         tag = "latency_default" if shift == "none" else f"{shift}_latency_default"
         oracle_kf = _pooled([base / r for r in oracle_runs], f"eval_{tag}.json")
-        mine = _pooled([run], name)
+        mine = _pooled(runs, name)
         rows.append({"shift": shift, "detector": mine, "oracle_keyframes": oracle_kf})
-    doc = {"task": task, "demos": a.demos, "steps": steps, "train_args": train_args, "rows": rows,
-           "rollouts": a.rollouts, "wall_s": round(time.perf_counter() - t0)}  # fmt: skip
+    doc = {"task": task, "demos": a.demos, "steps": steps, "train_args": train_args,
+           "rows": rows, "rollouts": a.rollouts, "seeds": a.seeds,
+           "wall_s": round(time.perf_counter() - t0)}  # fmt: skip
     (a.docs / f"{a.stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
     lines = [
-        "| shift | bpp, distilled detector in the loop (1 seed) | bpp, oracle keyframes "
-        f"(stub, {len(oracle_runs)} seeds pooled) | difference |",
+        f"| shift | bpp, distilled detector in the loop ({a.seeds} seeds pooled) | bpp, "
+        f"oracle keyframes (stub, {len(oracle_runs)} seeds pooled) | difference |",
         "|---|---|---|---|",
     ]
     for r in rows:

@@ -49,3 +49,12 @@ def test_a_study_taught_on_rollouts_has_its_own_folder_and_seeds_apart() -> None
     sim_table = load_benchmark("sim_table")
     # The rollouts' seeds are none of the test or validation episodes' (50 each a shift).
     assert dil.ROLLOUT_SEED > sim_table.VALIDATION_SEED + 1000 > DEFAULT_SEED + 1000
+
+
+def test_bpp_seeds_on_the_detector_labels_are_named_as_sim_tables_seeds() -> None:
+    dil = load_benchmark("detector_in_loop")
+    assert [dil.seed_run(i) for i in range(3)] == [
+        "bpp_detector",
+        "bpp_detector_s1",
+        "bpp_detector_s2",
+    ]
