@@ -26,6 +26,7 @@ import argparse
 import copy
 import os
 import sys
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
@@ -35,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sim.tasks.fixed_password import PASSWORD_DIGITS, layout_vector  # noqa: E402
+from sim.tasks.password import PasswordEpisode  # noqa: E402
 from trainer.evaluation.feature_probe import fit_probe  # noqa: E402
 
 SLOTS = 9
@@ -55,7 +57,9 @@ def first_frames(run: Path, seeds: range) -> tuple[list[dict[str, np.ndarray]], 
         for seed in seeds:
             obs = env.reset(seed=seed)
             frames.append({c: jpeg_roundtrip(obs.images[c], 90) for c in policy.config.cameras})
-            lay = layout_vector(list(env.task_state.labels)).reshape(len(PASSWORD_DIGITS), SLOTS)
+            episode = env.task_state
+            assert isinstance(episode, PasswordEpisode)
+            lay = layout_vector(list(episode.labels)).reshape(len(PASSWORD_DIGITS), SLOTS)
             slots.append(lay.argmax(1))
     finally:
         env.close()
@@ -78,8 +82,9 @@ def image_tokens(
         torch.manual_seed(0)
         for part in (*model.encoders, model.img_proj):
             for m in part.modules():
-                if hasattr(m, "reset_parameters"):
-                    m.reset_parameters()
+                reset = getattr(m, "reset_parameters", None)
+                if callable(reset):
+                    reset()
     cams = policy.config.cameras
     with torch.no_grad():
         prepped = [policy._prep(f, "probe") for f in frames]
@@ -115,7 +120,7 @@ def report(runs: list[Path], fit: int, test: int) -> list[tuple[str, str, str, f
     for run in runs:
         f_fit, y_fit = first_frames(run, range(fit))
         f_test, y_test = first_frames(run, range(TEST_SEED, TEST_SEED + test))
-        encoders = {
+        encoders: dict[str, Callable[[list[dict[str, np.ndarray]]], dict[str, np.ndarray]]] = {
             "trained": partial(image_tokens, run, fresh=False),
             "fresh (seed 0)": partial(image_tokens, run, fresh=True),
             "pixels": pixels,
