@@ -168,6 +168,14 @@ BUDGETS["gate64"] = Budget(
 BUDGETS["gate_spatial"] = Budget(
     **{**asdict(BUDGETS["gate"]), "train_flags": ("--feature-stride", "8")}
 )
+#: ... and with the keypad camera alone (the fixed camera on the keypad, 16 tokens at 32 px):
+#: where a cap's colour sits is a token's place, the lookup an attention over 16 tokens.
+BUDGETS["gate_spatial_keypad"] = Budget(
+    **{
+        **asdict(BUDGETS["gate"]),
+        "train_flags": ("--cameras", "/cam_keypad/image/compressed", "--feature-stride", "8"),
+    }
+)
 #: The runs naive_select chooses among (naive_clock is shown beside them).
 CANDIDATES = ("naive", "naive_paper", "naive_w8", "naive_w4")
 #: Seeds of the in-distribution validation episodes: apart from the demos' and the test seeds.
