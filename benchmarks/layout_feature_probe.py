@@ -132,7 +132,7 @@ def report(runs: list[Path], fit: int, test: int) -> list[tuple[str, str, str, f
                 xa = a[cam] if cam else np.concatenate(list(a.values()), 1)
                 xb = b[cam] if cam else np.concatenate(list(b.values()), 1)
                 acc, every = probe_scores(xa, y_fit, xb, y_test)
-                rows.append((run.name, enc, name, acc, every))
+                rows.append((f"{run.parent.name}/{run.name}", enc, name, acc, every))
     return rows
 
 
