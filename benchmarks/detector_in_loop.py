@@ -18,8 +18,9 @@ rollouts together (DAgger's idea for the detector: the states a policy reaches t
 demo shows, such as an empty hand over the bowl, with the teacher's answers). The policy
 is still trained on the demos alone.
 
-`--seeds K` trains bpp on the detector's labels with K seeds (0 to K-1, seed 0 the oracle-
-keyframe run's own) and pools them, as the oracle-keyframe row pools its runs.
+`--seeds K` trains bpp on the detector's labels with K seeds (0 to K-1: seed 0 with the
+oracle-keyframe run's arguments as they are, seed i adding `--seed i`) and pools them, as the
+oracle-keyframe row pools its runs.
 
 Each step is skipped when its output exists (delete the folder to redo it). The training
 demos are the first `--demos` of a sim_table work folder (`benchmarks/sim_table.py
@@ -35,6 +36,9 @@ tasks) and to `none` elsewhere. Writes `docs/STEM.{md,json}` (`--stem`, default 
     python benchmarks/detector_in_loop.py --work runs/sim_table/gate_plain \
         --task ingredient_insertion_easy --oracle-runs bpp_long,bpp_long_s1 \
         --stem detector_in_loop_ingredient_easy
+    python benchmarks/detector_in_loop.py --work runs/sim_table/gate_plain \
+        --task ingredient_insertion_easy --oracle-runs bpp_long,bpp_long_s1 \
+        --rollouts 100 --seeds 2 --stem detector_in_loop_ingredient_easy_r100
 """
 
 from __future__ import annotations
