@@ -29,6 +29,7 @@ import sys
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -39,18 +40,22 @@ from sim.tasks.fixed_password import PASSWORD_DIGITS, layout_vector  # noqa: E40
 from sim.tasks.password import PasswordEpisode  # noqa: E402
 from trainer.evaluation.feature_probe import fit_probe  # noqa: E402
 
+if TYPE_CHECKING:
+    from trainer.policy.loaded import LoadedPolicy
+    from trainer.policy.model import Policy
+
 SLOTS = 9
 TEST_SEED = 100_000
 
 
-def first_frames(run: Path, seeds: range) -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
+def first_frames(
+    run: Path, policy: LoadedPolicy, seeds: range
+) -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
     """The first frame of each episode in the run's scene (camera topic -> `(S, S, 3)
     uint8`, as the policy sees it) and the slots of digits 1-4, `(N, 4)` int."""
     from trainer.evaluation.evaluate import run_env
     from trainer.policy.chunk_policy import jpeg_roundtrip
-    from trainer.policy.loaded import load_policy
 
-    policy = load_policy(run)
     env = run_env(run, policy.config.task, policy.config.image_size)
     frames, slots = [], []
     try:
@@ -66,25 +71,28 @@ def first_frames(run: Path, seeds: range) -> tuple[list[dict[str, np.ndarray]], 
     return frames, np.asarray(slots, np.int64)
 
 
-def image_tokens(
-    run: Path, frames: list[dict[str, np.ndarray]], fresh: bool
-) -> dict[str, np.ndarray]:
-    """Camera topic -> `(N, n_spatial * d)` float32 image tokens of the run's encoders
-    (`fresh`: the same modules re-initialised with seed 0)."""
+def fresh_encoders(policy: LoadedPolicy) -> Policy:
+    """A copy of the policy's network with its image encoders and projection re-initialised
+    (seed 0): what random convolutional features carry."""
     import torch
 
-    from trainer.policy.loaded import load_policy
+    model = copy.deepcopy(policy.model)
+    torch.manual_seed(0)
+    for part in (*model.encoders, model.img_proj):
+        for m in part.modules():
+            reset = getattr(m, "reset_parameters", None)
+            if callable(reset):
+                reset()
+    return model
 
-    policy = load_policy(run)
-    model = policy.model
-    if fresh:
-        model = copy.deepcopy(model)
-        torch.manual_seed(0)
-        for part in (*model.encoders, model.img_proj):
-            for m in part.modules():
-                reset = getattr(m, "reset_parameters", None)
-                if callable(reset):
-                    reset()
+
+def image_tokens(
+    policy: LoadedPolicy, model: Policy, frames: list[dict[str, np.ndarray]]
+) -> dict[str, np.ndarray]:
+    """Camera topic -> `(N, n_spatial * d)` float32 image tokens of `model`'s encoders, the
+    frames resized as `policy` resizes them."""
+    import torch
+
     cams = policy.config.cameras
     with torch.no_grad():
         prepped = [policy._prep(f, "probe") for f in frames]
@@ -117,12 +125,15 @@ def probe_scores(
 def report(runs: list[Path], fit: int, test: int) -> list[tuple[str, str, str, float, float]]:
     """(run, encoder: trained/fresh, camera or "all", digit accuracy, all-four share) rows."""
     rows = []
+    from trainer.policy.loaded import load_policy
+
     for run in runs:
-        f_fit, y_fit = first_frames(run, range(fit))
-        f_test, y_test = first_frames(run, range(TEST_SEED, TEST_SEED + test))
+        policy = load_policy(run)
+        f_fit, y_fit = first_frames(run, policy, range(fit))
+        f_test, y_test = first_frames(run, policy, range(TEST_SEED, TEST_SEED + test))
         encoders: dict[str, Callable[[list[dict[str, np.ndarray]]], dict[str, np.ndarray]]] = {
-            "trained": partial(image_tokens, run, fresh=False),
-            "fresh (seed 0)": partial(image_tokens, run, fresh=True),
+            "trained": partial(image_tokens, policy, policy.model),
+            "fresh (seed 0)": partial(image_tokens, policy, fresh_encoders(policy)),
             "pixels": pixels,
         }
         for enc, encode in encoders.items():

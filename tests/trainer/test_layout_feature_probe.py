@@ -44,7 +44,9 @@ def test_the_probe_runs_on_a_tiny_fixed_password_run(tmp_path) -> None:
     args = [str(eps), "--task", "fixed_password", "--method", "oracle", "--out", str(run)]
     assert train([*args, *TINY, "--steps", "1"]) == 0
     probe = load_benchmark("layout_feature_probe")
-    frames, slots = probe.first_frames(run, range(3))
+    from trainer.policy.loaded import load_policy
+
+    frames, slots = probe.first_frames(run, load_policy(run), range(3))
     assert len(frames) == 3 and slots.shape == (3, 4)
     assert set(frames[0]) == {f"/cam_{c}/image/compressed" for c in ("top", "wrist", "keypad")}
     assert all(len(set(s)) == 4 for s in slots)  # four digits, four different slots
