@@ -176,6 +176,17 @@ BUDGETS["gate_spatial_keypad"] = Budget(
         "train_flags": ("--cameras", "/cam_keypad/image/compressed", "--feature-stride", "8"),
     }
 )
+#: ... and with the keypad camera's pixels as linear patch tokens (`--image-encoder patch`,
+#: ViT's patch embedding): nothing is pooled or rectified before the transformer, so the
+#: layout a linear read of the raw frame finds (benchmarks/layout_feature_probe.py) reaches
+#: attention. The patch side is the run's (`oracle_32k_p4`: 4 px, an 8x8 grid of tokens).
+BUDGETS["gate_patch_keypad"] = Budget(
+    **{
+        **asdict(BUDGETS["gate"]),
+        "train_flags": ("--cameras", "/cam_keypad/image/compressed", "--image-encoder", "patch"),
+        "runs": ("oracle_32k_p4", "oracle_32k_p8"),
+    }
+)
 #: The runs naive_select chooses among (naive_clock is shown beside them).
 CANDIDATES = ("naive", "naive_paper", "naive_w8", "naive_w4")
 #: Seeds of the in-distribution validation episodes: apart from the demos' and the test seeds.
@@ -334,6 +345,8 @@ RUNS = (
     RunSpec("oracle_48k", "oracle", steps=48_000),
     # The oracle with its image encoders left at their random initialisation, frozen: does
     # training the encoder lose what a random one keeps (a shuffled keypad's layout)?
+    RunSpec("oracle_32k_p4", "oracle", ("--feature-stride", "4"), steps=32_000),
+    RunSpec("oracle_32k_p8", "oracle", ("--feature-stride", "8"), steps=32_000),
     RunSpec("oracle_32k_random_frozen", "oracle", ("--freeze-encoder",), steps=32_000),
     RunSpec("bpp_long", "bpp", steps=16_000, pool="bpp"),
     RunSpec("naive_long", "naive", steps=16_000, pool="naive"),

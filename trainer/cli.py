@@ -79,6 +79,7 @@ FLAGS: tuple[Flag, ...] = (
     Flag("history_horizon_s", "--history-horizon", metavar="S"),
     Flag("history_stride_s", "--history-stride", metavar="S"),
     # Model size overrides (tests and experiments).
+    Flag("image_encoder"),
     Flag("backbone"),
     Flag("encoder_width"),
     Flag("feature_stride"),

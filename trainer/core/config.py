@@ -51,6 +51,7 @@ BACKBONES: tuple[Backbone, ...] = get_args(Backbone)
 Precision = Literal["auto", "bf16", "fp32"]
 FeatureStride = Literal[4, 8, 16, 32]
 ImagePool = Literal["flatten", "keypoints"]
+ImageEncoder = Literal["resnet", "patch"]
 HistoryWindow = Literal["data", "paper"]
 #: How naive/PTP window slots before the episode start are filled (`TrainConfig.history_pad`).
 HistoryPad = Literal["replicate", "mask"]
@@ -86,7 +87,12 @@ class TrainConfig:
     proprio_topic: str | None = None
     #: Square training resolution, px; frames are resized (aspect ratio not kept).
     image_size: int = field(default=64, metadata=as_flag(ge=1))
-    #: Image encoder: BasicBlock ResNet depth.
+    #: Image encoder family. resnet: the `backbone` trunk. patch: a ViT-style linear patch
+    #: embedding, one token per `feature_stride` px square patch (a linear map of the raw
+    #: pixels, so nothing a linear read of the frame finds is pooled away; the transformer
+    #: does all the seeing).
+    image_encoder: ImageEncoder = "resnet"
+    #: Image encoder: BasicBlock ResNet depth (`image_encoder` resnet).
     backbone: Backbone = "resnet10"
     #: Channels of the first ResNet stage (64 is the standard ResNet; smaller is narrower).
     encoder_width: int = 16
@@ -231,6 +237,7 @@ LEGACY: dict[str, Any] = {
     "history_pad": "mask",
     "keyframe_count_cond": True,
     "feature_stride": 32,
+    "image_encoder": "resnet",
     "image_pool": "flatten",
     "keypoints": 32,
     # Runs from before the topics were recorded picked them per episode (trainer.data.episodes).

@@ -1,7 +1,7 @@
 """The policy network: per-camera ResNet encoders and a diffusion transformer decoder.
 
-Image tokens: each camera has its own ResNet (BasicBlock, GroupNorm, trained jointly),
-shared across timesteps: the current frame, naive-history frames and keyframes of a camera
+Image tokens: each camera has its own ResNet (BasicBlock, GroupNorm, trained jointly;
+or, with `image_encoder` patch, a linear patch embedding), shared across timesteps: the current frame, naive-history frames and keyframes of a camera
 all go through that camera's encoder. The final feature map (C, h, w) is flattened into
 h*w tokens (or, with `image_pool` keypoints, pooled into one spatial-softmax token:
 `KeypointPool`), each projected to `d_model`, plus learned embeddings for the spatial
@@ -95,6 +95,31 @@ class ResNet(nn.Module):
         return self.layers(self.stem(x))
 
 
+class PatchEmbed(nn.Module):
+    """ViT's patch embedding: (N, 3, S, S) float in [-1, 1] -> (N, channels, ceil(S/p),
+    ceil(S/p)), each cell a linear map of one p x p px patch (the frame zero-padded on the
+    right and bottom to a multiple of p). No pooling and no nonlinearity: what a linear read
+    of the raw pixels finds (a shuffled keypad's layout) is still in the tokens."""
+
+    def __init__(self, patch: int, channels: int) -> None:
+        super().__init__()
+        self.patch = patch
+        self.proj = nn.Conv2d(3, channels, patch, patch)
+        self.out_channels = channels
+
+    def forward(self, x: Tensor) -> Tensor:
+        over = -x.shape[-1] % self.patch, -x.shape[-2] % self.patch
+        return self.proj(nn.functional.pad(x, (0, over[0], 0, over[1])))
+
+
+def image_encoder(cfg: TrainConfig) -> nn.Module:
+    """One camera's image encoder (`cfg.image_encoder`); its map has 8 * `encoder_width`
+    channels and side `feature_side(image_size, feature_stride)` either way."""
+    if cfg.image_encoder == "patch":
+        return PatchEmbed(cfg.feature_stride, 8 * cfg.encoder_width)
+    return ResNet(cfg.backbone, cfg.encoder_width, cfg.feature_stride)
+
+
 def feature_side(image_size: int, stride: int = 32) -> int:
     """Side of the final ResNet feature map for a square input (output `stride`, ceil)."""
     s = image_size
@@ -142,9 +167,7 @@ class Policy(nn.Module):
         super().__init__()
         d = cfg.d_model
         self.cfg, self.n_cams = cfg, n_cams
-        self.encoders = nn.ModuleList(
-            ResNet(cfg.backbone, cfg.encoder_width, cfg.feature_stride) for _ in range(n_cams)
-        )
+        self.encoders = nn.ModuleList(image_encoder(cfg) for _ in range(n_cams))
         feat = 8 * cfg.encoder_width  # channels of the last ResNet stage
         side = feature_side(cfg.image_size, cfg.feature_stride)
         self.keypoints = (
