@@ -151,6 +151,45 @@ def test_a_smaller_encoder_stride_gives_a_32px_frame_more_image_tokens(stride, s
     )
 
 
+@pytest.mark.parametrize(("stride", "size"), [(8, 32), (4, 32), (8, 30)])
+def test_patch_tokens_are_each_a_linear_map_of_their_own_patch(stride, size):
+    """`--image-encoder patch` gives as many tokens as the ResNet at the same stride (a
+    frame whose side is not a multiple of the patch is padded, not cropped), and each token
+    reads only its own patch, linearly: a pixel changed in one patch moves that patch's
+    token alone, by an amount proportional to the change."""
+    from trainer.policy.model import PatchEmbed, ResNet
+
+    side = feature_side(size, stride)
+    resnet = ResNet("resnet10", 8, stride)(torch.zeros(1, 3, size, size))
+    net = PatchEmbed(stride, 64)
+    x = torch.rand(1, 3, size, size) * 2 - 1
+    base = net(x)
+    assert base.shape == resnet.shape == (1, 64, side, side)
+    cell = (side - 1, 1)  # the last row of patches is the padded one when size % stride
+    y, x0 = cell[0] * stride, cell[1] * stride + stride // 2
+    moved = []
+    for step in (0.5, 1.0):
+        x2 = x.clone()
+        x2[0, :, y, x0] += step
+        moved.append(net(x2) - base)
+    changed = (moved[0].abs().sum(1)[0] > 1e-6).nonzero().tolist()
+    assert changed == [list(cell)]
+    assert torch.allclose(moved[1], 2 * moved[0], atol=1e-5)
+    policy = Policy(_tiny("bpp", image_encoder="patch", feature_stride=stride), _stats(2), 1)
+    assert isinstance(policy.encoders[0], PatchEmbed) and policy.n_spatial == side**2
+    frames = [torch.zeros(3, size, size, 3, dtype=torch.uint8)]
+    assert policy.encode_frames(frames)[0].shape == (3, side**2, 32)
+
+
+def test_a_run_saved_before_the_patch_encoder_loads_with_the_resnet():
+    """Configs saved before `image_encoder` existed were ResNet runs, and load as such."""
+    from trainer.core.config import TrainConfig
+
+    saved = _tiny("bpp").to_json()
+    del saved["image_encoder"]
+    assert TrainConfig.from_json(saved, "config.json").image_encoder == "resnet"
+
+
 def test_keypoint_pooling_reads_where_a_feature_is():
     """A spatial softmax reports the place of the strongest response as a coordinate: a
     map lit in one cell gives that cell's x and y in [-1, 1] (sharp once the temperature
@@ -189,3 +228,37 @@ def test_keypoint_pooling_gives_one_token_per_frame_at_any_stride():
     out.square().mean().backward()
     assert policy.keypoints is not None and policy.keypoints.conv.weight.grad is not None
     assert policy.keypoints.conv.weight.grad.abs().sum() > 0
+
+
+def test_a_patch_encoder_run_trains_saves_and_loads_as_one(dataset_dir, tmp_path):
+    """`bpp-train --image-encoder patch` end to end: the run records the encoder, and the
+    policy bpp-eval loads from it is built with patch embeddings and acts."""
+    import json
+
+    import numpy as np
+
+    from tests.trainer.factory import TINY
+    from trainer.cli import main as train_main
+    from trainer.policy.loaded import load_policy
+    from trainer.policy.model import PatchEmbed
+    from trainer.policy.observation import Observation
+
+    out = tmp_path / "patch"
+    args = [str(dataset_dir), "--task", "fixed_password", "--method", "bpp", "--out", str(out)]
+    extra = ["--image-encoder", "patch", "--feature-stride", "8"]
+    assert train_main([*args, "--steps", "4", "--ckpt-every", "4", *TINY, *extra]) == 0
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["image_encoder"] == "patch" and cfg["feature_stride"] == 8
+    policy = load_policy(out)
+    assert all(isinstance(e, PatchEmbed) for e in policy.model.encoders)
+    c = policy.config
+    cams = {cam: np.zeros((48, 40, 3), np.uint8) for cam in c.cameras}  # resized as trained
+    obs = Observation(
+        images=cams,
+        proprio=np.zeros(c.proprio_dim, np.float32),
+        task_vector=np.zeros(c.task_dim, np.float32) if c.task_dim else None,
+        keyframe_images=[cams],
+        t_s=0.0,
+    )
+    chunk = policy.act(obs)
+    assert chunk.shape == (cfg["chunk"], c.action_dim) and np.isfinite(chunk).all()
