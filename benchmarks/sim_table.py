@@ -313,7 +313,7 @@ class RunSpec:
 #: bpp-train flags of keypoint image tokens at stride 4 (an 8x8 map of a 32 px frame).
 KEYPOINTS = ("--image-pool", "keypoints", "--feature-stride", "4")
 
-RUNS = (
+RUNS: tuple[RunSpec, ...] = (
     RunSpec("oracle", "oracle"),
     RunSpec("current", "current"),
     RunSpec("naive", "naive"),
@@ -386,6 +386,44 @@ RUNS = (
     RunSpec("naive_n450", "naive", demos=450),
     RunSpec("bpp_n450", "bpp", demos=450),
 )
+
+
+def patch_table_runs(patch: int) -> tuple[RunSpec, ...]:
+    """fixed_password's Table A with `patch` px linear patch tokens (budget
+    `password_shift_p{patch}`), at the oracle gate's 32,000 steps: bpp and naive with two
+    training seeds, current with one. Naive's window is the paper's for the password tasks
+    (4 s at a 1 s stride): no window was chosen on this task's validation seeds, and the
+    data window (28 slots of a 27 s demo) trains at a seventh of bpp's speed here."""
+    stride = ("--feature-stride", str(patch))
+    naive = (*stride, "--history-window", "paper")
+    tag = f"32k_p{patch}"
+    return (
+        RunSpec(f"bpp_{tag}", "bpp", stride, steps=32_000, pool="bpp"),
+        RunSpec(f"naive_paper_{tag}", "naive", naive, steps=32_000, pool="naive"),
+        RunSpec(f"bpp_{tag}_s1", "bpp", (*stride, "--seed", "1"), steps=32_000, pool="bpp"),
+        RunSpec(
+            f"naive_paper_{tag}_s1", "naive", (*naive, "--seed", "1"), steps=32_000, pool="naive"
+        ),
+        RunSpec(f"current_{tag}", "current", stride, steps=32_000, pool="current"),
+    )
+
+
+RUNS += patch_table_runs(4) + patch_table_runs(8)
+for _patch in (4, 8):
+    BUDGETS[f"password_shift_p{_patch}"] = replace(
+        BUDGETS["gate_patch_keypad"],
+        shifts=shift_report.SHIFTS,
+        runs=(
+            *(spec.name for spec in patch_table_runs(_patch)),
+            f"oracle_32k_p{_patch}",
+        ),
+        work_name="gate_patch_keypad",
+        note=f"Every run trains 32,000 steps on fixed_password's 150 demos (colour caps, the "
+        f"keypad camera alone at 32 px as {_patch} px linear patch tokens). The naive row is "
+        "naive with the paper's window for the password tasks (4 s at a 1 s stride); no window "
+        "was chosen on this task's validation seeds.",
+    )
+
 #: The runs of a budget without its own list; every other run (ablations, extra seeds,
 #: longer training, the studies' candidates) runs only when --runs or the budget names it.
 STANDARD = ("oracle", "current", "naive", "ptp", "bpp", "bpp_d3")
