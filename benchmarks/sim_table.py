@@ -593,9 +593,31 @@ def _demo_files(demos: Path) -> list[Path]:
     return sorted(demos.glob("*.mcap"))
 
 
+def _training_stamp(run: Path) -> Path:
+    """Beside a run while it trains: its `trained_with` key, so that a table stopped
+    mid-run (a killed job, a machine that went away) resumes it rather than starting over."""
+    return run.with_name(run.name + ".training.json")
+
+
+def _resumable(run: Path, key: dict[str, Any], b: Budget, steps: int) -> bool:
+    """Whether `run` is an unfinished training of `key` that `bpp-train --resume` continues
+    from its last checkpoint (exactly, trainer.train.loop), short of `steps`."""
+    done = _trained_step(run)
+    stamp = _read_json(_training_stamp(run))
+    if isinstance(stamp, dict):
+        stamp.pop("commit", None)
+    return (
+        not (run / TRAINED_WITH).exists()
+        and same_key(stamp, key, b.any_code)
+        and done is not None
+        and 0 < done < steps
+    )
+
+
 def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     """Train `spec`, or reuse it when it was trained to the budget's step with the same
-    `trained_with`. A run that does not match is moved to NAME.replaced, not deleted."""
+    `trained_with`, or resume it when a table stopped while it trained. A run that does not
+    match is moved to NAME.replaced, not deleted."""
     run = work / task / spec.name
     steps = _target_steps(spec, b)
     key = trained_with(spec, b, work, task, steps)
@@ -604,17 +626,24 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     from trainer.core.provenance import code_version
 
     commit = code_version()["commit"]
-    if run.exists():
+    args = [*key["args"], "--out", str(run), "--threads", "1"]
+    if _resumable(run, key, b, steps):
+        print(f"{task}/{spec.name}: resuming at step {_trained_step(run)}", flush=True)
+        args.append("--resume")
+    elif run.exists():
         aside = run.with_name(run.name + ".replaced")
         shutil.rmtree(aside, ignore_errors=True)
         run.rename(aside)
-    args = [*key["args"], "--out", str(run), "--threads", "1"]
     if spec.frozen_from:
         args += ["--init-encoder", str(work / task / spec.frozen_from), "--freeze-encoder"]
     n = _n_demos(spec, b)
     paths = [str(demos)] if n >= b.recorded else [str(p) for p in _demo_files(demos)[:n]]
+    stamp = _training_stamp(run)
+    stamp.parent.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps({**key, "commit": commit}) + "\n")
     _run(_py("trainer.cli", *paths, *args), work / task / f"{spec.name}.log")
     (run / TRAINED_WITH).write_text(json.dumps({**key, "commit": commit}) + "\n")
+    stamp.unlink()
     return run
 
 

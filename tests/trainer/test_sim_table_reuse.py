@@ -43,7 +43,7 @@ class FakeTools:
         self.calls.append(cmd)
         if "trainer.cli" in cmd:
             out = Path(cmd[cmd.index("--out") + 1])
-            out.mkdir(parents=True)
+            out.mkdir(parents=True, exist_ok="--resume" in cmd)
             step = int(cmd[cmd.index("--steps") + 1])
             (out / "checkpoint.json").write_text(json.dumps({"step": step}))
             (out / "metrics.jsonl").write_text(
@@ -97,6 +97,39 @@ def test_reuse_needs_same_arguments_and_preset(
     (run / st.TRAINED_WITH).unlink()  # a run from before the record: not trusted
     st.train(TASK, spec, demos, other, tmp_path)
     assert len(tools.trains()) == 4
+
+
+def test_a_run_stopped_mid_training_is_resumed_not_restarted(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A table killed while a run trained picks it up with `bpp-train --resume` from its
+    last checkpoint when the run's arguments still match; otherwise it starts over, the
+    unfinished run set aside."""
+    st, tools = patched
+    spec, b, demos = st.RunSpec("oracle", "oracle"), st.BUDGETS["cpu"], tmp_path / "demos"
+
+    def killed(cmd: list[str], log: Path) -> None:  # one checkpoint written, then killed
+        out = Path(cmd[cmd.index("--out") + 1])
+        out.mkdir(parents=True)
+        (out / "checkpoint.json").write_text(json.dumps({"step": 3000}))
+        raise RuntimeError("exit -9")
+
+    monkeypatch.setattr(st, "_run", killed)
+    with pytest.raises(RuntimeError):
+        st.train(TASK, spec, demos, b, tmp_path)
+    monkeypatch.setattr(st, "_run", tools)
+    run = st.train(TASK, spec, demos, b, tmp_path)
+    assert "--resume" in tools.trains()[0] and not (tmp_path / TASK / "oracle.replaced").exists()
+    assert (run / st.TRAINED_WITH).exists() and not st._training_stamp(run).exists()
+
+    monkeypatch.setattr(st, "_run", killed)
+    other = st.Budget(**{**st.asdict(b), "preset": "medium"})
+    with pytest.raises(RuntimeError):  # the finished run set aside for another preset's
+        st.train(TASK, spec, demos, other, tmp_path)
+    monkeypatch.setattr(st, "_run", tools)
+    st.train(TASK, spec, demos, b, tmp_path)  # back to the first preset: not that run's
+    assert "--resume" not in tools.trains()[1]
+    assert (tmp_path / TASK / "oracle.replaced" / "checkpoint.json").exists()
 
 
 def test_frozen_run_follows_its_encoder_source(
