@@ -346,6 +346,8 @@ RUNS: tuple[RunSpec, ...] = (
     # Linear patch tokens of 4 and 8 px (budget gate_patch_keypad gives --image-encoder).
     RunSpec("oracle_32k_p4", "oracle", ("--feature-stride", "4"), steps=32_000),
     RunSpec("oracle_32k_p8", "oracle", ("--feature-stride", "8"), steps=32_000),
+    RunSpec("oracle_48k_p4", "oracle", ("--feature-stride", "4"), steps=48_000),
+    RunSpec("oracle_48k_p8", "oracle", ("--feature-stride", "8"), steps=48_000),
     # The oracle with its image encoders left at their random initialisation, frozen: does
     # training the encoder lose what a random one keeps (a shuffled keypad's layout)?
     RunSpec("oracle_32k_random_frozen", "oracle", ("--freeze-encoder",), steps=32_000),
