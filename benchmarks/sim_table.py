@@ -394,38 +394,38 @@ RUNS: tuple[RunSpec, ...] = (
 )
 
 
-def patch_table_runs(patch: int) -> tuple[RunSpec, ...]:
-    """fixed_password's Table A with `patch` px linear patch tokens (budget
-    `password_shift_p{patch}`), at the oracle gate's 32,000 steps: bpp and naive with two
-    training seeds, current with one. Naive's window is the paper's for the password tasks
-    (4 s at a 1 s stride): no window was chosen on this task's validation seeds, and the
-    data window (28 slots of a 27 s demo) trains at a seventh of bpp's speed here."""
-    stride = ("--feature-stride", str(patch))
+def patch_table_runs(steps: int) -> tuple[RunSpec, ...]:
+    """fixed_password's Table A with 4 px linear patch tokens at `steps` (budget
+    `password_shift_{steps // 1000}k`; the steps of a gate run `oracle_{k}k_p4`): bpp and naive
+    with two training seeds, current with one. Naive's window is the paper's for the password
+    tasks (4 s at a 1 s stride): no window was chosen on this task's validation seeds, and
+    the data window (28 slots of a 27 s demo) trains at a seventh of bpp's speed here."""
+    stride = ("--feature-stride", "4")
     naive = (*stride, "--history-window", "paper")
-    tag = f"32k_p{patch}"
+    tag = f"{steps // 1000}k_p4"
     return (
-        RunSpec(f"bpp_{tag}", "bpp", stride, steps=32_000, pool="bpp"),
-        RunSpec(f"naive_paper_{tag}", "naive", naive, steps=32_000, pool="naive"),
-        RunSpec(f"bpp_{tag}_s1", "bpp", (*stride, "--seed", "1"), steps=32_000, pool="bpp"),
+        RunSpec(f"bpp_{tag}", "bpp", stride, steps=steps, pool="bpp"),
+        RunSpec(f"naive_paper_{tag}", "naive", naive, steps=steps, pool="naive"),
+        RunSpec(f"bpp_{tag}_s1", "bpp", (*stride, "--seed", "1"), steps=steps, pool="bpp"),
         RunSpec(
-            f"naive_paper_{tag}_s1", "naive", (*naive, "--seed", "1"), steps=32_000, pool="naive"
+            f"naive_paper_{tag}_s1", "naive", (*naive, "--seed", "1"), steps=steps, pool="naive"
         ),
-        RunSpec(f"current_{tag}", "current", stride, steps=32_000, pool="current"),
+        RunSpec(f"current_{tag}", "current", stride, steps=steps, pool="current"),
     )
 
 
-RUNS += patch_table_runs(4) + patch_table_runs(8)
-for _patch in (4, 8):
-    BUDGETS[f"password_shift_p{_patch}"] = replace(
+RUNS += patch_table_runs(32_000) + patch_table_runs(48_000)
+for _steps in (32_000, 48_000):
+    BUDGETS[f"password_shift_{_steps // 1000}k"] = replace(
         BUDGETS["gate_patch_keypad"],
         shifts=shift_report.SHIFTS,
         runs=(
-            *(spec.name for spec in patch_table_runs(_patch)),
-            f"oracle_32k_p{_patch}",
+            *(spec.name for spec in patch_table_runs(_steps)),
+            f"oracle_{_steps // 1000}k_p4",
         ),
         work_name="gate_patch_keypad",
-        note=f"Every run trains 32,000 steps on fixed_password's 150 demos (colour caps, the "
-        f"keypad camera alone at 32 px as {_patch} px linear patch tokens). The naive row is "
+        note=f"Every run trains {_steps:,} steps on fixed_password's 150 demos (colour caps, "
+        "the keypad camera alone at 32 px as 4 px linear patch tokens). The naive row is "
         "naive with the paper's window for the password tasks (4 s at a 1 s stride); no window "
         "was chosen on this task's validation seeds.",
     )
