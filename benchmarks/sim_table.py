@@ -347,6 +347,7 @@ RUNS: tuple[RunSpec, ...] = (
     RunSpec("oracle_32k_p4", "oracle", ("--feature-stride", "4"), steps=32_000),
     RunSpec("oracle_32k_p8", "oracle", ("--feature-stride", "8"), steps=32_000),
     RunSpec("oracle_48k_p4", "oracle", ("--feature-stride", "4"), steps=48_000),
+    RunSpec("oracle_64k_p4", "oracle", ("--feature-stride", "4"), steps=64_000),
     # ... and twice as wide (d_model 128): does width speed the layout lookup?
     RunSpec(
         "oracle_32k_p4_wide", "oracle", ("--feature-stride", "4", "--d-model", "128"), steps=32_000
