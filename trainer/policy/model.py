@@ -1,10 +1,10 @@
 """The policy network: per-camera ResNet encoders and a diffusion transformer decoder.
 
-Image tokens: each camera has its own ResNet (BasicBlock, GroupNorm, trained jointly;
-or, with `image_encoder` patch, a linear patch embedding), shared across timesteps: the current frame, naive-history frames and keyframes of a camera
-all go through that camera's encoder. The final feature map (C, h, w) is flattened into
-h*w tokens (or, with `image_pool` keypoints, pooled into one spatial-softmax token:
-`KeypointPool`), each projected to `d_model`, plus learned embeddings for the spatial
+Image tokens: each camera has its own ResNet (BasicBlock, GroupNorm, trained jointly; or,
+with `image_encoder` patch, a linear patch embedding), shared across timesteps: the current
+frame, naive-history frames and keyframes of a camera all go through that camera's encoder.
+The final feature map (C, h, w) is flattened into h*w tokens (or, with `image_pool`
+keypoints, pooled into one spatial-softmax token: `KeypointPool`), each projected to `d_model`, plus learned embeddings for the spatial
 position, the camera, and the slot (current / history index / keyframe index).
 
 Memory tokens: [diffusion timestep, proprio, task vector?, oracle?, image tokens...].
@@ -168,7 +168,7 @@ class Policy(nn.Module):
         d = cfg.d_model
         self.cfg, self.n_cams = cfg, n_cams
         self.encoders = nn.ModuleList(image_encoder(cfg) for _ in range(n_cams))
-        feat = 8 * cfg.encoder_width  # channels of the last ResNet stage
+        feat = 8 * cfg.encoder_width  # channels of the encoder's map (`image_encoder`)
         side = feature_side(cfg.image_size, cfg.feature_stride)
         self.keypoints = (
             KeypointPool(feat, cfg.keypoints, side) if cfg.image_pool == "keypoints" else None
