@@ -4,8 +4,9 @@ Image tokens: each camera has its own ResNet (BasicBlock, GroupNorm, trained joi
 with `image_encoder` patch, a linear patch embedding), shared across timesteps: the current
 frame, naive-history frames and keyframes of a camera all go through that camera's encoder.
 The final feature map (C, h, w) is flattened into h*w tokens (or, with `image_pool`
-keypoints, pooled into one spatial-softmax token: `KeypointPool`), each projected to `d_model`, plus learned embeddings for the spatial
-position, the camera, and the slot (current / history index / keyframe index).
+keypoints, pooled into one spatial-softmax token: `KeypointPool`), each projected to
+`d_model`, plus learned embeddings for the spatial position, the camera, and the slot
+(current / history index / keyframe index).
 
 Memory tokens: [diffusion timestep, proprio, task vector?, oracle?, image tokens...].
 Queries: one token per predicted action (the noisy action projected, plus a learned position
