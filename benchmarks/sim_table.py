@@ -415,8 +415,8 @@ def patch_table_runs(steps: int) -> tuple[RunSpec, ...]:
     )
 
 
-RUNS += patch_table_runs(32_000) + patch_table_runs(48_000)
-for _steps in (32_000, 48_000):
+RUNS += patch_table_runs(32_000) + patch_table_runs(48_000) + patch_table_runs(64_000)
+for _steps in (32_000, 48_000, 64_000):
     BUDGETS[f"password_shift_{_steps // 1000}k"] = replace(
         BUDGETS["gate_patch_keypad"],
         shifts=shift_report.SHIFTS,
