@@ -352,7 +352,6 @@ RUNS: tuple[RunSpec, ...] = (
     RunSpec(
         "oracle_32k_p4_wide", "oracle", ("--feature-stride", "4", "--d-model", "128"), steps=32_000
     ),
-    RunSpec("oracle_48k_p8", "oracle", ("--feature-stride", "8"), steps=48_000),
     # The oracle with its image encoders left at their random initialisation, frozen: does
     # training the encoder lose what a random one keeps (a shuffled keypad's layout)?
     RunSpec("oracle_32k_random_frozen", "oracle", ("--freeze-encoder",), steps=32_000),
