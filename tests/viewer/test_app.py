@@ -293,9 +293,15 @@ def test_hotkeys_review_an_episode_without_the_mouse(browser: Browser, review):
     keys.press("Space")
     _wait_for(lambda: float(box.input_value() or 0) >= 0.3, "playback to start")
     keys.press("Space")
-    before = box.input_value()
-    time.sleep(0.5)
-    assert box.input_value() == before  # paused
+
+    def paused() -> str | None:  # the time holds for a second: the pause has taken effect
+        v = box.input_value()
+        time.sleep(1.0)
+        return v if box.input_value() == v else None
+
+    # A tick already in flight when Space lands may still move it, so wait for it to hold;
+    # held well before ep_b's 8 s end, it was the pause that stopped it, not the end.
+    assert float(_wait_for(paused, "playback to pause")) < 7.0
     # Backspace deletes too (Mac laptops have no Delete key): ep_b's keyframes are 1 s and 5 s.
     v = float(box.input_value())
     for key in ["Shift+ArrowRight"] if v < 1.0 else ["Shift+ArrowLeft"] * (1 + (v > 5.0)):
