@@ -355,6 +355,7 @@ RUNS: tuple[RunSpec, ...] = (
     # The oracle with its image encoders left at their random initialisation, frozen: does
     # training the encoder lose what a random one keeps (a shuffled keypad's layout)?
     RunSpec("oracle_32k_random_frozen", "oracle", ("--freeze-encoder",), steps=32_000),
+    RunSpec("oracle_48k_random_frozen", "oracle", ("--freeze-encoder",), steps=48_000),
     RunSpec("bpp_long", "bpp", steps=16_000, pool="bpp"),
     RunSpec("naive_long", "naive", steps=16_000, pool="naive"),
     # Table A at the steps where the oracle passes its gate (budget shift_long): naive with
