@@ -114,6 +114,9 @@ class Budget:
     #: Reuse demos and runs made by other source code when their arguments match
     #: (`--any-code`: a new evaluation of runs trained earlier; evaluations still rerun).
     any_code: bool = False
+    #: Torch threads a training run uses (`--threads`): 1 while `--jobs` runs share the
+    #: cores; a run alone on the machine may take them all. Not part of a run's key.
+    threads: int = 1
 
     @property
     def recorded(self) -> int:
@@ -348,6 +351,7 @@ RUNS: tuple[RunSpec, ...] = (
     RunSpec("oracle_32k_p8", "oracle", ("--feature-stride", "8"), steps=32_000),
     RunSpec("oracle_48k_p4", "oracle", ("--feature-stride", "4"), steps=48_000),
     RunSpec("oracle_64k_p4", "oracle", ("--feature-stride", "4"), steps=64_000),
+    RunSpec("oracle_96k_p4", "oracle", ("--feature-stride", "4"), steps=96_000),
     # ... and twice as wide (d_model 128): does width speed the layout lookup?
     RunSpec(
         "oracle_32k_p4_wide", "oracle", ("--feature-stride", "4", "--d-model", "128"), steps=32_000
@@ -415,8 +419,9 @@ def patch_table_runs(steps: int) -> tuple[RunSpec, ...]:
     )
 
 
-RUNS += patch_table_runs(32_000) + patch_table_runs(48_000) + patch_table_runs(64_000)
-for _steps in (32_000, 48_000, 64_000):
+_TABLE_STEPS = (32_000, 48_000, 64_000, 96_000)
+RUNS += tuple(spec for steps in _TABLE_STEPS for spec in patch_table_runs(steps))
+for _steps in _TABLE_STEPS:
     BUDGETS[f"password_shift_{_steps // 1000}k"] = replace(
         BUDGETS["gate_patch_keypad"],
         shifts=shift_report.SHIFTS,
@@ -633,7 +638,7 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     from trainer.core.provenance import code_version
 
     commit = code_version()["commit"]
-    args = [*key["args"], "--out", str(run), "--threads", "1"]
+    args = [*key["args"], "--out", str(run), "--threads", str(b.threads)]
     if _resumable(run, key, b, steps):
         print(f"{task}/{spec.name}: resuming at step {_trained_step(run)}", flush=True)
         args.append("--resume")
@@ -961,6 +966,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--demos", type=int, help="override the budget's demo count (smoke runs)")
     p.add_argument("--no-gate", action="store_true", help="go on when the oracle fails")
     p.add_argument(
+        "--threads", type=int, default=1, help="torch threads a training run uses (default 1)"
+    )
+    p.add_argument(
         "--any-code",
         action="store_true",
         help="reuse demos and runs that other source code made with the same arguments "
@@ -970,6 +978,7 @@ def main(argv: list[str] | None = None) -> int:
     b = BUDGETS[args.budget]
     if args.any_code:
         b = replace(b, any_code=True)
+    b = replace(b, threads=max(1, args.threads))
     if args.steps:
         b = Budget(**{**asdict(b), "steps": args.steps})
     if args.episodes:
