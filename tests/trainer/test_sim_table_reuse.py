@@ -99,6 +99,19 @@ def test_reuse_needs_same_arguments_and_preset(
     assert len(tools.trains()) == 4
 
 
+def test_threads_reach_the_trainer_and_are_not_part_of_a_runs_key(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
+) -> None:
+    st, tools = patched
+    spec, b = st.RunSpec("oracle", "oracle"), st.BUDGETS["cpu"]
+    st.train(TASK, spec, tmp_path / "demos", st.replace(b, threads=2), tmp_path)
+    cmd = tools.trains()[0]
+    assert cmd[cmd.index("--threads") + 1] == "2"
+    # The same run asked for with one thread is the same weights: reused, not retrained.
+    st.train(TASK, spec, tmp_path / "demos", b, tmp_path)
+    assert len(tools.trains()) == 1
+
+
 def test_a_run_stopped_mid_training_is_resumed_not_restarted(
     patched: tuple[ModuleType, FakeTools], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
