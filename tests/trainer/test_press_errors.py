@@ -1,0 +1,38 @@
+"""benchmarks/press_errors.py: wrong presses classified against the caps' layout."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tests.support.benchmarks import load_benchmark
+
+#: A 3x3 keypad at a 0.1 m pitch, digits 1-9 row by row.
+LABELS = [str(d) for d in range(1, 10)]
+POSITIONS = np.array([(0.1 * (i % 3), 0.1 * (i // 3)) for i in range(9)])
+
+
+def test_wrong_presses_name_the_digit_wanted_and_how_far_its_cap_is() -> None:
+    pe = load_benchmark("press_errors")
+    errors = pe.wrong_presses("1266", "1234", LABELS, POSITIONS)
+    assert [(e.index, e.wanted, e.pressed) for e in errors] == [(2, "3", "6"), (3, "4", "6")]
+    assert np.isclose(errors[0].distance_m, 0.1)  # 3 and 6 are neighbours in a column
+    assert np.isclose(errors[1].distance_m, 0.2)  # 4 and 6 are two apart in a row
+    assert errors[0].first and not errors[1].first
+    assert not errors[0].repeat and errors[1].repeat  # the second 6 pressed where it was
+
+
+def test_presses_missing_at_the_end_are_not_wrong_presses() -> None:
+    pe = load_benchmark("press_errors")
+    assert pe.wrong_presses("12", "1234", LABELS, POSITIONS) == []
+    assert pe.wrong_presses("", "1234", LABELS, POSITIONS) == []
+
+
+def test_the_summary_splits_adjacent_caps_from_farther_ones() -> None:
+    pe = load_benchmark("press_errors")
+    assert np.isclose(pe.cap_spacing(POSITIONS), 0.1)
+    errors = pe.wrong_presses("2", "1", LABELS, POSITIONS)  # adjacent
+    errors += pe.wrong_presses("15", "19", LABELS, POSITIONS)  # diagonal
+    s = pe.summarize(errors, pe.cap_spacing(POSITIONS))
+    assert s["wrong presses"] == 2 and s["on the adjacent cap"] == 1
+    assert s["on a diagonal or farther cap"] == 1 and s["first errors"] == 2
+    assert s["first errors, adjacent cap"] == 1
