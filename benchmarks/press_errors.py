@@ -50,7 +50,7 @@ def wrong_presses(
     Hamming score); caps `labels[i]` sit at `positions[i]` ((N, 2) m). Presses missing at
     the end are not listed (they are no press, not a wrong one)."""
     where = {lab: np.asarray(positions[i], np.float64) for i, lab in enumerate(labels)}
-    out = []
+    out: list[WrongPress] = []
     for k, (p, t) in enumerate(zip(pressed, target, strict=False)):
         if p != t:
             d = float(np.linalg.norm(where[p] - where[t]))
@@ -90,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
+    from sim.tasks.password import PasswordEpisode
     from trainer.evaluation.evaluate import probe_setting
     from trainer.evaluation.rollout import RolloutConfig, run_episode
 
@@ -101,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(args.seed, args.seed + args.episodes):
             r = run_episode(env, pol, task, seed, RolloutConfig(), det)
             st = env.task_state
+            if not isinstance(st, PasswordEpisode):
+                p.error(f"{args.run}: task {task.name} is not a password task")
             pressed = "".join(st.counter.pressed)
             wrong = wrong_presses(pressed, st.target, list(st.labels), st.positions)
             errors += wrong
