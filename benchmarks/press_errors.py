@@ -5,13 +5,14 @@
 Rolls the run's EMA policy out as bpp-eval does (the stub detector at the run's training
 latency for bpp) on `--episodes` seeds from `--seed`, and for every episode prints the
 presses against the password, and for each wrong press its position, the digit it should
-have been, the digit pressed and the distance between the two caps (cm). The summary
-counts the wrong presses by distance in cap spacings: the adjacent cap (one spacing) may be
-an aim that fell short, a diagonal or farther cap is a wrong choice of cap; a press of the
-same wrong digit as the press before says the policy pressed where it was again. First
-errors (each failed episode's first wrong press; the later ones may follow from it) are
-counted apart. Use seeds apart from the test seeds (bpp-eval's 100,000 on) when the
-answer informs a choice.
+have been, the digit pressed and how many cap spacings apart the two caps are. The summary
+counts the wrong presses: on the adjacent cap (one spacing: an aim that fell short, or a
+wrong choice), on a diagonal or farther cap (a wrong choice), on the cap pressed just
+before (the policy pressed where it was again); each failed episode's first wrong press
+(the later ones may follow from it) against how many of those a wrong cap drawn at random
+would put on an adjacent cap; and presses missing when the episode ended (wrong in the
+score, no press here). Use seeds apart from the test seeds (bpp-eval's 100,000 on) when
+the answer informs a choice.
 """
 
 from __future__ import annotations
@@ -28,34 +29,27 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+#: A wrong cap within this many cap spacings of the right one is "adjacent" (one spacing
+#: in a row or column; a diagonal is 1.41).
+ADJACENT_SPACINGS = 1.2
+
+
 @dataclass(frozen=True)
 class WrongPress:
     """Press `index` (0-based) was `pressed` where the password has `wanted`; the two caps'
-    centres are `distance_m` apart (m)."""
+    centres are `spacings` cap spacings apart."""
 
     index: int
     wanted: str
     pressed: str
-    distance_m: float
-    #: The press before it was the same digit (the policy pressed where it was again).
+    spacings: float
+    #: The cap pressed just before is the one pressed again (the policy pressed where it was).
     repeat: bool
     #: The episode's first wrong press.
     first: bool
-
-
-def wrong_presses(
-    pressed: str, target: str, labels: list[str], positions: np.ndarray
-) -> list[WrongPress]:
-    """The wrong presses of `pressed` against `target`, position by position (the task's
-    Hamming score); caps `labels[i]` sit at `positions[i]` ((N, 2) m). Presses missing at
-    the end are not listed (they are no press, not a wrong one)."""
-    where = {lab: np.asarray(positions[i], np.float64) for i, lab in enumerate(labels)}
-    out: list[WrongPress] = []
-    for k, (p, t) in enumerate(zip(pressed, target, strict=False)):
-        if p != t:
-            d = float(np.linalg.norm(where[p] - where[t]))
-            out.append(WrongPress(k, t, p, d, k > 0 and pressed[k - 1] == p, not out))
-    return out
+    #: Of the caps other than the right one, the share that are adjacent to it: how often a
+    #: wrong cap drawn at random would be adjacent.
+    adjacent_share: float
 
 
 def cap_spacing(positions: np.ndarray) -> float:
@@ -65,18 +59,50 @@ def cap_spacing(positions: np.ndarray) -> float:
     return float(d[~np.eye(len(pos), dtype=bool)].min())
 
 
-def summarize(errors: list[WrongPress], spacing_m: float) -> dict[str, int]:
-    """Counts of `errors` by distance: the adjacent cap (within 1.2 spacings of `spacing_m`,
-    m), farther; those repeating the press before; and the first errors of episodes."""
-    adjacent = [e.distance_m < 1.2 * spacing_m for e in errors]
+def wrong_presses(
+    pressed: str, target: str, labels: list[str], positions: np.ndarray
+) -> list[WrongPress]:
+    """The wrong presses of `pressed` against `target`, position by position (the task's
+    Hamming score); caps `labels[i]` sit at `positions[i]` ((N, 2) m). Presses missing at
+    the end are no press, not a wrong one: `missing_presses` counts them."""
+    pos = np.asarray(positions, np.float64)
+    spacing = cap_spacing(pos)
+    where = {lab: i for i, lab in enumerate(labels)}
+    # Distances between caps in spacings, (N, N).
+    apart = np.linalg.norm(pos[:, None] - pos[None], axis=-1) / spacing
+    out: list[WrongPress] = []
+    for k, (p, t) in enumerate(zip(pressed, target, strict=False)):
+        if p != t:
+            row = np.delete(apart[where[t]], where[t])
+            share = float(np.mean(row < ADJACENT_SPACINGS))
+            repeat = k > 0 and pressed[k - 1] == p
+            out.append(
+                WrongPress(k, t, p, float(apart[where[t], where[p]]), repeat, not out, share)
+            )
+    return out
+
+
+def missing_presses(pressed: str, target: str) -> int:
+    """Presses of `target` never made (the episode ended first), each wrong in the score."""
+    return max(0, len(target) - len(pressed))
+
+
+def summarize(errors: list[WrongPress], missing: list[int]) -> dict[str, float]:
+    """Counts of `errors` (adjacent cap, farther, pressed again, episodes' first errors and
+    the adjacent first errors a wrong cap drawn at random would give) and of `missing`
+    presses (one count per episode)."""
     first = [e for e in errors if e.first]
+    adjacent = sum(e.spacings < ADJACENT_SPACINGS for e in errors)
     return {
         "wrong presses": len(errors),
-        "on the adjacent cap": sum(adjacent),
-        "on a diagonal or farther cap": len(errors) - sum(adjacent),
-        "same digit as the press before": sum(e.repeat for e in errors),
+        "on the adjacent cap": adjacent,
+        "on a diagonal or farther cap": len(errors) - adjacent,
+        "on the cap pressed just before": sum(e.repeat for e in errors),
         "first errors": len(first),
-        "first errors, adjacent cap": sum(e.distance_m < 1.2 * spacing_m for e in first),
+        "first errors, adjacent cap": sum(e.spacings < ADJACENT_SPACINGS for e in first),
+        "  expected at random": round(sum(e.adjacent_share for e in first), 1),
+        "presses missing at the end": sum(missing),
+        "episodes with presses missing": sum(m > 0 for m in missing),
     }
 
 
@@ -96,8 +122,8 @@ def main(argv: list[str] | None = None) -> int:
 
     pol, task, env, det = probe_setting(args.run)
     errors: list[WrongPress] = []
+    missing: list[int] = []
     successes = 0
-    spacing = 0.0
     try:
         for seed in range(args.seed, args.seed + args.episodes):
             r = run_episode(env, pol, task, seed, RolloutConfig(), det)
@@ -107,10 +133,10 @@ def main(argv: list[str] | None = None) -> int:
             pressed = "".join(st.counter.pressed)
             wrong = wrong_presses(pressed, st.target, list(st.labels), st.positions)
             errors += wrong
-            spacing = cap_spacing(st.positions)
+            missing.append(missing_presses(pressed, st.target))
             successes += bool(r.success)
             shown = ", ".join(
-                f"#{e.index + 1} {e.wanted}->{e.pressed} {e.distance_m * 100:.1f} cm" for e in wrong
+                f"#{e.index + 1} {e.wanted}->{e.pressed} {e.spacings:.2f} spacings" for e in wrong
             )
             print(
                 f"seed {seed}: {'success' if r.success else 'failure'} pressed {pressed or '-'} "
@@ -122,9 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         if det is not None:
             det.close()
     print(f"\n{args.run}: {successes}/{args.episodes} succeeded")
-    print(f"cap spacing {spacing * 100:.1f} cm")
-    for k, v in summarize(errors, spacing).items():
-        print(f"{k:<31} {v:>4}")
+    for k, v in summarize(errors, missing).items():
+        print(f"{k:<31} {v:>5g}")
     return 0
 
 

@@ -1009,8 +1009,8 @@ def main(argv: list[str] | None = None) -> int:
         if shifted:
             experts[task] = expert_gate(task, b)
         rows: list[EvalRow] = []
-        # A shifted table gates afterwards (oracle >= 0.8 on every shift, in its verdict)
-        # and trains longest first; the others gate on the oracle before the rest.
+        # A shifted table trains longest first and gates nothing (its docs read the oracle
+        # row beside the verdict); the others gate on the oracle before the rest.
         first = [] if shifted else [s for s in specs if s.name in ("oracle", "current")]
         rest = [s for s in specs if s not in first]
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
