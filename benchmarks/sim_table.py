@@ -404,14 +404,20 @@ def patch_table_runs(steps: int) -> tuple[RunSpec, ...]:
     `password_shift_{steps // 1000}k`; the steps of a gate run `oracle_{k}k_p4`): bpp and naive
     with two training seeds, current with one. Naive's window is the paper's for the password
     tasks (4 s at a 1 s stride): no window was chosen on this task's validation seeds, and
-    the data window (28 slots of a 27 s demo) trains at a seventh of bpp's speed here."""
+    the data window (28 slots of a 27 s demo) trains at a seventh of bpp's speed here.
+    bpp shuffles its samples plainly, as every other row does (`--episode-group 1`, not the
+    small preset's 8): with patch tokens grouping saves 6% of a step (207 against 221 ms
+    median, one thread) and puts 4 keypad layouts in a batch of 32 instead of up to 32, and
+    with it bpp's held-out chunk error stayed at 20-21 mm from step 8,000 to 21,000 while
+    the oracle's and naive's fell to 16 and 15 mm (docs/sim_table.md)."""
     stride = ("--feature-stride", "4")
     naive = (*stride, "--history-window", "paper")
+    bpp = (*stride, "--episode-group", "1")
     tag = f"{steps // 1000}k_p4"
     return (
-        RunSpec(f"bpp_{tag}", "bpp", stride, steps=steps, pool="bpp"),
+        RunSpec(f"bpp_{tag}", "bpp", bpp, steps=steps, pool="bpp"),
         RunSpec(f"naive_paper_{tag}", "naive", naive, steps=steps, pool="naive"),
-        RunSpec(f"bpp_{tag}_s1", "bpp", (*stride, "--seed", "1"), steps=steps, pool="bpp"),
+        RunSpec(f"bpp_{tag}_s1", "bpp", (*bpp, "--seed", "1"), steps=steps, pool="bpp"),
         RunSpec(
             f"naive_paper_{tag}_s1", "naive", (*naive, "--seed", "1"), steps=steps, pool="naive"
         ),
