@@ -52,11 +52,19 @@ class WrongPress:
     adjacent_share: float
 
 
+def cap_distances(positions: np.ndarray) -> np.ndarray:
+    """Distances between the caps' centres of `positions` ((N, 2) m): (N, N) m."""
+    pos = np.asarray(positions, np.float64)
+    return np.asarray(np.linalg.norm(pos[:, None] - pos[None], axis=-1))
+
+
 def cap_spacing(positions: np.ndarray) -> float:
     """The smallest distance between two caps' centres of `positions` ((N, 2) m), m."""
-    pos = np.asarray(positions, np.float64)
-    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
-    return float(d[~np.eye(len(pos), dtype=bool)].min())
+    return _spacing(cap_distances(positions))
+
+
+def _spacing(d: np.ndarray) -> float:
+    return float(d[~np.eye(len(d), dtype=bool)].min())
 
 
 def wrong_presses(
@@ -65,11 +73,9 @@ def wrong_presses(
     """The wrong presses of `pressed` against `target`, position by position (the task's
     Hamming score); caps `labels[i]` sit at `positions[i]` ((N, 2) m). Presses missing at
     the end are no press, not a wrong one: `missing_presses` counts them."""
-    pos = np.asarray(positions, np.float64)
-    spacing = cap_spacing(pos)
+    d = cap_distances(positions)
+    apart = d / _spacing(d)  # (N, N) cap spacings
     where = {lab: i for i, lab in enumerate(labels)}
-    # Distances between caps in spacings, (N, N).
-    apart = np.linalg.norm(pos[:, None] - pos[None], axis=-1) / spacing
     out: list[WrongPress] = []
     for k, (p, t) in enumerate(zip(pressed, target, strict=False)):
         if p != t:
@@ -125,11 +131,13 @@ def main(argv: list[str] | None = None) -> int:
     missing: list[int] = []
     successes = 0
     try:
+        env.reset(seed=args.seed)  # builds the episode's task logic, to check its kind first
+        if not isinstance(env.task_state, PasswordEpisode):
+            p.error(f"{args.run}: task {task.name} is not a password task (no caps to compare)")
         for seed in range(args.seed, args.seed + args.episodes):
             r = run_episode(env, pol, task, seed, RolloutConfig(), det)
             st = env.task_state
-            if not isinstance(st, PasswordEpisode):
-                p.error(f"{args.run}: task {task.name} is not a password task")
+            assert isinstance(st, PasswordEpisode)  # checked above; the task does not change
             pressed = "".join(st.counter.pressed)
             wrong = wrong_presses(pressed, st.target, list(st.labels), st.positions)
             errors += wrong
