@@ -5,7 +5,7 @@ train the oracle first and evaluate it as a gate (a policy with perfect memory t
 do the task says the trainer, not memory, is what limits every method), then train and
 evaluate the others closed-loop (bpp-eval with its defaults: the run's own latency, the
 measured execution horizon), and write docs/sim_table.md, docs/sim_table.json and a bar
-plot docs/sim_table.png.
+plot docs/sim_table.png. A markdown file keeps what is below its HAND_WRITTEN line.
 
     python benchmarks/sim_table.py --budget cpu --tasks variable_password
 
@@ -472,6 +472,21 @@ class EvalRow:
     error: str | None = None
     #: The commit the run was trained at when other code than the table's (`--any-code`).
     trained_at: str | None = None
+
+
+#: The line below which a table's markdown file is the reader's analysis: a rerun rewrites
+#: what is above it and keeps the rest, so reproducing a table never erases what was written
+#: about it.
+HAND_WRITTEN = "<!-- Written by hand below this line; benchmarks/sim_table.py keeps it. -->"
+
+
+def keep_hand_written(generated: str, old: str | None) -> str:
+    """The new file text: `generated`, then the HAND_WRITTEN line and whatever followed it
+    in `old` (the file as it was; None when there was none). Without that line in `old`,
+    `generated` alone."""
+    if old is None or HAND_WRITTEN not in old:
+        return generated
+    return generated.rstrip("\n") + "\n\n" + HAND_WRITTEN + old.split(HAND_WRITTEN, 1)[1]
 
 
 def _py(module: str, *args: str) -> list[str]:
@@ -1046,7 +1061,8 @@ def main(argv: list[str] | None = None) -> int:
     # The main table's budgets share its file; every study has its own.
     main_table = ("tiny", "cpu", "defaults", "full")
     stem = "sim_table" if args.budget in main_table else f"sim_table_{args.budget}"
-    (args.docs / f"{stem}.md").write_text(md)
+    report = args.docs / f"{stem}.md"
+    report.write_text(keep_hand_written(md, report.read_text() if report.is_file() else None))
     doc = {
         "budget": args.budget,
         "settings": asdict(b),

@@ -276,6 +276,36 @@ def test_a_budget_without_its_own_runs_trains_the_standard_set_only(
     assert len(st.RUNS) > len(st.STANDARD)  # there are others, and they stayed out
 
 
+def test_a_rerun_rewrites_the_table_and_keeps_the_analysis_written_below_it(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
+) -> None:
+    """Reproducing a table must not erase what a person wrote about it: the text below the
+    HAND_WRITTEN line survives the rerun, the generated part above it is replaced."""
+    st, _ = patched
+    argv = ["--budget", "tiny", "--tasks", TASK, "--work", str(tmp_path / "w"),
+            "--docs", str(tmp_path / "d"), "--jobs", "1"]  # fmt: skip
+    st.main(argv)
+    report = tmp_path / "d" / "sim_table.md"  # tiny shares the main table's file
+    first = report.read_text()
+    assert st.HAND_WRITTEN not in first  # a file without the line is all generated
+    analysis = "\n## Reading the table\n\nbpp leads; see the intervals.\n"
+    report.write_text("stale generated text\n\n" + st.HAND_WRITTEN + analysis)
+    st.main(argv)
+    again = report.read_text()
+    assert "stale generated text" not in again
+    assert again.split(st.HAND_WRITTEN)[0].startswith(first.split("\n")[0])  # the title
+    assert again.endswith(st.HAND_WRITTEN + analysis)
+    assert again.count(st.HAND_WRITTEN) == 1
+
+
+def test_keep_hand_written_without_an_old_file_or_its_line() -> None:
+    st = _sim_table()
+    assert st.keep_hand_written("# table\n", None) == "# table\n"
+    assert st.keep_hand_written("# table\n", "# old table\nnotes\n") == "# table\n"
+    kept = st.keep_hand_written("# table\n\n\n", f"# old\n{st.HAND_WRITTEN}\nmine\n")
+    assert kept == f"# table\n\n{st.HAND_WRITTEN}\nmine\n"
+
+
 def test_step_ratios_go_by_method_not_by_run_name() -> None:
     st = _sim_table()
     row = st.EvalRow
