@@ -405,3 +405,42 @@ def test_bpp_eval_refuses_a_record_folder_that_is_a_file_before_any_rollout(tmp_
     err = capsys.readouterr().err
     assert err.startswith(f"bpp-eval: --record {blocker}: ") and "is a file" in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_a_distilled_detector_online_answers_as_it_labels_the_recorded_rollout(runs, tmp_path):
+    """`bpp-eval --detector vlm --vlm distilled --model DIR` asks the detector online; the
+    same detector labeling the recorded rollouts offline (`bpp-label --vlm distilled`) must
+    give the same answers and the same keyframes, so a row with the detector in the loop
+    is trained and evaluated on one detector, not two. Handover makes the searcher press
+    buttons in view, so there is something to detect."""
+    from labeler.cli import main as label
+    from trainer.distill_cli import main as distill
+
+    eps, det, roll = runs["bpp"].parent / "eps", tmp_path / "det", tmp_path / "roll"
+    argv = [str(eps), "--task", "variable_password", "--out", str(det), "--steps", "150"]
+    argv += ["--image-size", "48", "--width", "8", "--batch-size", "16", "--threads", "1"]
+    assert distill(argv) == 0
+    online = ["--detector", "vlm", "--vlm", "distilled", "--model", str(det)]
+    doc = _eval(runs["bpp"], *online, "--shift", "handover", "--max-steps", "500",
+                "--seed", "31", "--record", str(roll))  # fmt: skip
+    assert doc["detector"]["name"] == "vlm" and doc["detector"]["vlm"] == "distilled"
+    assert doc["detector"]["model"] == str(det)
+    assert label([str(roll), "--task", "variable_password", *online[2:], "--no-cache"]) == 0
+    yes = 0
+    for r in doc["results"]:
+        name = f"variable_password_{r['seed']:04d}.mcap.variable_password.keyframes.json"
+        side = json.loads((roll / name).read_text())
+        offline = [q["answer"] for q in side["queries"]]
+        assert r["answers"] == {a: offline.count(a) for a in ("yes", "no", "unknown")}
+        seen = [k["t_s"] for k in r["keyframes"]]
+        labeled = [k["t_ns"] / NS for k in side["keyframes"]]
+        # Online, a keyframe counts once its answer is in, so one found by the last query
+        # (answered after the episode ended) is the only one the labels may add.
+        assert seen == labeled[: len(seen)]
+        last_query_s = side["queries"][-1]["t_ns"] / NS
+        assert all(t == last_query_s for t in labeled[len(seen) :])
+        for k in r["keyframes"]:  # usable only after the detector answered (its own latency)
+            assert k["detected_s"] > k["t_s"]
+        yes += r["answers"]["yes"]
+    assert yes > 0  # the comparison saw the detector say YES, not only NO
