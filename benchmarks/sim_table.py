@@ -1061,8 +1061,11 @@ def main(argv: list[str] | None = None) -> int:
     # The main table's budgets share its file; every study has its own.
     main_table = ("tiny", "cpu", "defaults", "full")
     stem = "sim_table" if args.budget in main_table else f"sim_table_{args.budget}"
+    from trainer.core.checkpoint import atomic_bytes
+
     report = args.docs / f"{stem}.md"
-    report.write_text(keep_hand_written(md, report.read_text() if report.is_file() else None))
+    old = report.read_text() if report.is_file() else None
+    atomic_bytes(report, keep_hand_written(md, old).encode())  # never half an analysis
     doc = {
         "budget": args.budget,
         "settings": asdict(b),
