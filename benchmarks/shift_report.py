@@ -1,7 +1,7 @@
 """Table A of `benchmarks/sim_table.py --budget shift`: methods against shifted histories.
 
 Pure helpers: seeds pooled into one success rate per method, the memoryless ceilings of
-variable_password, the pre-registered decision rule, and the markdown table. The rule was
+the password tasks, the pre-registered decision rule, and the markdown table. The rule was
 fixed before any shifted evaluation was run (the issue on shifted histories), and is printed
 with the table:
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import Counter, defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from trainer.evaluation.intervals import wilson
@@ -73,18 +74,34 @@ def verdict(naive: dict[str, Cell], bpp: dict[str, Cell]) -> str:
     return "inconclusive"
 
 
-def memoryless_ceilings(digits: str = "123", length: int = 4) -> dict[str, float]:
-    """What a policy without memory can reach on variable_password (every password of
-    `length` digits equally likely; the hand hovers over the button it pressed last, so a
-    memoryless policy knows the password and that button, not how many presses are done).
+def task_passwords(task: str) -> tuple[list[str], str] | None:
+    """The passwords sim task `task` asks for, each equally likely, and the digits they are
+    made of; None for a task without a password."""
+    if task == "variable_password":
+        from sim.tasks.variable_password import LENGTH
+
+        # Its buttons are 1-3 and it draws every digit of every password uniformly.
+        return ["".join(p) for p in itertools.product("123", repeat=LENGTH)], "123"
+    if task == "fixed_password":
+        from sim.tasks.fixed_password import PASSWORD, PASSWORD_DIGITS
+
+        return [PASSWORD], PASSWORD_DIGITS
+    return None
+
+
+def memoryless_ceilings(passwords: Sequence[str], digits: str) -> dict[str, float]:
+    """What a policy without memory can reach on `passwords` (each equally likely; made of
+    `digits`; the hand hovers over the button it pressed last, so a memoryless policy knows
+    the password and that button, not how many presses are done). Pressing a digit outside
+    the password never helps, so the policies range over `digits` alone.
 
     `success_deterministic`: passwords whose presses follow from (button -> next) alone;
     `success_stochastic`: the best randomized policy (per state, the successors drawn in
     proportion to how often the password needs them); `score_deterministic`: the best
     deterministic policy's mean Hamming score, per password."""
-    pws = ["".join(p) for p in itertools.product(digits, repeat=length)]
     det = sto = score = 0.0
-    for pw in pws:
+    policies = _policies(digits)
+    for pw in passwords:
         states = ["start", *pw[:-1]]
         need: dict[str, Counter[str]] = defaultdict(Counter)
         for s, nxt in zip(states, pw, strict=True):
@@ -95,8 +112,8 @@ def memoryless_ceilings(digits: str = "123", length: int = 4) -> dict[str, float
             n = sum(c.values())
             p *= math.prod((k / n) ** k for k in c.values())
         sto += p
-        score += max(_hamming_of(policy, pw) for policy in _policies(digits))
-    n = len(pws)
+        score += max(_hamming_of(policy, pw) for policy in policies)
+    n = len(passwords)
     return {
         "success_deterministic": det / n,
         "success_stochastic": sto / n,
@@ -145,8 +162,9 @@ def markdown(
             + " | ".join(_fmt(cells.get(s)) for s in SHIFTS)
             + " |"
         )
-    if task == "variable_password":
-        c = memoryless_ceilings()
+    passwords = task_passwords(task)
+    if passwords is not None:
+        c = memoryless_ceilings(*passwords)
         lines += [
             "",
             f"Memoryless ceilings (no policy without memory can beat them): success "

@@ -238,12 +238,22 @@ def test_table_a_pools_seeds_and_applies_the_preregistered_rule() -> None:
     assert sr.verdict({}, level) == "not measured"
 
 
-def test_memoryless_ceilings_of_variable_password() -> None:
+def test_memoryless_ceilings_of_the_password_tasks() -> None:
     _sim_table()
-    c = sys.modules["shift_report"].memoryless_ceilings()
+    sr = sys.modules["shift_report"]
+    c = sr.memoryless_ceilings(*sr.task_passwords("variable_password"))
     assert round(c["success_deterministic"], 2) == 0.41
     assert round(c["score_deterministic"], 2) == 0.85
     assert 0.41 < c["success_stochastic"] < 1.0
+    # fixed_password's 1112134: after a 1 comes 1, 1, 2 or 3, so no memoryless policy
+    # enters it surely; drawing them 2:1:1 does with (1/2)^2 (1/4) (1/4) = 1/64. The score
+    # is per position: 1 -> 3 -> 4 -> 2 -> 1 presses 1342134, 5 of 7 in place ("always 1",
+    # 1111111, only 4).
+    f = sr.memoryless_ceilings(*sr.task_passwords("fixed_password"))
+    assert f["success_deterministic"] == 0.0
+    assert f["success_stochastic"] == pytest.approx(1 / 64)
+    assert f["score_deterministic"] == pytest.approx(5 / 7)
+    assert sr.task_passwords("drawer_search") is None
 
 
 def test_table_b_runs_train_on_the_first_n_recorded_demos(
