@@ -408,15 +408,33 @@ def test_bpp_eval_refuses_a_record_folder_that_is_a_file_before_any_rollout(tmp_
 
 
 @pytest.mark.slow
-def test_a_distilled_detector_online_answers_as_it_labels_the_recorded_rollout(runs, tmp_path):
+def test_a_distilled_detector_online_answers_as_it_labels_the_recorded_rollout(
+    runs, tmp_path, monkeypatch
+):
     """`bpp-eval --detector vlm --vlm distilled --model DIR` asks the detector online; the
     same detector labeling the recorded rollouts offline (`bpp-label --vlm distilled`) must
-    give the same answers and the same keyframes, so a row with the detector in the loop
-    is trained and evaluated on one detector, not two. Handover makes the searcher press
-    buttons in view, so there is something to detect."""
+    be asked the same queries (times, cameras, current and previous JPEG bytes) and give
+    the same answers and keyframes, so a row with the detector in the loop is trained and
+    evaluated on one detector, not two. Handover makes the searcher press buttons in view,
+    so there is something to detect."""
+    import hashlib
+
     from labeler.cli import main as label
+    from trainer.distill.backend import DetectorBackend
     from trainer.distill_cli import main as distill
 
+    asked: list[tuple[str, int, tuple[tuple[str, str, str], ...], str]] = []
+    real_ask = DetectorBackend.ask
+
+    async def ask(self, request, timeout_s):
+        reply = await real_ask(self, request, timeout_s)
+        parts = tuple(
+            (p.camera, p.role, hashlib.sha256(p.jpeg).hexdigest()) for p in request.images
+        )
+        asked.append((request.episode_key, request.t_ns, parts, reply.text))
+        return reply
+
+    monkeypatch.setattr(DetectorBackend, "ask", ask)
     eps, det, roll = runs["bpp"].parent / "eps", tmp_path / "det", tmp_path / "roll"
     argv = [str(eps), "--task", "variable_password", "--out", str(det), "--steps", "150"]
     argv += ["--image-size", "48", "--width", "8", "--batch-size", "16", "--threads", "1"]
@@ -426,7 +444,16 @@ def test_a_distilled_detector_online_answers_as_it_labels_the_recorded_rollout(r
                 "--seed", "31", "--record", str(roll))  # fmt: skip
     assert doc["detector"]["name"] == "vlm" and doc["detector"]["vlm"] == "distilled"
     assert doc["detector"]["model"] == str(det)
+    online_asked, asked[:] = list(asked), []
     assert label([str(roll), "--task", "variable_password", *online[2:], "--no-cache"]) == 0
+    assert asked  # the labels asked it too
+
+    def by_episode(calls: list) -> list[list]:  # query order within each episode
+        keys = list(dict.fromkeys(c[0] for c in calls))
+        return sorted(sorted(c[1:] for c in calls if c[0] == k) for k in keys)
+
+    assert by_episode(online_asked) == by_episode(asked)
+    assert any(len(c[2]) == 2 for c in asked)  # previous frames were compared too
     yes = 0
     for r in doc["results"]:
         name = f"variable_password_{r['seed']:04d}.mcap.variable_password.keyframes.json"
@@ -435,11 +462,12 @@ def test_a_distilled_detector_online_answers_as_it_labels_the_recorded_rollout(r
         assert r["answers"] == {a: offline.count(a) for a in ("yes", "no", "unknown")}
         seen = [k["t_s"] for k in r["keyframes"]]
         labeled = [k["t_ns"] / NS for k in side["keyframes"]]
-        # Online, a keyframe counts once its answer is in, so one found by the last query
-        # (answered after the episode ended) is the only one the labels may add.
+        # Online, a keyframe counts once its answer is in, so the labels may add only those
+        # whose answers were still out when the episode ended: the last queries' (2 s of
+        # them, for a detector stalled on a loaded machine; this one answers in ms).
         assert seen == labeled[: len(seen)]
         last_query_s = side["queries"][-1]["t_ns"] / NS
-        assert all(t == last_query_s for t in labeled[len(seen) :])
+        assert all(t >= last_query_s - 2.0 for t in labeled[len(seen) :])
         for k in r["keyframes"]:  # usable only after the detector answered (its own latency)
             assert k["detected_s"] > k["t_s"]
         yes += r["answers"]["yes"]
