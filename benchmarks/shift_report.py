@@ -75,32 +75,33 @@ def verdict(naive: dict[str, Cell], bpp: dict[str, Cell]) -> str:
 
 
 def task_passwords(task: str) -> tuple[list[str], str] | None:
-    """The passwords sim task `task` asks for, each equally likely, and the digits they are
-    made of; None for a task without a password."""
+    """The passwords sim task `task` asks for, each equally likely, and the digits of the
+    buttons it has; None for a task without a password."""
     if task == "variable_password":
-        from sim.tasks.variable_password import LENGTH
+        from sim.tasks.variable_password import BUTTON_XS, LENGTH
 
-        # Its buttons are 1-3 and it draws every digit of every password uniformly.
-        return ["".join(p) for p in itertools.product("123", repeat=LENGTH)], "123"
-    if task == "fixed_password":
-        from sim.tasks.fixed_password import PASSWORD, PASSWORD_DIGITS
+        buttons = "".join(str(i + 1) for i in range(len(BUTTON_XS)))
+        # Every digit of every password is drawn uniformly from the buttons.
+        return ["".join(p) for p in itertools.product(buttons, repeat=LENGTH)], buttons
+    if task in ("fixed_password", "fixed_password_layout"):
+        from sim.tasks.fixed_password import PASSWORD
 
-        return [PASSWORD], PASSWORD_DIGITS
+        return [PASSWORD], "123456789"  # a 3x3 keypad
     return None
 
 
 def memoryless_ceilings(passwords: Sequence[str], digits: str) -> dict[str, float]:
-    """What a policy without memory can reach on `passwords` (each equally likely; made of
-    `digits`; the hand hovers over the button it pressed last, so a memoryless policy knows
-    the password and that button, not how many presses are done). Pressing a digit outside
-    the password never helps, so the policies range over `digits` alone.
+    """What a policy without memory can reach in distribution on `passwords` (each equally
+    likely; `digits`: the buttons there are; the hand hovers over the button it pressed
+    last, so a memoryless policy knows the password and that button, not how many presses
+    are done).
 
     `success_deterministic`: passwords whose presses follow from (button -> next) alone;
     `success_stochastic`: the best randomized policy (per state, the successors drawn in
     proportion to how often the password needs them); `score_deterministic`: the best
-    deterministic policy's mean Hamming score, per password."""
+    deterministic policy's mean Hamming score, per password (a button outside the password
+    can pay: over buttons 1-3, 12112 scores 4 of 5 only by pressing 3)."""
     det = sto = score = 0.0
-    policies = _policies(digits)
     for pw in passwords:
         states = ["start", *pw[:-1]]
         need: dict[str, Counter[str]] = defaultdict(Counter)
@@ -112,7 +113,7 @@ def memoryless_ceilings(passwords: Sequence[str], digits: str) -> dict[str, floa
             n = sum(c.values())
             p *= math.prod((k / n) ** k for k in c.values())
         sto += p
-        score += max(_hamming_of(policy, pw) for policy in policies)
+        score += best_hamming(pw, digits) / len(pw)
     n = len(passwords)
     return {
         "success_deterministic": det / n,
@@ -121,17 +122,32 @@ def memoryless_ceilings(passwords: Sequence[str], digits: str) -> dict[str, floa
     }
 
 
-def _policies(digits: str) -> list[dict[str, str]]:
-    keys = ["start", *digits]
-    return [dict(zip(keys, c, strict=True)) for c in itertools.product(digits, repeat=len(keys))]
+def best_hamming(pw: str, digits: str) -> int:
+    """The most positions of `pw` that a deterministic memoryless policy (a next button for
+    the start and for each button) presses right. Depth-first over the press sequences such
+    policies make: a button's successor is chosen when it is first left and then fixed;
+    a branch that cannot beat the best so far is cut."""
+    best = 0
+    policy: dict[str, str] = {}
 
+    def go(i: int, state: str, hits: int) -> None:
+        nonlocal best
+        if hits + len(pw) - i <= best:
+            return
+        if i == len(pw):
+            best = hits
+            return
+        if state in policy:
+            nxt = policy[state]
+            go(i + 1, nxt, hits + (nxt == pw[i]))
+            return
+        for d in digits:
+            policy[state] = d
+            go(i + 1, d, hits + (d == pw[i]))
+            del policy[state]
 
-def _hamming_of(policy: dict[str, str], pw: str) -> float:
-    state, hits = "start", 0
-    for want in pw:
-        state = policy[state]
-        hits += state == want
-    return hits / len(pw)
+    go(0, "start", 0)
+    return best
 
 
 def _fmt(c: Cell | None) -> str:
@@ -167,7 +183,8 @@ def markdown(
         c = memoryless_ceilings(*passwords)
         lines += [
             "",
-            f"Memoryless ceilings (no policy without memory can beat them): success "
+            f"Memoryless ceilings in distribution (`none`; no policy without memory can beat "
+            f"them there): success "
             f"{c['success_deterministic']:.2f} deterministic, {c['success_stochastic']:.2f} "
             f"randomized; score {c['score_deterministic']:.3f} (best deterministic).",
         ]

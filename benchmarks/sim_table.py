@@ -51,6 +51,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import shutil
 import statistics
 import subprocess
@@ -482,11 +483,32 @@ HAND_WRITTEN = "<!-- Written by hand below this line; benchmarks/sim_table.py ke
 
 def keep_hand_written(generated: str, old: str | None) -> str:
     """The new file text: `generated`, then the HAND_WRITTEN line and whatever followed it
-    in `old` (the file as it was; None when there was none). Without that line in `old`,
-    `generated` alone."""
-    if old is None or HAND_WRITTEN not in old:
+    in `old` (the file as it was; None when there was none), byte for byte. Without that
+    line, on a line of its own, in `old`: `generated` alone."""
+    if HAND_WRITTEN in generated:
+        raise ValueError("a generated table must not hold the HAND_WRITTEN line")
+    if old is None:
         return generated
-    return generated.rstrip("\n") + "\n\n" + HAND_WRITTEN + old.split(HAND_WRITTEN, 1)[1]
+    m = re.search(rf"^{re.escape(HAND_WRITTEN)}[ \t]*\r?$", old, re.M)
+    if m is None:
+        return generated
+    return generated.rstrip("\n") + "\n\n" + old[m.start() :]
+
+
+def write_report(path: Path, generated: str) -> Path:
+    """Replace the markdown report `path` atomically, keeping its hand-written part
+    (keep_hand_written); returns the path written. A report that cannot be read as UTF-8 is
+    left as it is and the table goes to `STEM.generated.md` beside it, with a warning."""
+    from data_schemas.files import atomic_write
+
+    try:
+        old = path.read_bytes().decode("utf-8") if path.is_file() else None
+    except (OSError, UnicodeDecodeError) as e:
+        beside = path.with_name(f"{path.stem}.generated.md")
+        print(f"sim_table: {path}: cannot read it ({e}); the table is in {beside}", flush=True)
+        path, old = beside, None
+    atomic_write(path, keep_hand_written(generated, old).encode("utf-8"))
+    return path
 
 
 def _py(module: str, *args: str) -> list[str]:
@@ -1061,11 +1083,6 @@ def main(argv: list[str] | None = None) -> int:
     # The main table's budgets share its file; every study has its own.
     main_table = ("tiny", "cpu", "defaults", "full")
     stem = "sim_table" if args.budget in main_table else f"sim_table_{args.budget}"
-    from trainer.core.checkpoint import atomic_bytes
-
-    report = args.docs / f"{stem}.md"
-    old = report.read_text() if report.is_file() else None
-    atomic_bytes(report, keep_hand_written(md, old).encode())  # never half an analysis
     doc = {
         "budget": args.budget,
         "settings": asdict(b),
@@ -1097,6 +1114,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     (args.docs / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
     plot(results, args.docs / f"{stem}.png")
+    write_report(args.docs / f"{stem}.md", md)  # last: the tables are saved whatever it meets
     for task in tasks:
         strip = work / task / "bpp" / "eval_media"
         for png in sorted(strip.glob("filmstrip_*.png"))[:1]:

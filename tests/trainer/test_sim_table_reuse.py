@@ -253,7 +253,11 @@ def test_memoryless_ceilings_of_the_password_tasks() -> None:
     assert f["success_deterministic"] == 0.0
     assert f["success_stochastic"] == pytest.approx(1 / 64)
     assert f["score_deterministic"] == pytest.approx(5 / 7)
+    assert sr.task_passwords("fixed_password_layout") == sr.task_passwords("fixed_password")
     assert sr.task_passwords("drawer_search") is None
+    # A button outside the password can pay: 1 2 3 1 2 gets 4 of 12112, the best over
+    # buttons 1 and 2 alone (1 2 1 2 1 or 1 1 1 1 1) 3.
+    assert sr.best_hamming("12112", "12") == 3 and sr.best_hamming("12112", "123") == 4
 
 
 def test_table_b_runs_train_on_the_first_n_recorded_demos(
@@ -308,12 +312,47 @@ def test_a_rerun_rewrites_the_table_and_keeps_the_analysis_written_below_it(
     assert again.count(st.HAND_WRITTEN) == 1
 
 
-def test_keep_hand_written_without_an_old_file_or_its_line() -> None:
+def test_keep_hand_written_takes_the_line_only_on_a_line_of_its_own() -> None:
     st = _sim_table()
+    mark = st.HAND_WRITTEN
     assert st.keep_hand_written("# table\n", None) == "# table\n"
     assert st.keep_hand_written("# table\n", "# old table\nnotes\n") == "# table\n"
-    kept = st.keep_hand_written("# table\n\n\n", f"# old\n{st.HAND_WRITTEN}\nmine\n")
-    assert kept == f"# table\n\n{st.HAND_WRITTEN}\nmine\n"
+    kept = st.keep_hand_written("# table\n\n\n", f"# old\n{mark}\nmine\n")
+    assert kept == f"# table\n\n{mark}\nmine\n"
+    # Quoted inside a sentence it is not the line, and nothing is taken from there.
+    assert st.keep_hand_written("# t\n", f"see `{mark}` below\n") == "# t\n"
+    # Written on Windows: the hand-written part comes back byte for byte.
+    assert st.keep_hand_written("# t\n", f"# old\r\n{mark}\r\nmine\r\n").endswith(
+        f"{mark}\r\nmine\r\n"
+    )
+    with pytest.raises(ValueError, match="HAND_WRITTEN"):  # it would multiply on reruns
+        st.keep_hand_written(f"# t\n{mark}\n", None)
+
+
+def test_a_report_that_cannot_be_read_or_written_is_left_as_it_was(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    st = _sim_table()
+    report = tmp_path / "sim_table_x.md"
+    latin1 = b"Table\n" + st.HAND_WRITTEN.encode() + "\nnotes \xe9\n".encode("latin-1")
+    report.write_bytes(latin1)
+    assert st.write_report(report, "# new\n") == tmp_path / "sim_table_x.generated.md"
+    assert report.read_bytes() == latin1  # not decoded wrongly, not replaced
+    assert (tmp_path / "sim_table_x.generated.md").read_text() == "# new\n"
+    report.write_text(f"# old\n{st.HAND_WRITTEN}\nnotes\n")
+    before = report.read_bytes()
+
+    def no_replace(src: str, dst: str) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", no_replace)
+    with pytest.raises(OSError, match="No space"):
+        st.write_report(report, "# new\n")
+    assert report.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "sim_table_x.generated.md",
+        "sim_table_x.md",
+    ]  # no temp file left
 
 
 def test_step_ratios_go_by_method_not_by_run_name() -> None:
