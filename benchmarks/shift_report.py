@@ -2,7 +2,7 @@
 
 Pure helpers: seeds pooled into one success rate per method, the memoryless ceilings of
 the password tasks, the pre-registered decision rule, and the markdown table. The rule was
-fixed before any shifted evaluation was run (the issue on shifted histories), and is printed
+fixed before any shifted evaluation was run, and is printed
 with the table:
 
 - *reproduced*: bpp - naive >= 0.15 on both shifts, with separated 95% intervals, while

@@ -1,4 +1,4 @@
-"""Episodes written by other tools' own writers, for the regression tests of issue 14.
+"""Episodes written by other tools' own writers, for the tests that read foreign files.
 
 Each writer here is the other tool's: the `mcap` package's `Writer` with its chunk/index/
 summary options, `mcap_ros2`, `mcap_ros1` (genpy classes from the vendored generator, as

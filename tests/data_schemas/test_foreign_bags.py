@@ -1,4 +1,4 @@
-"""ROS 1 bags and ROS 2 bag folders from other tools (issue 14, cases 2, 4, 8, 10, 12).
+"""ROS 1 bags and ROS 2 bag folders written by other tools, read as their own writers meant.
 
 Public rosbag2 test bags (`resources/README.md`) and bags written here with `rosbags`'
 writers carrying real JPEG frames.

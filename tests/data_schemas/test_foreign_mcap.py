@@ -1,4 +1,4 @@
-"""MCAP files from other writers (issue 14, cases 3, 4, 5 and 9): every camera of every
+"""MCAP files from other writers: every camera of every
 index layout, ROS 1-profile MCAP, a schema that cannot be parsed, Foxglove's image schemas.
 
 Each file is written by the other tool's own writer (`tests.data_schemas.foreign`); a frame

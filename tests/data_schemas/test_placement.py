@@ -1,4 +1,4 @@
-"""Sidecars under --out (issue 14, case 11): one path per episode, mirrored relative to the
+"""Sidecars under --out: one path per episode, mirrored relative to the
 parent of the root it was found under; the summary, the viewer and the trainer's lookup
 agree on it."""
 

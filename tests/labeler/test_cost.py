@@ -42,7 +42,7 @@ def test_prices_come_from_the_table_or_the_flags() -> None:
     assert u.cost(Price(2.0, 12.0), batch=True) == pytest.approx(4.0)
 
 
-def test_the_issues_thousand_episodes_low_resolution_flash_batch() -> None:
+def test_a_thousand_one_minute_episodes_at_low_resolution_on_flash_batch() -> None:
     # 1,000 one-minute episodes at 1 Hz with current + previous frame: 60k queries, 120k images.
     u = estimate("gemini", "gemini-3-flash-preview", "low", "none", 60_000, 120_000, 100)
     assert u.tokens_in == 120_000 * 280 + 60_000 * 100

@@ -1,4 +1,4 @@
-"""The HTTP fault matrix every remote backend must classify (issue 7, row 4).
+"""The HTTP fault matrix every remote backend must classify.
 
 Each case pairs a `Fault` the fake servers can play with the error the backend must raise
 for it: its class, the HTTP status it records and the Retry-After it parsed. Shared by the

@@ -1,4 +1,4 @@
-"""One camera that cannot be decoded is one message in its own tile (issue 14, case 7)."""
+"""One camera that cannot be decoded is one message in its own tile; the others still show."""
 
 from __future__ import annotations
 
