@@ -129,6 +129,16 @@ def seed_run(i: int) -> str:
     return "bpp_detector" if i == 0 else f"bpp_detector_s{i}"
 
 
+def train_command(
+    demos: list[str], train_args: list[str], seed: int, sidecars: Path, run: Path, threads: int
+) -> list[str]:
+    """bpp-train on the detector's labels (`sidecars`) with the oracle-keyframe run's
+    arguments; training seed `seed` (0: that run's own, none added) into `run`."""
+    extra = ["--seed", str(seed)] if seed else []
+    return _py("trainer.cli", *demos, *train_args, *extra, "--sidecars", str(sidecars),
+               "--out", str(run), "--threads", str(threads))  # fmt: skip
+
+
 def _rollouts(policy_run: Path, out: Path, task: str, n: int, log: Path) -> Path:
     """`n` stub-labeled in-distribution rollouts of `policy_run` (oracle keyframes), recorded
     into `out/rollouts`; returns that folder."""
@@ -170,6 +180,13 @@ def main() -> None:
         default=1,
         help="bpp training seeds on the detector's labels, pooled (default 1)",
     )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads of bpp's training (default 1, for a machine shared with other "
+        "jobs; 2 on an idle 2-core machine trains about 1.4 times as fast)",
+    )
     p.add_argument("--docs", type=Path, default=ROOT / "docs")
     p.add_argument("--stem", default="detector_in_loop", help="the docs files' name")
     a = p.parse_args()
@@ -209,14 +226,8 @@ def main() -> None:
     )  # fmt: skip
     runs = [out / seed_run(i) for i in range(a.seeds)]
     for i, run in enumerate(runs):
-        seed = ["--seed", str(i)] if i else []  # seed 0: the oracle-keyframe run's own
-        _step(
-            f"train {run.name}",
-            (run / "checkpoint.json").is_file(),
-            _py("trainer.cli", *paths, *train_args, *seed, "--sidecars", str(side),
-                "--out", str(run), "--threads", "1"),
-            log,
-        )  # fmt: skip
+        cmd = train_command(paths, train_args, i, side, run, a.threads)
+        _step(f"train {run.name}", (run / "checkpoint.json").is_file(), cmd, log)
     rows: list[dict[str, Any]] = []
     for shift in shifts:
         name = "eval.json" if shift == "none" else f"eval_{shift}.json"

@@ -58,3 +58,18 @@ def test_bpp_seeds_on_the_detector_labels_are_named_as_sim_tables_seeds() -> Non
         "bpp_detector_s1",
         "bpp_detector_s2",
     ]
+
+
+def test_bpp_trains_on_the_detector_labels_with_the_runs_arguments_seed_and_threads(
+    tmp_path: Path,
+) -> None:
+    dil = load_benchmark("detector_in_loop")
+    args = ["--task", "fixed_password", "--method", "bpp", "--steps", "96000"]
+    side, run = tmp_path / "sidecars", tmp_path / "bpp_detector_s1"
+    cmd = dil.train_command(["a.mcap", "b.mcap"], args, 1, side, run, 2)
+    at = cmd.index("trainer.cli") + 1
+    assert cmd[at : at + 2 + len(args)] == ["a.mcap", "b.mcap", *args]
+    assert dil.flag(cmd, "--seed") == "1" and dil.flag(cmd, "--threads") == "2"
+    assert dil.flag(cmd, "--sidecars") == str(side) and dil.flag(cmd, "--out") == str(run)
+    first = dil.train_command(["a.mcap"], args, 0, side, run, 1)
+    assert "--seed" not in first  # seed 0 is the oracle-keyframe run's own
