@@ -16,10 +16,16 @@ from __future__ import annotations
 import itertools
 import math
 from collections import Counter, defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from trainer.evaluation.intervals import wilson
+
+if TYPE_CHECKING:
+    from sim.tasks.password import PasswordEpisode
 
 #: The shifts of Table A, in column order (trainer/evaluation/shifts.py).
 SHIFTS = ("none", "handover", "freeze")
@@ -78,16 +84,22 @@ def task_passwords(task: str) -> tuple[list[str], str] | None:
     """The passwords sim task `task` asks for, each equally likely, and the digits of the
     buttons it has; None for a task without a password."""
     if task == "variable_password":
-        from sim.tasks.variable_password import BUTTON_XS, LENGTH
+        from sim.tasks import variable_password as vp
 
-        buttons = "".join(str(i + 1) for i in range(len(BUTTON_XS)))
+        buttons = _buttons(vp.make)
         # Every digit of every password is drawn uniformly from the buttons.
-        return ["".join(p) for p in itertools.product(buttons, repeat=LENGTH)], buttons
+        return ["".join(p) for p in itertools.product(buttons, repeat=vp.LENGTH)], buttons
     if task in ("fixed_password", "fixed_password_layout"):
-        from sim.tasks.fixed_password import PASSWORD
+        from sim.tasks import fixed_password as fp
 
-        return [PASSWORD], "123456789"  # a 3x3 keypad
+        return [fp.PASSWORD], _buttons(fp.make)
     return None
+
+
+def _buttons(make: Callable[[np.random.Generator], PasswordEpisode]) -> str:
+    """The digits on a password task's buttons, from one of its episodes (a layout shuffles
+    their places, never which digits there are)."""
+    return "".join(sorted(make(np.random.default_rng(0)).labels))
 
 
 def memoryless_ceilings(passwords: Sequence[str], digits: str) -> dict[str, float]:
