@@ -22,7 +22,8 @@ is still trained on the demos alone.
 oracle-keyframe run's arguments as they are, seed i adding `--seed i`) and pools them, as the
 oracle-keyframe row pools its runs.
 
-Each step is skipped when its output exists (delete the folder to redo it). The training
+Each step is skipped when its output exists (delete the folder to redo it); a training
+that stopped short is resumed, and an evaluation of an earlier step of a run is redone. The training
 demos are the first `--demos` of a sim_table work folder (`benchmarks/sim_table.py
 --budget shift` for Table A); the oracle-keyframe row is read from that folder's bpp runs
 (pooled seeds), and bpp here is trained with the first of those runs' own bpp-train
@@ -53,7 +54,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from shift_report import SHIFTS, pool  # noqa: E402
-from sim_table import TRAINED_WITH, _py, _record, _run  # noqa: E402
+from sim_table import TRAINED_WITH, _py, _record, _run, _trained_step, eval_name  # noqa: E402
 
 #: The default task: Table A's.
 SHIFT_TASK = "variable_password"
@@ -79,6 +80,26 @@ def _pooled(runs: list[Path], name: str) -> dict[str, Any] | None:
         return None
     c = pool([(d["success_rate"], d["score"], d["episodes"]) for d in docs])
     return {"success": c.rate, "ci95": list(c.ci), "n": c.episodes, "seeds": c.seeds}
+
+
+def training_state(run: Path, steps: int) -> str:
+    """Where training `run` to `steps` steps stands: "done" when it has finished, "resume"
+    when it stopped short (the trainer checkpoints as it goes, so a killed run has a
+    checkpoint; `bpp-train --resume` continues it), "new" when it has none."""
+    step = _trained_step(run)
+    if step is None:
+        return "new"
+    return "done" if step >= steps else "resume"
+
+
+def evaluated(path: Path, step: int | None) -> bool:
+    """Whether `path` is an evaluation of the policy at training step `step` (an evaluation
+    of a run that has since trained on is stale)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and step is not None and doc.get("policy_step") == step
 
 
 def oracle_train_args(run: Path) -> list[str]:
@@ -227,7 +248,13 @@ def main() -> None:
     runs = [out / seed_run(i) for i in range(a.seeds)]
     for i, run in enumerate(runs):
         cmd = train_command(paths, train_args, i, side, run, a.threads)
-        _step(f"train {run.name}", (run / "checkpoint.json").is_file(), cmd, log)
+        state = training_state(run, steps)
+        _step(
+            f"train {run.name}",
+            state == "done",
+            [*cmd, "--resume"] if state == "resume" else cmd,
+            log,
+        )
     rows: list[dict[str, Any]] = []
     for shift in shifts:
         name = "eval.json" if shift == "none" else f"eval_{shift}.json"
@@ -235,9 +262,9 @@ def main() -> None:
         ev += ["--detector", "vlm", "--vlm", "distilled", "--model", str(det)]
         for run in runs:
             cmd = _py("trainer.eval_cli", str(run), *ev, "--out", str(run / name))
-            _step(f"eval {run.name} {shift}", (run / name).is_file(), cmd, log)
-        tag = "latency_default" if shift == "none" else f"{shift}_latency_default"
-        oracle_kf = _pooled([base / r for r in oracle_runs], f"eval_{tag}.json")
+            _step(f"eval {run.name} {shift}", evaluated(run / name, _trained_step(run)), cmd, log)
+        # The oracle-keyframe runs' evaluations, by the names sim_table gives them.
+        oracle_kf = _pooled([base / r for r in oracle_runs], f"{eval_name(shift, None, None)}.json")
         mine = _pooled(runs, name)
         rows.append({"shift": shift, "detector": mine, "oracle_keyframes": oracle_kf})
     doc = {"task": task, "demos": a.demos, "steps": steps, "train_args": train_args,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from collections import Counter, defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -71,11 +72,13 @@ def verdict(naive: dict[str, Cell], bpp: dict[str, Cell]) -> str:
     shifted = ("handover", "freeze")
     if any(s not in naive or s not in bpp for s in (*shifted, "none")):
         return "not measured"
-    gaps = {s: bpp[s].rate - naive[s].rate for s in SHIFTS}
+    # Rates are k/n, so a gap of exactly 0.15 can come out as 0.1499999... in floating
+    # point; rounding to 9 places lets the thresholds mean what the rule says.
+    gaps = {s: round(bpp[s].rate - naive[s].rate, 9) for s in SHIFTS}
     separated = all(bpp[s].ci[0] > naive[s].ci[1] for s in shifted)
     if all(gaps[s] >= MARGIN for s in shifted) and separated and abs(gaps["none"]) < MARGIN:
         return "reproduced"
-    if all(naive[s].rate >= bpp[s].rate - TIE for s in shifted):
+    if all(gaps[s] <= TIE for s in shifted):  # naive >= bpp - TIE
         return "refuted at this scale"
     return "inconclusive"
 
@@ -208,7 +211,9 @@ def markdown(
 def markdown_data(table: dict[str, dict[str, Cell]], base_n: int) -> list[str]:
     """Table B's lines: rows = demo counts, columns = (method, shift). A run trained on the
     budget's own `base_n` demos is named by its method; others `METHOD_nN`."""
-    runs = sorted({int(r.rsplit("_n", 1)[1]) for r in table if "_n" in r} | {base_n})
+    # Only a trailing `_n<digits>` is a demo count: `bpp_nocount` is a run of bpp's own.
+    counts = {int(c.group(1)) for r in table if (c := re.search(r"_n(\d+)$", r))}
+    runs = sorted(counts | {base_n})
     cols = [(m, s) for m in ("naive", "bpp") for s in ("none", "handover")]
     lines = [
         "| demos | " + " | ".join(f"{m} `{s}`" for m, s in cols) + " |",

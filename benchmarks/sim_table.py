@@ -702,6 +702,14 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     return run
 
 
+def eval_name(shift: str, latency: float | None, eval_seed: int | None) -> str:
+    """The stem of a run's evaluation file (and of its `.key.json`) on `shift` at detector
+    `latency` (None: the run's own), from test seeds `eval_seed` on (None: bpp-eval's)."""
+    tag = "default" if latency is None else f"{latency:g}"
+    split = "" if eval_seed is None else f"seed{eval_seed}_"
+    return f"eval_{split}latency_{tag}" if shift == "none" else f"eval_{split}{shift}_latency_{tag}"
+
+
 def evaluate(
     run: Path, spec: RunSpec, latency: float | None, b: Budget, shift: str = "none"
 ) -> EvalRow:
@@ -709,9 +717,7 @@ def evaluate(
     evaluation had the same bpp-eval arguments, policy step and source digest."""
     from trainer.core.provenance import code_version
 
-    tag = "default" if latency is None else f"{latency:g}"
-    split = "" if b.eval_seed is None else f"seed{b.eval_seed}_"
-    name = f"eval_{split}latency_{tag}" if shift == "none" else f"eval_{split}{shift}_latency_{tag}"
+    name = eval_name(shift, latency, b.eval_seed)
     out = run / f"{name}.json"
     ev = ["--episodes", str(b.episodes), "--videos", "1" if shift == "none" else "0"]
     if b.eval_seed is not None:

@@ -133,6 +133,31 @@ def test_video_frames_sit_where_lerobot_looks_for_them(tmp_path: Path) -> None:
         assert e[f"videos/{key}/to_timestamp"] > e[f"videos/{key}/from_timestamp"]
 
 
+def test_an_export_that_fails_after_some_episodes_leaves_nothing_and_never_overwrites(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = _sim_like(tmp_path / "demos")
+    # A third episode, sorted last, whose wrist camera is missing: found only after two
+    # episodes' rows and video frames are already in the partial export.
+    with McapEpisodeWriter(src / "demo-c.mcap") as w:
+        for i in range(10):
+            t = i * NS // 10
+            img = encode_jpeg(np.zeros((32, 32, 3), np.uint8), 90)
+            w.write("/cam_top/image/compressed", m.COMPRESSED_IMAGE, t, m.compressed_image(t, img))
+    dest = tmp_path / "export"
+    assert _export(src, dest, "--video-codec", "h264") == 1
+    err = capsys.readouterr().err
+    assert "demo-c.mcap: camera /cam_wrist/image/compressed not found" in err
+    assert not dest.exists() and list(tmp_path.iterdir()) == [src]  # no .part either
+
+    (src / "demo-c.mcap").unlink()
+    assert _export(src, dest, "--video-codec", "h264") == 0
+    info = (dest / "demos" / "meta/info.json").read_bytes()
+    assert _export(src, dest, "--video-codec", "h264") != 0  # refused, not overwritten
+    assert "already exists" in capsys.readouterr().err
+    assert (dest / "demos" / "meta/info.json").read_bytes() == info
+
+
 @pytest.mark.parametrize("fmt", [f for f in FORMATS if f != "mcap"])
 def test_bags_export_their_streams_and_keyframes(
     tmp_path: Path, fmt: Format, capsys: pytest.CaptureFixture[str]

@@ -45,7 +45,17 @@ def test_the_summary_splits_adjacent_caps_from_farther_ones() -> None:
     errors += pe.wrong_presses("15", "19", LABELS, POSITIONS)  # diagonal: 1.41 spacings
     s = pe.summarize(errors, [0, 0, 3])
     assert s["wrong presses"] == 2 and s["on the adjacent cap"] == 1
+    assert s["on the cap pressed just before"] == 0
     assert s["on a diagonal or farther cap"] == 1 and s["first errors"] == 2
     assert s["first errors, adjacent cap"] == 1
     assert np.isclose(s["  expected at random"], round(2 / 8 + 2 / 8, 1))  # two corners
     assert s["presses missing at the end"] == 3 and s["episodes with presses missing"] == 1
+
+
+def test_the_summary_counts_presses_made_again_where_the_hand_was() -> None:
+    pe = load_benchmark("press_errors")
+    errors = pe.wrong_presses("1116666", "1112134", LABELS, POSITIONS)
+    s = pe.summarize(errors, [0])
+    # 6 for 2 (not a repeat: 1 came before), then three 6s pressed where the hand was.
+    assert s["wrong presses"] == 4 and s["on the cap pressed just before"] == 3
+    assert s["first errors"] == 1

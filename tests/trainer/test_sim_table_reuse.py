@@ -55,7 +55,8 @@ class FakeTools:
             for i in range(int(cmd[cmd.index("-n") + 1])):
                 (demos / f"ep_{i}.mcap").write_bytes(b"")
         elif "trainer.eval_cli" in cmd:
-            doc = {"policy_step": 8000, "episodes": 50, "success_rate": 1.0, "score": 1.0}
+            episodes = int(cmd[cmd.index("--episodes") + 1])
+            doc = {"policy_step": 8000, "episodes": episodes, "success_rate": 1.0, "score": 1.0}
             doc |= {"success_ci95": [0.9, 1.0], "score_ci95": [0.9, 1.0], "detector": {}}
             Path(cmd[cmd.index("--out") + 1]).write_text(json.dumps(doc))
 
@@ -212,6 +213,63 @@ def test_an_evaluation_is_reused_only_for_the_same_arguments_step_and_code(
     assert len(evals()) == 3
     st.train(TASK, spec, tmp_path / "demos", b, tmp_path)  # and the run retrained
     assert len(tools.trains()) == 2
+
+
+def test_an_evaluation_is_redone_for_other_episodes_flags_or_a_later_step(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
+) -> None:
+    st, tools = patched
+    b, spec = st.BUDGETS["shift"], st.RunSpec("naive", "naive")
+    run = st.train(TASK, spec, tmp_path / "demos", b, tmp_path)
+
+    def evals() -> int:
+        return len([c for c in tools.calls if "trainer.eval_cli" in c])
+
+    assert st.evaluate(run, spec, None, b).episodes == b.episodes
+    row = st.evaluate(run, spec, None, st.replace(b, episodes=10))
+    assert evals() == 2 and row.episodes == 10  # the row is the new evaluation's
+    st.evaluate(run, spec, None, st.replace(b, episodes=10, eval_flags=("--detector-fpr", "0.1")))
+    assert evals() == 3
+    st.evaluate(run, spec, None, st.replace(b, episodes=10, eval_flags=("--detector-fpr", "0.1")))
+    assert evals() == 3  # the same again: reused
+    step = json.loads((run / "checkpoint.json").read_text())["step"]
+    (run / "checkpoint.json").write_text(json.dumps({"step": step + 1000}))  # trained on
+    st.evaluate(run, spec, None, st.replace(b, episodes=10, eval_flags=("--detector-fpr", "0.1")))
+    assert evals() == 4
+
+
+def test_a_run_at_another_step_is_trained_again(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path
+) -> None:
+    st, tools = patched
+    spec, b = st.RunSpec("oracle", "oracle"), st.BUDGETS["cpu"]
+    run = st.train(TASK, spec, tmp_path / "demos", b, tmp_path)
+    (run / "checkpoint.json").write_text(json.dumps({"step": 10}))  # its record says done
+    st.train(TASK, spec, tmp_path / "demos", b, tmp_path)
+    assert len(tools.trains()) == 2
+
+
+def test_demos_are_recorded_again_only_for_other_arguments_or_code(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    st, tools = patched
+    b = st.BUDGETS["tiny"]
+
+    def records() -> int:
+        return len([c for c in tools.calls if "sim.cli" in c])
+
+    demos = st.record_demos(TASK, b, tmp_path)
+    st.record_demos(TASK, b, tmp_path)
+    assert records() == 1  # same arguments and code: reused (and labeled again, cheaply)
+    (demos / "stale.mcap").write_bytes(b"")
+    st.record_demos(TASK, st.replace(b, image_size=b.image_size * 2), tmp_path)
+    assert records() == 2 and not (demos / "stale.mcap").exists()  # the old demos removed
+    import trainer.core.provenance as prov
+
+    other = {**prov.code_version(), "source_sha256": "0" * 64}
+    monkeypatch.setattr(prov, "code_version", lambda: other)
+    st.record_demos(TASK, st.replace(b, image_size=b.image_size * 2), tmp_path)
+    assert records() == 3
 
 
 def test_table_a_pools_seeds_and_applies_the_preregistered_rule() -> None:

@@ -13,9 +13,10 @@ import pytest
 from data_schemas.tasks import get_task
 from tests.trainer.factory import TINY, make_dataset_dir
 from trainer.core.config import METHODS
-from trainer.evaluation.evaluate import SCHEMA, atomic_write_json, bootstrap_mean
+from trainer.evaluation.evaluate import SCHEMA, atomic_write_json, bootstrap_mean, summarize
 from trainer.evaluation.intervals import wilson
 from trainer.evaluation.online_detectors import DetectorSettings, StubDetector
+from trainer.evaluation.rollout import EpisodeResult
 
 NS = 1_000_000_000
 VP = get_task("variable_password")
@@ -116,6 +117,37 @@ def test_atomic_write_leaves_no_temp_files(tmp_path):
     atomic_write_json(p, {"a": 2})
     assert json.loads(p.read_text()) == {"a": 2}
     assert [f.name for f in tmp_path.iterdir()] == ["eval.json"]
+
+
+def test_an_eval_json_that_cannot_be_replaced_is_left_as_it_was(tmp_path, monkeypatch):
+    p = tmp_path / "eval.json"
+    atomic_write_json(p, {"a": 1})
+
+    def full_disk(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("os.replace", full_disk)
+    with pytest.raises(OSError):
+        atomic_write_json(p, {"a": 2})
+    assert json.loads(p.read_text()) == {"a": 1}
+    assert [f.name for f in tmp_path.iterdir()] == ["eval.json"]  # no temp file left
+
+
+def _episode(seed: int, score: float, ended: bool = True) -> EpisodeResult:
+    return EpisodeResult(seed, score, score == 1.0, 100, 2.0, [], 4, {}, 2, 1.0, 0.5,
+                         task_ended=ended)  # fmt: skip
+
+
+def test_summary_counts_successes_and_averages_scores():
+    results = [_episode(0, 1.0), _episode(1, 1.0), _episode(2, 0.5, ended=False), _episode(3, 1.0)]
+    doc = summarize(results, seed=0)
+    assert doc["success_rate"] == 0.75 and doc["episodes"] == 4 and doc["task_ended"] == 3
+    assert doc["success_ci95"] == list(wilson(3, 4))
+    assert doc["score"] == pytest.approx(0.875)
+    lo, hi = doc["score_ci95"]
+    assert 0.5 <= lo < 0.875 < hi <= 1.0
+    empty = summarize([], seed=0)
+    assert (empty["success_rate"], empty["episodes"]) == (0.0, 0)
 
 
 # ------------------------------------------------------------------------ end to end
