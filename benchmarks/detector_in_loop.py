@@ -51,10 +51,20 @@ import time
 from pathlib import Path
 from typing import Any
 
+from data_schemas.files import atomic_write
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from shift_report import SHIFTS, pool  # noqa: E402
-from sim_table import TRAINED_WITH, _py, _record, _run, _trained_step, eval_name  # noqa: E402
+from sim_table import (  # noqa: E402
+    TRAINED_WITH,
+    _py,
+    _record,
+    _run,
+    _trained_step,
+    eval_name,
+    write_json,
+)
 
 #: The default task: Table A's.
 SHIFT_TASK = "variable_password"
@@ -270,7 +280,7 @@ def main() -> None:
     doc = {"task": task, "demos": a.demos, "steps": steps, "train_args": train_args,
            "rows": rows, "rollouts": a.rollouts, "seeds": a.seeds,
            "wall_s": round(time.perf_counter() - t0)}  # fmt: skip
-    (a.docs / f"{a.stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    write_json(a.docs / f"{a.stem}.json", doc, indent=1)
     lines = [
         f"| shift | bpp, distilled detector in the loop ({a.seeds} seeds pooled) | bpp, "
         f"oracle keyframes (stub, {len(oracle_runs)} seeds pooled) | difference |",
@@ -283,7 +293,7 @@ def main() -> None:
         lines.append(
             f"| {r['shift']} | {cell(d) if d else '-'} | {cell(o) if o else '-'} | {diff} |"
         )
-    (a.docs / f"{a.stem}.md").write_text("\n".join(lines) + "\n")
+    atomic_write(a.docs / f"{a.stem}.md", ("\n".join(lines) + "\n").encode("utf-8"))
     print("\n".join(lines))
 
 

@@ -495,6 +495,14 @@ def keep_hand_written(generated: str, old: str | None) -> str:
     return generated.rstrip("\n") + "\n\n" + old[m.start() :]
 
 
+def write_json(path: Path, doc: Any, indent: int | None = None) -> None:
+    """`doc` as JSON into `path`, atomically: a table killed mid-write leaves the old file
+    (a record, a key or a docs table), never a part of one."""
+    from data_schemas.files import atomic_write
+
+    atomic_write(path, (json.dumps(doc, indent=indent) + "\n").encode("utf-8"))
+
+
 def write_report(path: Path, generated: str) -> Path:
     """Replace the markdown report `path` atomically, keeping its hand-written part
     (keep_hand_written); returns the path written. A report that cannot be read as UTF-8 is
@@ -545,7 +553,7 @@ def record_demos(task: str, b: Budget, work: Path) -> Path:
             shutil.rmtree(demos)
         t0 = time.perf_counter()
         _run(_py("sim.cli", *args), work / task / "record.log")
-        stamp.write_text(json.dumps(key) + "\n")
+        write_json(stamp, key)
         print(
             f"{task}: recorded {b.recorded} demos in {time.perf_counter() - t0:.0f} s", flush=True
         )
@@ -695,9 +703,9 @@ def train(task: str, spec: RunSpec, demos: Path, b: Budget, work: Path) -> Path:
     paths = [str(demos)] if n >= b.recorded else [str(p) for p in _demo_files(demos)[:n]]
     stamp = _training_stamp(run)
     stamp.parent.mkdir(parents=True, exist_ok=True)
-    stamp.write_text(json.dumps({**key, "commit": commit}) + "\n")
+    write_json(stamp, {**key, "commit": commit})
     _run(_py("trainer.cli", *paths, *args), work / task / f"{spec.name}.log")
-    (run / TRAINED_WITH).write_text(json.dumps({**key, "commit": commit}) + "\n")
+    write_json(run / TRAINED_WITH, {**key, "commit": commit})
     stamp.unlink()
     return run
 
@@ -734,7 +742,7 @@ def evaluate(
         cmd = _py("trainer.eval_cli", str(run), *ev, "--out", str(out))
         _run(cmd, run.parent / f"{spec.name}.log")
         doc = json.loads(out.read_text())
-        (run / f"{name}.key.json").write_text(json.dumps(key) + "\n")
+        write_json(run / f"{name}.key.json", key)
     det = doc.get("detector") or {}
     row = EvalRow(
         spec.name,
@@ -1118,7 +1126,7 @@ def main(argv: list[str] | None = None) -> int:
             }
             for t, rows in results.items()
         }
-    (args.docs / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    write_json(args.docs / f"{stem}.json", doc, indent=1)
     plot(results, args.docs / f"{stem}.png")
     write_report(args.docs / f"{stem}.md", md)  # last: the tables are saved whatever it meets
     for task in tasks:
