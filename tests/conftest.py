@@ -6,11 +6,18 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from tests.episode_factory import FORMATS, EpisodeSpec, Format, episode_path, write_episode
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+# No per-example wall-clock deadline: on a loaded 2-core machine one example of a property
+# test can take 100x its usual time (a first call that imports, a scheduler stall), and a
+# deadline would report that as a failure of the property.
+settings.register_profile("bpp", deadline=None)
+settings.load_profile("bpp")
 
 
 @pytest.fixture(params=FORMATS)

@@ -296,6 +296,37 @@ def test_table_a_pools_seeds_and_applies_the_preregistered_rule() -> None:
     assert sr.verdict({}, level) == "not measured"
 
 
+def test_a_shifted_table_renders_table_a_its_verdict_and_every_evaluation() -> None:
+    st = _sim_table()
+    sr = sys.modules["shift_report"]
+    b = st.BUDGETS["password_shift_96k"]
+    runs = {  # run -> success on none, handover, freeze (50 episodes each)
+        "bpp_96k_p4": (0.40, 0.80, 0.80),
+        "bpp_96k_p4_s1": (0.40, 0.80, 0.80),
+        "naive_paper_96k_p4": (0.40, 0.30, 0.30),
+        "naive_paper_96k_p4_s1": (0.40, 0.30, 0.30),
+    }
+    method = {"bpp_96k_p4": "bpp", "bpp_96k_p4_s1": "bpp"}
+    rows = [
+        st.EvalRow(run, method.get(run, "naive"), "", shift, 50, r, [r - 0.1, r + 0.1], r, [])
+        for run, rates in runs.items()
+        for shift, r in zip(sr.SHIFTS, rates, strict=True)
+    ]
+    for row in rows:
+        row.score_ci95 = row.success_ci95
+    expert = {s: sr.Cell(50, 50, 1.0, 1) for s in sr.SHIFTS}
+    md = st.markdown({"fixed_password": rows}, b, "python benchmarks/sim_table.py", 60.0,
+                     {"fixed_password": expert})  # fmt: skip
+    assert "## Table A: fixed_password" in md
+    assert "| bpp (oracle keyframes) | 2 | **0.40** [0.31, 0.50] · 0.400 |" in md  # 40/100
+    assert "| naive | 2 | **0.40** [0.31, 0.50] · 0.400 | **0.30**" in md
+    assert "score 0.714 (best deterministic)" in md  # fixed_password's memoryless ceiling
+    assert "**Verdict: reproduced.**" in md
+    every = md.split("## Every evaluation", 1)[1]
+    assert every.count("| fixed_password | ") == 12  # 4 runs x 3 shifts
+    assert "| fixed_password | naive_paper_96k_p4_s1 | naive | freeze |  | **0.30**" in every
+
+
 def test_memoryless_ceilings_of_the_password_tasks() -> None:
     _sim_table()
     sr = sys.modules["shift_report"]
