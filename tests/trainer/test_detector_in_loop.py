@@ -46,9 +46,9 @@ def test_a_study_taught_on_rollouts_has_its_own_folder_and_seeds_apart() -> None
     assert dil.loop_folder(16000, 100) == "detector_loop_16000_r100"
     from trainer.evaluation.eval_choices import DEFAULT_SEED
 
-    sim_table = load_benchmark("sim_table")
+    budgets = load_benchmark("sim_budgets")
     # The rollouts' seeds are none of the test or validation episodes' (50 each a shift).
-    assert dil.ROLLOUT_SEED > sim_table.VALIDATION_SEED + 1000 > DEFAULT_SEED + 1000
+    assert dil.ROLLOUT_SEED > budgets.VALIDATION_SEED + 1000 > DEFAULT_SEED + 1000
 
 
 def test_bpp_seeds_on_the_detector_labels_are_named_as_sim_tables_seeds() -> None:
