@@ -401,6 +401,30 @@ def test_a_rerun_rewrites_the_table_and_keeps_the_analysis_written_below_it(
     assert again.count(st.HAND_WRITTEN) == 1
 
 
+def test_a_shifted_budget_writes_table_a_and_its_verdict_into_the_docs(
+    patched: tuple[ModuleType, FakeTools], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    st, tools = patched
+    sr = sys.modules["shift_report"]
+    b = st.replace(st.BUDGETS["tiny"], shifts=sr.SHIFTS, runs=("naive", "bpp"))
+    monkeypatch.setitem(st.BUDGETS, "tiny_shift", b)
+    expert = {s: sr.Cell(2, 2, 1.0, 1) for s in sr.SHIFTS}
+    monkeypatch.setattr(st, "expert_gate", lambda task, budget: expert)
+    argv = ["--budget", "tiny_shift", "--tasks", TASK, "--work", str(tmp_path / "w"),
+            "--docs", str(tmp_path / "d"), "--jobs", "1"]  # fmt: skip
+    assert st.main(argv) == 0
+    evals = [c for c in tools.calls if "trainer.eval_cli" in c]
+    assert len(evals) == 2 * len(sr.SHIFTS)  # every run on every shift, no latency sweep
+    doc = json.loads((tmp_path / "d" / "sim_table_tiny_shift.json").read_text())
+    table = doc["table_a"][TASK]
+    assert set(table["rows"]) == {"naive", "bpp"} and table["rule"] == sr.RULE
+    assert table["rows"]["bpp"]["handover"]["episodes"] == b.episodes
+    assert table["verdict"] == "refuted at this scale"  # the fake tools: 1.00 everywhere
+    assert table["expert"]["freeze"]["successes"] == 2
+    md = (tmp_path / "d" / "sim_table_tiny_shift.md").read_text()
+    assert f"## Table A: {TASK}" in md and "**Verdict: refuted at this scale.**" in md
+
+
 def test_keep_hand_written_takes_the_line_only_on_a_line_of_its_own() -> None:
     st = _sim_table()
     mark = st.HAND_WRITTEN
