@@ -11,7 +11,9 @@ wrong choice), on a diagonal or farther cap (a wrong choice), on the cap pressed
 before (the policy pressed where it was again); each failed episode's first wrong press
 (the later ones may follow from it) against how many of those a wrong cap drawn at random
 would put on an adjacent cap; and presses missing when the episode ended (wrong in the
-score, no press here). Use seeds apart from the test seeds (bpp-eval's 100,000 on) when
+score, no press here); and how many episodes were right through each press of the
+password (where they fall off: a policy that counts but cannot find a digit's cap stops at
+that digit). Use seeds apart from the test seeds (bpp-eval's 100,000 on) when
 the answer informs a choice.
 """
 
@@ -93,6 +95,23 @@ def missing_presses(pressed: str, target: str) -> int:
     return max(0, len(target) - len(pressed))
 
 
+def right_prefix(pressed: str, target: str) -> int:
+    """How many of `target`'s presses `pressed` makes right before its first wrong or
+    missing one (0 to len(target)): where in the password an episode went off."""
+    n = 0
+    for p, t in zip(pressed, target, strict=False):
+        if p != t:
+            break
+        n += 1
+    return n
+
+
+def prefix_counts(prefixes: list[int], length: int) -> dict[str, int]:
+    """Episodes whose presses were right up to at least press k, for k = 1 .. `length`
+    (`prefixes`: each episode's `right_prefix`): where a policy's episodes fall off."""
+    return {f"right through press {k}": sum(n >= k for n in prefixes) for k in range(1, length + 1)}
+
+
 def summarize(errors: list[WrongPress], missing: list[int]) -> dict[str, float]:
     """Counts of `errors` (adjacent cap, farther, pressed again, episodes' first errors and
     the adjacent first errors a wrong cap drawn at random would give) and of `missing`
@@ -129,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     pol, task, env, det = probe_setting(args.run)
     errors: list[WrongPress] = []
     missing: list[int] = []
+    prefixes: list[int] = []
+    length = 0
     successes = 0
     try:
         env.reset(seed=args.seed)  # builds the episode's task logic, to check its kind first
@@ -142,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             wrong = wrong_presses(pressed, st.target, list(st.labels), st.positions)
             errors += wrong
             missing.append(missing_presses(pressed, st.target))
+            prefixes.append(right_prefix(pressed, st.target))
+            length = len(st.target)
             successes += bool(r.success)
             shown = ", ".join(
                 f"#{e.index + 1} {e.wanted}->{e.pressed} {e.spacings:.2f} spacings" for e in wrong
@@ -156,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         if det is not None:
             det.close()
     print(f"\n{args.run}: {successes}/{args.episodes} succeeded")
-    for k, v in summarize(errors, missing).items():
+    for k, v in {**summarize(errors, missing), **prefix_counts(prefixes, length)}.items():
         print(f"{k:<31} {v:>5g}")
     return 0
 

@@ -59,3 +59,17 @@ def test_the_summary_counts_presses_made_again_where_the_hand_was() -> None:
     # 6 for 2 (not a repeat: 1 came before), then three 6s pressed where the hand was.
     assert s["wrong presses"] == 4 and s["on the cap pressed just before"] == 3
     assert s["first errors"] == 1
+
+
+def test_episodes_are_counted_by_how_far_into_the_password_they_were_right() -> None:
+    pe = load_benchmark("press_errors")
+    assert pe.right_prefix("1116666", "1112134") == 3
+    assert pe.right_prefix("1112134", "1112134") == 7
+    assert pe.right_prefix("", "1112134") == 0 and pe.right_prefix("2", "1112134") == 0
+    assert pe.right_prefix("11", "1112134") == 2  # ended short: right as far as it went
+    # A later right press after a wrong one does not count: 1 right, then 5 for 1.
+    assert pe.right_prefix("1512134", "1112134") == 1
+    counts = pe.prefix_counts([3, 3, 7, 0], 7)
+    assert counts["right through press 1"] == 3 and counts["right through press 3"] == 3
+    assert counts["right through press 4"] == 1 and counts["right through press 7"] == 1
+    assert len(counts) == 7
