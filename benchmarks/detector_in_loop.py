@@ -23,7 +23,9 @@ oracle-keyframe run's arguments as they are, seed i adding `--seed i`) and pools
 oracle-keyframe row pools its runs.
 
 Each step is skipped when its output exists (delete the folder to redo it); a training
-that stopped short is resumed, and an evaluation of an earlier step of a run is redone. The training
+that stopped short is resumed, and an evaluation of bpp on the detector's labels made at
+an earlier step of its run is redone (the rollouts come from the finished oracle-keyframe
+run and are kept). The training
 demos are the first `--demos` of a sim_table work folder (`benchmarks/sim_table.py
 --budget shift` for Table A); the oracle-keyframe row is read from that folder's bpp runs
 (pooled seeds), and bpp here is trained with the first of those runs' own bpp-train

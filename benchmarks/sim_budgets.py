@@ -2,8 +2,12 @@
 episodes, shifts) and its named training runs (a method with flags, steps, the seed row it
 pools into). Data only; sim_table.py records, trains, evaluates and writes the tables.
 
-A run's key is built from these values (its bpp-train arguments and preset), so changing
-one here makes a new run of that name; sim_table sets the old one aside, never reuses it.
+A run's key is built from its training values here (the bpp-train arguments: method,
+preset, steps, the run's and the budget's flags), so changing one makes a new run of that
+name: sim_table sets the old one aside and trains again (tests/trainer/test_sim_budgets.py
+pins every key). The recording values (`styles`, `appearance`, `image_size`, `record_n`)
+re-record a budget's demos but are not in its runs' keys: budgets that share a work folder
+must record alike.
 """
 
 from __future__ import annotations

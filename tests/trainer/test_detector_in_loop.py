@@ -150,7 +150,7 @@ def test_a_run_killed_before_its_end_is_resumed_and_its_evaluation_redone(
     tools.stop_at = None
     doc = study()
     trains, evals = tools.of("trainer.cli"), tools.of("trainer.eval_cli")
-    assert len(trains) == 2 and "--resume" in trains[1]  # continued, not taken as done
+    assert len(trains) == 2 and trains[1] == [*trains[0], "--resume"]  # continued, as it was
     assert len(evals) == 2  # the 7,000-step evaluation was stale
     assert json.loads((run / "eval.json").read_text())["policy_step"] == 16000
     assert doc["rows"][0]["oracle_keyframes"]["success"] == pytest.approx(0.6)

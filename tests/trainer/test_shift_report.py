@@ -26,12 +26,14 @@ def _cells(sr: ModuleType, n: int, *successes: int) -> dict[str, Any]:
 def test_a_gap_of_exactly_the_margin_reproduces_and_exactly_the_tie_refutes(
     sr: ModuleType, naive_k: int
 ) -> None:
-    # 100 pooled episodes a cell, Table A's count: every exact 15- and 5-point gap, at
-    # rates where k/100 - j/100 is not 0.15 (or 0.05) in floating point.
+    # 100 pooled episodes a cell, Table A's count: exact 15- and 5-point gaps from every
+    # third rate, among them rates where k/100 - j/100 is not 0.15 (or 0.05) in floating
+    # point (naive_k 81: 0.96 - 0.81 = 0.1499999...).
     n = 100
     naive = _cells(sr, n, naive_k, naive_k, naive_k)
     # bpp +0.15 on both shifts, tied in distribution: the rule's gap is met. Whether the
-    # intervals separate depends on the rates, so that part is asserted on its own.
+    # Wilson intervals separate depends on the rates; the expectation takes them from the
+    # cells, and the boundary test below pins separated cases by hand.
     ahead = _cells(sr, n, naive_k, naive_k + 15, naive_k + 15)
     separated = ahead["handover"].ci[0] > naive["handover"].ci[1]
     assert sr.verdict(naive, ahead) == ("reproduced" if separated else "inconclusive")
@@ -41,6 +43,19 @@ def test_a_gap_of_exactly_the_margin_reproduces_and_exactly_the_tie_refutes(
     # 0.06 ahead on both: neither.
     past = _cells(sr, n, naive_k, naive_k + 6, naive_k + 6)
     assert sr.verdict(naive, past) == "inconclusive"
+
+
+def test_an_exact_margin_on_the_shifts_reproduces_where_floats_fall_short(
+    sr: ModuleType,
+) -> None:
+    assert 96 / 100 - 81 / 100 < 0.15 and 15 / 100 - 0 / 100 >= 0.15  # the float trap
+    for k in (81, 0):  # naive k/100 on the shifts, bpp k/100 + 0.15
+        naive = _cells(sr, 100, 50, k, k)
+        bpp = _cells(sr, 100, 50, k + 15, k + 15)
+        assert bpp["handover"].ci[0] > naive["handover"].ci[1]  # separated at these rates
+        assert sr.verdict(naive, bpp) == "reproduced"
+    naive, bpp = _cells(sr, 100, 50, 81, 81), _cells(sr, 100, 50, 86, 86)  # 0.86 - 0.81
+    assert sr.verdict(naive, bpp) == "refuted at this scale"
 
 
 def test_an_in_distribution_gap_of_exactly_the_margin_is_not_a_tie(sr: ModuleType) -> None:
