@@ -57,6 +57,17 @@ def test_every_budget_names_runs_that_exist(st: ModuleType) -> None:
         assert not missing, f"budget {budget} names unknown runs {missing}"
 
 
+def test_every_table_a_budget_has_rows_the_rule_reads(st: ModuleType) -> None:
+    """The rule compares the rows pooled as `naive` and `bpp`: a Table A budget whose runs
+    pool under other names would print "not measured" after hours of training."""
+    specs = {s.name: s for s in st.RUNS}
+    for budget, b in st.BUDGETS.items():
+        if not {"handover", "freeze"} <= set(b.shifts):
+            continue
+        rows = {specs[r].pool or r for r in b.runs or st.STANDARD}
+        assert {"naive", "bpp"} <= rows, f"budget {budget}: rows {sorted(rows)}"
+
+
 def test_no_runs_key_changes_unnoticed(st: ModuleType, tmp_path: Path) -> None:
     pinned = json.loads(KEYS.read_text())
     now = _digests(st, tmp_path)
