@@ -61,6 +61,7 @@ from shift_report import SHIFTS, pool  # noqa: E402
 from sim_table import (  # noqa: E402
     TRAINED_WITH,
     _py,
+    _read_json,
     _record,
     _run,
     _trained_step,
@@ -107,10 +108,7 @@ def training_state(run: Path, steps: int) -> str:
 def evaluated(path: Path, step: int | None) -> bool:
     """Whether `path` is an evaluation of the policy at training step `step` (an evaluation
     of a run that has since trained on is stale)."""
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return False
+    doc = _read_json(path)
     return isinstance(doc, dict) and step is not None and doc.get("policy_step") == step
 
 
