@@ -97,8 +97,8 @@ class EvalFlags:
     detector_seed: int = flag(0, metavar="N")
     #: detector queries per second (default: the task's rate, as in labeling)
     detector_rate: float | None = flag(None, metavar="HZ", gt=0)
-    #: --detector vlm: the labeler backend, gemini, openai or detector (a bpp-distill folder
-    #: as --model) (default openai)
+    #: --detector vlm: the labeler backend, gemini, openai or distilled (alias detector; a
+    #: bpp-distill folder as --model) (default openai)
     vlm: str = flag("openai")
     #: vlm model name (default: the backend's)
     model: str = shared(BackendFlags, "model")

@@ -135,7 +135,8 @@ class TrainConfig:
     grad_clip: float = 1.0
     #: Keyframe detection latency Delta for training, seconds (K_t^Delta, paper eq. 2).
     #: None: 3 s (a remote VLM, the paper's), or 0 s when every sidecar was labeled by a
-    #: local detector (stub, distilled).
+    #: detector that answers on this machine (stub, distilled, or an OpenAI-compatible
+    #: server on loopback).
     latency_s: float | None = None
     #: Naive/PTP window horizon, seconds. None: sized per `history_window`.
     history_horizon_s: float | None = None
