@@ -12,6 +12,7 @@ other jobs on a shared machine skew all methods alike and as little as possible.
     .venv/bin/python benchmarks/train_step.py [--rounds 20] [--groups 1,8] [--bf16]
         [--precision fp32|bf16] [--threads N] [--episodes 12]
         [--data DEMOS --task variable_password --preset small --camera TOPIC]
+        [--image-encoder patch --feature-stride 4]
 """
 
 from __future__ import annotations
@@ -64,8 +65,11 @@ def setup(
     task_name: str = "drawer_search",
     preset: str = "small",
     cameras: tuple[str, ...] | None = None,
+    **overrides: Any,
 ) -> dict[str, Any]:
-    """Dataset, trainer and pre-collated batches for one method; loader time measured."""
+    """Dataset, trainer and pre-collated batches for one method; loader time measured.
+    `overrides` are further config fields (image_encoder, feature_stride; None: the
+    preset's)."""
     task = get_task(task_name)
     cfg = make_config(
         preset,
@@ -74,6 +78,7 @@ def setup(
         precision=precision,
         episode_group=group,
         cameras=cameras,
+        **overrides,
     )
     ds, cams = build_dataset([data], cfg, task, cache)
     plan = BatchPlan(len(ds), cfg.batch_size, cfg.seed, episode_of=ds.index["ep"], group=group)
@@ -123,14 +128,17 @@ def main() -> int:
     )
     ap.add_argument("--methods", default="current,naive,ptp,bpp,oracle")
     ap.add_argument(
-        "--bf16", action="store_true", help="also time current and bpp under bf16 autocast"
+        "--bf16", action="store_true", help="also time every method under bf16 autocast"
     )
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch CPU threads")
     ap.add_argument("--data", type=Path, help="recorded, labeled episodes instead of synthetic")
     ap.add_argument("--task", default="drawer_search", help="task of --data")
     ap.add_argument("--preset", default="small")
     ap.add_argument("--camera", action="append", help="image topic (repeatable; default all)")
+    ap.add_argument("--image-encoder", help="resnet or patch (default: the preset's)")
+    ap.add_argument("--feature-stride", type=int, help="px (default: the preset's)")
     args = ap.parse_args()
+    enc = {"image_encoder": args.image_encoder, "feature_stride": args.feature_stride}
     torch.set_num_threads(args.threads)
     groups = [int(g) for g in args.groups.split(",")]
     methods = args.methods.split(",")
@@ -145,18 +153,16 @@ def main() -> int:
             f"torch threads={torch.get_num_threads()} precision={args.precision} "
             f"batch=32 preset={args.preset} task={task}, {args.rounds} interleaved rounds"
         )
-        runs = {
-            (g, m): setup(
-                data, root / "cache", m, args.steps, args.precision, g, task, args.preset, cams
+
+        def one(m: str, precision: str, g: int) -> dict[str, Any]:
+            return setup(
+                data, root / "cache", m, args.steps, precision, g, task, args.preset, cams, **enc
             )
-            for g in groups
-            for m in methods
-        }
-        bf16 = [m for m in ("current", "bpp") if args.bf16 and m in methods]
+
+        runs = {(g, m): one(m, args.precision, g) for g in groups for m in methods}
+        bf16 = methods if args.bf16 else []
         for m in bf16:  # the same batches under bf16 autocast, for the CPU precision choice
-            runs[(-1, m)] = setup(
-                data, root / "cache", m, args.steps, "bf16", groups[-1], task, args.preset, cams
-            )
+            runs[(-1, m)] = one(m, "bf16", groups[-1])
         t = time.perf_counter()
         measure(runs, args.rounds)
         print(f"measured in {time.perf_counter() - t:.1f} s")
