@@ -24,7 +24,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import torch
 
@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data_schemas.tasks import get_task
 from tests.trainer.factory import write_episode, write_sidecar
-from trainer.core.config import make_config
+from trainer.core.config import FeatureStride, ImageEncoder, make_config
 from trainer.data.dataset import BatchPlan
 from trainer.train.loop import Trainer, build_dataset
 
@@ -135,8 +135,13 @@ def main() -> int:
     ap.add_argument("--task", default="drawer_search", help="task of --data")
     ap.add_argument("--preset", default="small")
     ap.add_argument("--camera", action="append", help="image topic (repeatable; default all)")
-    ap.add_argument("--image-encoder", help="resnet or patch (default: the preset's)")
-    ap.add_argument("--feature-stride", type=int, help="px (default: the preset's)")
+    ap.add_argument("--image-encoder", choices=get_args(ImageEncoder), help="default: the preset's")
+    ap.add_argument(
+        "--feature-stride",
+        type=int,
+        choices=get_args(FeatureStride),
+        help="px (default: the preset's)",
+    )
     args = ap.parse_args()
     enc = {"image_encoder": args.image_encoder, "feature_stride": args.feature_stride}
     torch.set_num_threads(args.threads)
