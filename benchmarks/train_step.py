@@ -24,19 +24,23 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, get_args
+from typing import Any
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from data_schemas.cli_flags import add_flags, typed_values
 from data_schemas.tasks import get_task
 from tests.trainer.factory import write_episode, write_sidecar
-from trainer.core.config import FeatureStride, ImageEncoder, make_config
+from trainer.cli import FLAGS
+from trainer.core.config import TrainConfig, make_config
 from trainer.data.dataset import BatchPlan
 from trainer.train.loop import Trainer, build_dataset
 
 KEYFRAMES_S = (8.0, 18.0, 28.0)
+#: The config fields timed at other than the preset's value when given.
+ENCODER_FLAGS = tuple(f for f in FLAGS if f.field in ("image_encoder", "feature_stride"))
 
 
 def make_episodes(root: Path, n: int) -> Path:
@@ -68,8 +72,7 @@ def setup(
     **overrides: Any,
 ) -> dict[str, Any]:
     """Dataset, trainer and pre-collated batches for one method; loader time measured.
-    `overrides` are further config fields (image_encoder, feature_stride; None: the
-    preset's)."""
+    `overrides` are further config fields (image_encoder, feature_stride)."""
     task = get_task(task_name)
     cfg = make_config(
         preset,
@@ -135,15 +138,10 @@ def main() -> int:
     ap.add_argument("--task", default="drawer_search", help="task of --data")
     ap.add_argument("--preset", default="small")
     ap.add_argument("--camera", action="append", help="image topic (repeatable; default all)")
-    ap.add_argument("--image-encoder", choices=get_args(ImageEncoder), help="default: the preset's")
-    ap.add_argument(
-        "--feature-stride",
-        type=int,
-        choices=get_args(FeatureStride),
-        help="px (default: the preset's)",
-    )
+    # bpp-train's own flags for these fields: the same help, type and choices, unset unless typed.
+    add_flags(ap, TrainConfig, ENCODER_FLAGS, partial=True)
     args = ap.parse_args()
-    enc = {"image_encoder": args.image_encoder, "feature_stride": args.feature_stride}
+    enc = typed_values(args, ENCODER_FLAGS)
     torch.set_num_threads(args.threads)
     groups = [int(g) for g in args.groups.split(",")]
     methods = args.methods.split(",")
